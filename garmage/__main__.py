@@ -1,0 +1,5 @@
+import sys
+
+from garmage.cli import main
+
+sys.exit(main())

@@ -1,0 +1,175 @@
+"""Typed, frozen configuration for every stage, loaded from ``params.yaml``.
+
+Each stage has one section in ``params.yaml`` and one frozen dataclass here whose fields are the stage's
+arguments. Loading checks every key and type: an unknown key or a wrong type is an error naming the file,
+the section and the key, never silently ignored. ``dvc.yaml`` pins the exact keys each stage depends on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+SOURCES = ("garmageset", "garmentcode", "glb")
+
+
+class ConfigError(ValueError):
+    """A bad params file or section; one-line message naming the file, section and key."""
+
+
+@dataclass(frozen=True)
+class IngestConfig:
+    """Read a garment source into canonical garments (``data/garments/``).
+
+    source : one of ``garmageset`` (a ``raw/*.obj`` + ``captions.csv`` folder), ``garmentcode`` (a folder or
+        file of GarmentCode JSON specifications), ``glb`` (GarmageSet GLB files).
+    input : path of the source folder or file, relative to the repository root.
+    edge_spacing : metres between points when discretising GarmentCode edges.
+    min_angle : minimum triangle angle (degrees) for constrained Delaunay meshing of GarmentCode panels.
+    max_panels : garments with more panels are rejected (the paper pads to 32).
+    workers : processes used to read files in parallel (0 = one per core).
+    """
+
+    source: str = "garmentcode"
+    input: str = "garmage/data/garmentcode"
+    edge_spacing: float = 0.01
+    min_angle: float = 25.0
+    max_panels: int = 32
+    workers: int = 0
+
+    def __post_init__(self) -> None:
+        if self.source not in SOURCES:
+            raise ConfigError(f"ingest.source: {self.source!r} is not one of {', '.join(SOURCES)}")
+        if not self.edge_spacing > 0:
+            raise ConfigError(f"ingest.edge_spacing: must be > 0, got {self.edge_spacing}")
+        if not 0 < self.min_angle < 34:
+            raise ConfigError(f"ingest.min_angle: must be in (0, 34) degrees, got {self.min_angle}")
+        if not 1 <= self.max_panels <= 256:
+            raise ConfigError(f"ingest.max_panels: must be in [1, 256], got {self.max_panels}")
+        if self.workers < 0:
+            raise ConfigError(f"ingest.workers: must be >= 0, got {self.workers}")
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """MLflow tracking. ``uri`` empty = ``$MLFLOW_TRACKING_URI`` or SQLite under ``.state/mlflow``."""
+
+    experiment: str = "garmagenet"
+    uri: str = ""
+
+
+@dataclass(frozen=True)
+class ScheduleConfig:
+    """The served end-to-end deployment: its name and cron schedule (UTC)."""
+
+    name: str = "nightly"
+    cron: str = "0 3 * * *"
+    timezone: str = "UTC"
+
+
+@dataclass(frozen=True)
+class Params:
+    """All of ``params.yaml``: one field per section."""
+
+    ingest: IngestConfig = field(default_factory=IngestConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
+
+
+def _check_type(value: Any, tp: Any, where: str) -> Any:
+    origin = typing.get_origin(tp)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        args = typing.get_args(tp)
+        item = args[0] if args else Any
+        return tuple(_check_type(v, item, f"{where}[{i}]") for i, v in enumerate(value))
+    if origin in (typing.Union, types.UnionType):
+        for arg in typing.get_args(tp):
+            if arg is type(None) and value is None:
+                return None
+            try:
+                return _check_type(value, arg, where)
+            except ConfigError:
+                continue
+        raise ConfigError(f"{where}: {value!r} does not match {tp}")
+    return value
+
+
+def _join(where: str, key: str) -> str:
+    return f"{where}: {key}" if ": " not in where else f"{where}.{key}"
+
+
+def section_from_dict(cls: type, data: Mapping[str, Any] | None, where: str) -> Any:
+    """Build dataclass ``cls`` from ``data``, rejecting unknown keys and wrong types.
+
+    ``where`` names the place for messages: ``"params.yaml"`` or ``"params.yaml: ingest"``.
+    """
+    data = {} if data is None else data
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(sorted(names))})")
+    kwargs = {}
+    for k, v in data.items():
+        tp = hints[k]
+        if dataclasses.is_dataclass(tp):
+            kwargs[k] = section_from_dict(tp, v, _join(where, k))
+        else:
+            kwargs[k] = _check_type(v, tp, _join(where, k))
+    try:
+        return cls(**kwargs)
+    except ConfigError as e:
+        raise ConfigError(f"{where.split(': ')[0]}: {e}") from None
+
+
+def params_from_dict(data: Mapping[str, Any] | None, source: str = "params") -> Params:
+    return section_from_dict(Params, data, source)
+
+
+def load_params(path: str | Path = "params.yaml") -> Params:
+    """Load and validate ``params.yaml``; a missing file gives the defaults."""
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"{path}: params file not found")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+    return params_from_dict(data, str(path))
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """A config dataclass as a plain dict (tuples as lists), e.g. for MLflow params or hashing."""
+
+    def conv(v: Any) -> Any:
+        if isinstance(v, tuple):
+            return [conv(x) for x in v]
+        return v
+
+    return {k: conv(v) for k, v in dataclasses.asdict(cfg).items()}

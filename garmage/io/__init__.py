@@ -1,0 +1,145 @@
+"""Readers and writers for every garment format the pipeline accepts.
+
+* :mod:`garmage.io.obj` — GarmageSet OBJ (millimetres, ``g`` per panel, shared ``v/vt/vn`` index, ``l``
+  stitches) and the canonical garment files (OBJ + JSON sidecar).
+* :mod:`garmage.io.garmageset` — GarmageSet folders (``raw/<uuid>.obj`` + ``captions.csv``).
+* :mod:`garmage.io.glb` — GLB garments as the GarmageSet project page ships them.
+* :mod:`garmage.io.garmentcode` — GarmentCode JSON sewing-pattern specifications.
+
+:func:`iter_source` walks a source and yields ``(path, garment or error)`` so a batch can go on past a bad
+file; :func:`load_garment` reads one file of any supported format, chosen by content and extension.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Iterator
+
+from garmage.garment import Garment
+from garmage.io.obj import FormatError
+
+__all__ = ["FormatError", "detect_format", "load_garment", "iter_source", "source_files"]
+
+
+def detect_format(path: str | os.PathLike) -> str:
+    """``obj``, ``glb``, ``garmentcode`` or ``sidecar`` for a garment file; raises FormatError otherwise."""
+    path = Path(path)
+    if not path.exists():
+        raise FormatError(f"{path}: no such file")
+    if path.is_dir():
+        raise FormatError(f"{path}: is a folder, expected a garment file")
+    ext = path.suffix.lower()
+    if ext == ".obj":
+        return "obj"
+    if ext in (".glb", ".gltf"):
+        return "glb"
+    if ext == ".json":
+        try:
+            with open(path, "rb") as f:
+                head = f.read(1 << 20)
+            d = json.loads(head) if len(head) < (1 << 20) else None
+        except (OSError, ValueError):
+            raise FormatError(f"{path}: not valid JSON") from None
+        if isinstance(d, dict) and d.get("format") == "garmage-sidecar":
+            return "sidecar"
+        return "garmentcode"
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if magic == b"glTF":
+        return "glb"
+    raise FormatError(f"{path}: unknown garment format (expected .obj, .glb/.gltf or GarmentCode .json)")
+
+
+def load_garment(path: str | os.PathLike, *, edge_spacing: float = 0.01, min_angle: float = 25.0,
+                 max_panels: int = 32) -> Garment:
+    """Read one garment file of any supported format."""
+    path = Path(path)
+    fmt = detect_format(path)
+    if fmt == "obj":
+        from garmage.io.obj import read_obj
+
+        return read_obj(path, max_panels=max_panels)
+    if fmt == "sidecar":
+        obj = path.with_suffix(".obj")
+        if not obj.exists():
+            raise FormatError(f"{path}: sidecar without its OBJ {obj.name}")
+        from garmage.io.obj import read_obj
+
+        return read_obj(obj, max_panels=max_panels)
+    if fmt == "glb":
+        from garmage.io.glb import read_glb
+
+        return read_glb(path, max_panels=max_panels)
+    from garmage.io.garmentcode import read_garmentcode
+
+    return read_garmentcode(path, spacing=edge_spacing, min_angle=min_angle, max_panels=max_panels)
+
+
+_PATTERNS = {"garmageset": ("*.obj",), "glb": ("*.glb", "*.gltf"), "garmentcode": ("*.json",)}
+
+
+def source_files(source: str, root: str | os.PathLike) -> list[Path]:
+    """The garment files a source folder (or single file) holds, sorted."""
+    root = Path(root)
+    if source not in _PATTERNS:
+        raise ValueError(f"unknown source {source!r}; expected one of {', '.join(_PATTERNS)}")
+    if not root.exists():
+        raise FormatError(f"{root}: no such file or folder")
+    if root.is_file():
+        return [root]
+    if source == "garmageset":
+        from garmage.io.garmageset import garment_files
+
+        return garment_files(root)
+    files: list[Path] = []
+    for pat in _PATTERNS[source]:
+        files.extend(root.rglob(pat))
+    return sorted(files)
+
+
+def read_source_file(source: str, path: str | os.PathLike, captions: dict[str, str] | None = None, *,
+                     edge_spacing: float = 0.01, min_angle: float = 25.0, max_panels: int = 32) -> Garment:
+    """Read one file of ``source``; GarmageSet captions (``captions.csv``) fill an empty caption."""
+    path = Path(path)
+    if source == "garmageset":
+        from garmage.io.obj import read_obj
+
+        g = read_obj(path, max_panels=max_panels)
+        cap = (captions or {}).get(path.stem)
+        if cap and not g.meta.caption:
+            g = g.with_meta(caption=cap)
+        if not g.meta.source:
+            g = g.with_meta(source=f"garmageset:{path.name}")
+        return g
+    if source == "glb":
+        from garmage.io.glb import read_glb
+
+        return read_glb(path, max_panels=max_panels)
+    from garmage.io.garmentcode import read_garmentcode
+
+    return read_garmentcode(path, spacing=edge_spacing, min_angle=min_angle, max_panels=max_panels)
+
+
+def source_captions(source: str, root: str | os.PathLike) -> dict[str, str]:
+    """``captions.csv`` of a GarmageSet folder (``{}`` for other sources or when absent)."""
+    if source != "garmageset":
+        return {}
+    from garmage.io.garmageset import read_captions
+
+    root = Path(root)
+    for cand in (root / "captions.csv", root.parent / "captions.csv", root.parent.parent / "captions.csv"):
+        if cand.is_file():
+            return read_captions(cand)
+    return {}
+
+
+def iter_source(source: str, root: str | os.PathLike, **kw) -> Iterator[tuple[Path, Garment | Exception]]:
+    """Yield ``(path, garment)`` per file of the source, or ``(path, error)`` for one that fails."""
+    caps = source_captions(source, root)
+    for path in source_files(source, root):
+        try:
+            yield path, read_source_file(source, path, caps, **kw)
+        except (FormatError, ValueError, OSError) as e:
+            yield path, e

@@ -1,0 +1,43 @@
+"""Run a pure stage and log it: the one path shared by the CLI, ``dvc repro`` and the Prefect flow."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Callable
+
+from garmage.config import IngestConfig, Params, to_dict
+from garmage.stages.common import MANIFEST, StageReport
+from tasks.tracking import log_stage
+
+Stage = Callable[..., StageReport]
+
+
+def _ingest(params: Params, out: Path, **kw: Any) -> StageReport:
+    from garmage.stages.ingest import ingest
+
+    return ingest(params.ingest, out, kw.get("input_path"))
+
+
+#: name -> (params section, function(params, out, **kw) -> StageReport)
+STAGES: dict[str, tuple[str, Stage]] = {
+    "ingest": ("ingest", _ingest),
+}
+
+
+def run_stage(name: str, params: Params, out: str | os.PathLike, *, log: bool = True, **kw: Any) -> StageReport:
+    """Run stage ``name`` with its section of ``params`` into ``out`` and log params + figures to MLflow."""
+    section, fn = STAGES[name]
+    report = fn(params, Path(out), **kw)
+    if log:
+        cfg = getattr(params, section)
+        logged = {**to_dict(cfg), **{k: str(v) for k, v in kw.items() if v is not None}}
+        run_id = log_stage(name, logged, report.figures, [Path(out) / MANIFEST], params.tracking)
+        report.info["mlflow_run_id"] = run_id
+    return report
+
+
+def with_ingest(params: Params, **changes: Any) -> Params:
+    """``params`` with fields of the ingest section replaced (CLI overrides)."""
+    fields = {**to_dict(params.ingest), **{k: v for k, v in changes.items() if v is not None}}
+    return Params(ingest=IngestConfig(**fields), tracking=params.tracking, schedule=params.schedule)

@@ -1,0 +1,77 @@
+"""MLflow tracking, wired once: every stage run logs its params and figures here.
+
+Tracking URI: ``$MLFLOW_TRACKING_URI`` if set, else ``params.yaml: tracking.uri`` if set, else SQLite at
+``.state/mlflow/mlflow.db`` with artifacts under ``.state/mlflow/artifacts``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+from garmage.config import TrackingConfig
+from tasks.env import state_dir
+
+
+def tracking_uri(cfg: TrackingConfig | None = None) -> str:
+    env = os.environ.get("MLFLOW_TRACKING_URI")
+    if env:
+        return env
+    if cfg is not None and cfg.uri:
+        return cfg.uri
+    db = state_dir() / "mlflow" / "mlflow.db"
+    db.parent.mkdir(parents=True, exist_ok=True)
+    return f"sqlite:///{db}"
+
+
+def _mlflow(cfg: TrackingConfig | None):
+    logging.getLogger("alembic").setLevel(logging.WARNING)
+    logging.getLogger("mlflow").setLevel(logging.WARNING)
+    import mlflow
+
+    uri = tracking_uri(cfg)
+    mlflow.set_tracking_uri(uri)
+    name = (cfg or TrackingConfig()).experiment
+    exp = mlflow.get_experiment_by_name(name)
+    if exp is None:
+        art = None
+        if uri.startswith("sqlite:"):
+            art = (state_dir() / "mlflow" / "artifacts").as_uri()
+        try:
+            mlflow.create_experiment(name, artifact_location=art)
+        except Exception:  # created concurrently by another process
+            pass
+    mlflow.set_experiment(name)
+    return mlflow
+
+
+def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def log_stage(stage: str, params: Mapping[str, Any], figures: Mapping[str, float],
+              artifacts: Iterable[str | os.PathLike] = (), cfg: TrackingConfig | None = None,
+              tags: Mapping[str, str] | None = None) -> str:
+    """Log one stage run (params, numeric figures, files) as an MLflow run; returns the run id."""
+    mlflow = _mlflow(cfg)
+    with mlflow.start_run(run_name=stage, tags={"stage": stage, **(tags or {})}) as run:
+        flat = {k: (v if isinstance(v, (int, float, str, bool)) else str(v)) for k, v in _flatten(params).items()}
+        if flat:
+            mlflow.log_params(flat)
+        nums = {k: float(v) for k, v in figures.items() if isinstance(v, (int, float))}
+        if nums:
+            mlflow.log_metrics(nums)
+        for a in artifacts:
+            p = Path(a)
+            if p.is_file():
+                mlflow.log_artifact(str(p))
+        return run.info.run_id
