@@ -218,8 +218,10 @@ def validate_panel(panel: Panel, garment_id: str) -> None:
     if rep.any():
         k = int(np.argmax(rep))
         fail(f"face {k} repeats a vertex index {faces[k].tolist()}")
-    key = np.sort(faces, axis=1)
-    _, first, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
+    srt = np.sort(faces, axis=1)
+    n = np.int64(uv.shape[0])
+    key = (srt[:, 0] * n + srt[:, 1]) * n + srt[:, 2]  # exact while n**3 < 2**63 (n < 2M vertices)
+    _, first, counts = np.unique(key, return_index=True, return_counts=True)
     if (counts > 1).any():
         k = int(first[np.argmax(counts > 1)])
         fail(f"duplicate face {faces[k].tolist()} (same three vertices twice)")
@@ -270,8 +272,9 @@ def validate(g: Garment) -> None:
     same = glob[:, 0] == glob[:, 1]
     if same.any():
         _fail(gid, f"stitch {int(np.argmax(same))} joins a vertex to itself")
-    key = np.sort(glob, axis=1)
-    _, first, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
+    srt = np.sort(glob, axis=1)
+    key = srt[:, 0] * np.int64(g.n_vertices) + srt[:, 1]
+    _, first, counts = np.unique(key, return_index=True, return_counts=True)
     if (counts > 1).any():
         k = int(first[np.argmax(counts > 1)])
         _fail(gid, f"duplicate stitch {k} {st[k].tolist()}")

@@ -19,7 +19,8 @@ def _ingest(params: Params, out: Path, **kw: Any) -> StageReport:
     return ingest(params.ingest, out, kw.get("input_path"))
 
 
-#: name -> (params section, function(params, out, **kw) -> StageReport)
+#: name -> (params section, function(params, out, **kw) -> StageReport); a stage without params names
+#: a section that does not exist.
 STAGES: dict[str, tuple[str, Stage]] = {
     "ingest": ("ingest", _ingest),
 }
@@ -30,8 +31,8 @@ def run_stage(name: str, params: Params, out: str | os.PathLike, *, log: bool = 
     section, fn = STAGES[name]
     report = fn(params, Path(out), **kw)
     if log:
-        cfg = getattr(params, section)
-        logged = {**to_dict(cfg), **{k: str(v) for k, v in kw.items() if v is not None}}
+        cfg = getattr(params, section, None)
+        logged = {**(to_dict(cfg) if cfg is not None else {}), **{k: str(v) for k, v in kw.items() if v is not None}}
         run_id = log_stage(name, logged, report.figures, [Path(out) / MANIFEST], params.tracking)
         report.info["mlflow_run_id"] = run_id
     return report

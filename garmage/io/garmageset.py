@@ -33,11 +33,12 @@ def read_captions(path: str | os.PathLike) -> dict[str, str]:
 
 
 def write_captions(captions: dict[str, str], path: str | os.PathLike) -> None:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
+    """Write ``uuid,text`` lines, unquoted as in the release (the reader splits on the first comma)."""
+    lines = []
     for k in sorted(captions):
-        w.writerow([k, captions[k]])
-    atomic_write_text(path, buf.getvalue())
+        text = " ".join(str(captions[k]).split())
+        lines.append(f"{k},{text}\n")
+    atomic_write_text(path, "".join(lines))
 
 
 def garment_files(root: str | os.PathLike) -> list[Path]:

@@ -1,0 +1,55 @@
+"""The scheduled deployment: valid, and one scheduled run executes on the session's real Prefect server."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import yaml
+
+from garmage.io.garmageset import write_garmageset
+
+
+def test_deployment_definition_is_valid(tmp_path):
+    from flows.deploy import build_deployment
+
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump({"schedule": {"name": "weekly", "cron": "15 4 * * 1"}}))
+    d = build_deployment("params.yaml", str(tmp_path))
+    assert d.name == "weekly"
+    assert d.entrypoint == "flows.pipeline.garmage_pipeline"
+    assert len(d.schedules) == 1
+    sched = d.schedules[0].schedule
+    assert sched.cron == "15 4 * * 1" and sched.timezone == "UTC"
+    assert d.parameters == {"params_path": str(tmp_path / "params.yaml"), "root": str(tmp_path.resolve())}
+
+
+def test_scheduled_run_executes_on_local_server(tmp_path, two_panel_garment, prefect_server):
+    from prefect import get_client
+    from prefect.client.schemas.objects import StateType
+    from prefect.deployments import run_deployment
+    from prefect.runner import Runner
+
+    from flows.deploy import build_deployment
+
+    src = tmp_path / "src"
+    write_garmageset([two_panel_garment], src)
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump({
+        "ingest": {"source": "garmageset", "input": str(src), "workers": 1},
+        "schedule": {"name": "ci-nightly", "cron": "0 3 * * *"},
+    }))
+    d = build_deployment("params.yaml", str(tmp_path))
+
+    async def go():
+        runner = Runner(name="test-runner", query_seconds=1, pause_on_shutdown=False)
+        dep_id = await runner.aadd_deployment(d)
+        async with get_client() as client:
+            dep = await client.read_deployment(dep_id)
+            assert dep.schedules and dep.schedules[0].schedule.cron == "0 3 * * *"
+        fr = await run_deployment(f"garmage-pipeline/{d.name}", timeout=0)  # a run in Scheduled state
+        await runner.start(run_once=True)
+        async with get_client() as client:
+            return await client.read_flow_run(fr.id)
+
+    run = asyncio.run(go())
+    assert run.state.type == StateType.COMPLETED, run.state
+    assert (tmp_path / "data" / "garments" / "raw" / "g-001.obj").is_file()
