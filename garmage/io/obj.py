@@ -20,8 +20,9 @@ The canonical garment on disk is such an OBJ plus a JSON sidecar ``<id>.json`` b
 
 from __future__ import annotations
 
-import io
+import bisect
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +32,12 @@ from garmage.io.atomic import atomic_write_text
 from garmage.mesh import vertex_normals
 
 MM = 1000.0
+# ``(.*)`` keeps trailing blanks / CR; every consumer splits on whitespace, so that is harmless.
+_V_RE = re.compile(r"^[ \t]*v[ \t]+(.*)$", re.M)
+_VT_RE = re.compile(r"^[ \t]*vt[ \t]+(.*)$", re.M)
+_F_RE = re.compile(r"^[ \t]*f[ \t]+(.*)$", re.M)
+_G_RE = re.compile(r"^[ \t]*(?:g|o)(?:[ \t]+(.*))?$", re.M)
+_L_RE = re.compile(r"^[ \t]*l[ \t]+(.*)$", re.M)
 
 
 class FormatError(ValueError):
@@ -38,12 +45,11 @@ class FormatError(ValueError):
 
 
 def _fmt_rows(arr: np.ndarray, prefix: str, fmt: str) -> str:
+    """Format rows as ``prefix + fmt % row + newline`` in one C-level ``%`` call (much faster than savetxt)."""
     if len(arr) == 0:
         return ""
-    buf = io.StringIO()
-    np.savetxt(buf, arr, fmt=fmt, delimiter=" ")
-    body = buf.getvalue()
-    return "".join(prefix + line + "\n" for line in body.splitlines())
+    line = prefix + fmt + "\n"
+    return (line * len(arr)) % tuple(arr.ravel().tolist())
 
 
 def garment_to_obj(g: Garment) -> str:
@@ -52,9 +58,9 @@ def garment_to_obj(g: Garment) -> str:
     verts = np.concatenate([p.xyz for p in g.panels]) * MM
     uvs = np.concatenate([p.uv for p in g.panels]) * MM
     norms = np.concatenate([vertex_normals(p.xyz, p.faces) for p in g.panels])
-    out.append(_fmt_rows(verts, "v ", "%.6f"))
-    out.append(_fmt_rows(uvs, "vt ", "%.6f"))
-    out.append(_fmt_rows(norms, "vn ", "%.6f"))
+    out.append(_fmt_rows(verts, "v ", "%.6f %.6f %.6f"))
+    out.append(_fmt_rows(uvs, "vt ", "%.6f %.6f"))
+    out.append(_fmt_rows(norms, "vn ", "%.6f %.6f %.6f"))
     off = g.panel_offsets()
     for i, p in enumerate(g.panels):
         out.append(f"g {p.id}\n")
@@ -66,18 +72,22 @@ def garment_to_obj(g: Garment) -> str:
     return "".join(out)
 
 
-def _floats(lines: list[str], width: int, path: str, kind: str) -> np.ndarray:
-    if not lines:
+def _floats(bodies: list[str], width: int, path: str, kind: str) -> np.ndarray:
+    """Parse ``kind`` lines given without their tag; the first ``width`` numbers of each line count."""
+    if not bodies:
         return np.zeros((0, width))
-    rows = [ln.split()[1 : 1 + width] for ln in lines]
-    try:
-        arr = np.array(rows, dtype=np.float64)
+    try:  # fast path: exactly `width` numbers on every line
+        flat = np.array(" ".join(bodies).split(), dtype=np.float64)
+        if flat.size == len(bodies) * width:
+            return flat.reshape(-1, width)
     except ValueError:
-        bad = next(i for i, r in enumerate(rows) if len(r) != width or not _all_float(r))
-        raise FormatError(f"{path}: malformed '{kind}' line: {lines[bad].strip()[:60]!r}") from None
-    if arr.ndim != 2 or arr.shape[1] != width:
-        raise FormatError(f"{path}: '{kind}' lines need {width} numbers")
-    return arr
+        pass
+    rows = [b.split()[:width] for b in bodies]
+    bad = next((i for i, r in enumerate(rows) if len(r) != width or not _all_float(r)), None)
+    if bad is not None:
+        raise FormatError(f"{path}: malformed '{kind}' line (needs {width} numbers): "
+                          f"{(kind + ' ' + bodies[bad].strip())[:60]!r}")
+    return np.array(rows, dtype=np.float64)
 
 
 def _all_float(r: list[str]) -> bool:
@@ -103,37 +113,78 @@ def _index(tok: str, n: int, path: str, lineno: int) -> int:
     return k
 
 
+def _fast_faces(bodies: list[str], nv: int, nvt: int) -> np.ndarray | None:
+    """(f, 3, 2) (v, vt) indices when every face is a triangle with positive, in-range, uniform indices.
+
+    ``bodies`` are the ``f`` lines without their tag. Returns None when the fast path does not apply; the
+    general parser then handles (or reports) the faces.
+    """
+    first = bodies[0].split()
+    if len(first) != 3:
+        return None
+    k = first[0].count("/") + 1
+    body = " ".join(bodies)
+    if "//" in body or "-" in body or k > 3 or body.count("/") != len(bodies) * 3 * (k - 1):
+        return None
+    try:
+        arr = np.array(body.replace("/", " ").split(), dtype=np.int64)
+    except ValueError:
+        return None
+    if arr.size != len(bodies) * 3 * k:
+        return None
+    arr = arr.reshape(-1, 3, k) - 1
+    v = arr[..., 0]
+    t = arr[..., 1] if k >= 2 else v
+    if v.min() < 0 or v.max() >= nv or t.min() < 0 or t.max() >= nvt:
+        return None
+    return np.stack([v, t], axis=-1)
+
+
+def _fast_pairs(bodies: list[str], nv: int) -> np.ndarray | None:
+    """(m, 2) 0-based vertex pairs when every ``l`` line holds exactly two positive in-range indices."""
+    if not bodies:
+        return np.zeros((0, 2), np.int64)
+    body = " ".join(bodies)
+    if "/" in body or "-" in body:
+        return None
+    try:
+        arr = np.array(body.split(), dtype=np.int64)
+    except ValueError:
+        return None
+    if arr.size != 2 * len(bodies) or arr.min() < 1 or arr.max() > nv:
+        return None
+    return arr.reshape(-1, 2) - 1
+
+
 def parse_obj(text: str, path: str, garment_id: str, meta: GarmentMeta | None = None,
               max_panels: int = 32) -> Garment:
     """Parse GarmageSet OBJ text into a :class:`Garment` (panels in file order, labels ``unknown``)."""
-    v_lines, vt_lines = [], []
-    groups: list[tuple[str, list[tuple[int, str]]]] = []
-    l_lines: list[tuple[int, str]] = []
-    current: list[tuple[int, str]] | None = None
-    for lineno, raw in enumerate(text.splitlines(), 1):
-        s = raw.strip()
-        if not s or s[0] == "#":
-            continue
-        tag = s.split(None, 1)[0]
-        if tag == "v":
-            v_lines.append(s)
-        elif tag == "vt":
-            vt_lines.append(s)
-        elif tag == "f":
-            if current is None:
-                groups.append(("panel_0", []))
-                current = groups[-1][1]
-            current.append((lineno, s))
-        elif tag in ("g", "o"):
-            name = s.split(None, 1)[1].strip() if len(s.split(None, 1)) > 1 else f"panel_{len(groups)}"
-            existing = [gr for gr in groups if gr[0] == name]
-            if existing:
-                current = existing[0][1]
-            else:
-                groups.append((name, []))
-                current = groups[-1][1]
-        elif tag == "l":
-            l_lines.append((lineno, s))
+    # Bulk extraction with regular expressions (C speed); per-line Python only on the slow path.
+    v_lines = _V_RE.findall(text)
+    vt_lines = _VT_RE.findall(text)
+    heads = list(_G_RE.finditer(text))
+    bounds = [0] + [m.start() for m in heads] + [len(text)]
+    names = ["panel_0"] + [(m.group(1) or "").strip() or f"panel_{k + 1}" for k, m in enumerate(heads)]
+    order: list[str] = []
+    chunks: dict[str, list[tuple[int, str]]] = {}
+    for name, a, b in zip(names, bounds[:-1], bounds[1:]):
+        if name not in chunks:
+            chunks[name] = []
+            order.append(name)
+        chunks[name].append((a, text[a:b]))
+    groups: list[tuple[str, list[str], list[tuple[int, str]]]] = []
+    for name in order:
+        bodies = [b for _, chunk in chunks[name] for b in _F_RE.findall(chunk)]
+        groups.append((name, bodies, chunks[name]))
+    l_bodies = _L_RE.findall(text)
+    # character offset -> 1-based line number, for messages (built only when needed)
+    newlines: list[int] = []
+
+    def line_of(pos: int) -> int:
+        if not newlines:
+            newlines.extend(m.start() for m in re.finditer("\n", text))
+            newlines.append(len(text) + 1)
+        return bisect.bisect_left(newlines, pos) + 1
     V = _floats(v_lines, 3, path, "v") / MM
     VT = _floats(vt_lines, 2, path, "vt") / MM if vt_lines else None
     nv = len(V)
@@ -147,10 +198,16 @@ def parse_obj(text: str, path: str, garment_id: str, meta: GarmentMeta | None = 
 
     # Per group: faces as (v, vt) index pairs, fan-triangulated.
     panels_pairs: list[np.ndarray] = []
-    for name, flines in groups:
+    for name, bodies, group_chunks in groups:
+        fast = _fast_faces(bodies, nv, len(VT))
+        if fast is not None:
+            panels_pairs.append(fast)
+            continue
         tris = []
-        for lineno, s in flines:
-            toks = s.split()[1:]
+        flines = [(a + m.start(), m.group(1)) for a, chunk in group_chunks for m in _F_RE.finditer(chunk)]
+        for pos, s in flines:
+            lineno = line_of(pos)
+            toks = s.split()
             if len(toks) < 3:
                 raise FormatError(f"{path}:{lineno}: face with fewer than 3 vertices")
             pairs = []
@@ -169,7 +226,7 @@ def parse_obj(text: str, path: str, garment_id: str, meta: GarmentMeta | None = 
     owner = np.full(nv, -1, np.int64)
     local = np.full(nv, -1, np.int64)
     panels: list[Panel] = []
-    for pi, ((name, _), tri) in enumerate(zip(groups, panels_pairs)):
+    for pi, ((name, _, _), tri) in enumerate(zip(groups, panels_pairs)):
         flat = tri.reshape(-1, 2)
         key = flat[:, 0] * (len(VT) + 1) + flat[:, 1]
         uniq, inv = np.unique(key, return_inverse=True)
@@ -186,14 +243,17 @@ def parse_obj(text: str, path: str, garment_id: str, meta: GarmentMeta | None = 
         local[uv_v[first]] = np.flatnonzero(first)
         panels.append(Panel(id=name, label="unknown", uv=VT[uv_t], xyz=V[uv_v], faces=faces))
 
-    pairs = []
-    for lineno, s in l_lines:
-        idx = [_index(t.split("/")[0], nv, path, lineno) for t in s.split()[1:]]
-        if len(idx) < 2:
-            raise FormatError(f"{path}:{lineno}: stitch line needs two vertices")
-        pairs.extend(zip(idx[:-1], idx[1:]))
-    if pairs:
-        pv = np.asarray(pairs, dtype=np.int64)
+    pv = _fast_pairs(l_bodies, nv)
+    if pv is None:  # general path: polylines, negative indices, or an error to report with its line
+        pairs = []
+        for m in _L_RE.finditer(text):
+            lineno = line_of(m.start())
+            idx = [_index(t.split("/")[0], nv, path, lineno) for t in m.group(1).split()]
+            if len(idx) < 2:
+                raise FormatError(f"{path}:{lineno}: stitch line needs two vertices")
+            pairs.extend(zip(idx[:-1], idx[1:]))
+        pv = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if len(pv):
         if (owner[pv] < 0).any():
             bad = int(pv[owner[pv] < 0][0])
             raise FormatError(f"{path}: stitch names vertex {bad + 1}, which no face uses")

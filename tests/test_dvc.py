@@ -1,0 +1,63 @@
+"""``dvc repro`` of the pipeline in a scratch copy of the repository: runs, and a second run does nothing."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+
+def _copy_project(dst: Path) -> None:
+    stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    paths = {"dvc.yaml", "params.yaml"}
+    for st in stages.values():
+        paths.update(d for d in st.get("deps", []))
+    for rel in sorted(paths):
+        src = REPO / rel
+        if src.is_dir():
+            shutil.copytree(src, dst / rel, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst / rel)
+
+
+def _run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}")
+    r = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, f"{cmd}: {r.stdout}\n{r.stderr}"
+    return r
+
+
+def test_dvc_repro_then_noop(tmp_path):
+    proj = tmp_path / "proj"
+    proj.mkdir()
+    _copy_project(proj)
+    _run(["git", "init", "-q"], proj)
+    _run([str(BIN / "dvc"), "init", "-q"], proj)
+    _run([str(BIN / "dvc"), "config", "core.analytics", "false"], proj)
+    r1 = _run([str(BIN / "dvc"), "repro"], proj)
+    assert "Running stage 'ingest'" in r1.stdout
+    man = json.loads((proj / "data" / "garments" / "manifest.json").read_text())
+    assert len(man["items"]) == 4 and man["failures"] == []
+    lock = yaml.safe_load((proj / "dvc.lock").read_text())
+    assert lock["stages"]["ingest"]["params"]["params.yaml"]["ingest.source"] == "garmentcode"
+    mtime = (proj / "data" / "garments" / "manifest.json").stat().st_mtime_ns
+    r2 = _run([str(BIN / "dvc"), "repro"], proj)
+    assert "Running stage" not in r2.stdout and "up to date" in r2.stdout
+    assert (proj / "data" / "garments" / "manifest.json").stat().st_mtime_ns == mtime
+    # a params change the stage depends on re-runs it
+    p = yaml.safe_load((proj / "params.yaml").read_text())
+    p["ingest"]["edge_spacing"] = 0.02
+    (proj / "params.yaml").write_text(yaml.safe_dump(p))
+    r3 = _run([str(BIN / "dvc"), "repro"], proj)
+    assert "Running stage 'ingest'" in r3.stdout
+    man3 = json.loads((proj / "data" / "garments" / "manifest.json").read_text())
+    assert man3["figures"]["vertices_mean"] < man["figures"]["vertices_mean"] / 2
