@@ -10,9 +10,15 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq libusb-1.0-0 libgomp1 >/dev/null
 fi
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
-pipq() {  # pip, without the machine's notes about local index folders that do not exist
-    .venv/bin/python -m pip "$@" 2>&1 | { grep -vE "^WARNING: Location 'file:|BuildBackendWarning|^ *!!|^ *\*+$|^ *$" || true; }
+mkdir -p .state
+pipq() {  # pip, its chatter kept in .state/setup-pip.log and shown only when it fails
+    if ! .venv/bin/python -m pip "$@" >>.state/setup-pip.log 2>&1; then
+        grep -vE "^WARNING: Location 'file:" .state/setup-pip.log | tail -40 >&2
+        echo "setup: pip $* failed (full log: .state/setup-pip.log)" >&2
+        return 1
+    fi
 }
+: >.state/setup-pip.log
 pipq install -q --upgrade pip
 # torch first, from the pinned CPU build; everything else is constrained to keep it.
 pipq install -q torch==2.13.0
