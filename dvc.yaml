@@ -1,6 +1,6 @@
 stages:
   ingest:
-    cmd: garmage ingest --out data/garments
+    cmd: garmage stage ingest
     deps:
       - garmage/data/garmentcode
       - garmage/io
@@ -15,3 +15,15 @@ stages:
       - ingest.max_panels
     outs:
       - data/garments
+  rasterize:
+    cmd: garmage stage rasterize
+    deps:
+      - data/garments
+      - garmage/garmage_image.py
+      - garmage/modalities
+      - garmage/shards.py
+      - garmage/stages/rasterize.py
+    params:
+      - rasterize
+    outs:
+      - data/garmages

@@ -17,3 +17,23 @@ schedule:
   name: nightly
   cron: "0 3 * * *"
   timezone: UTC
+
+rasterize:
+  resolution: 64                 # CPU default (the VAE/DiT budget on 2 cores); paper: 256
+  supersample: 4                 # rasterize at resolution*supersample, sparse-pool down (paper: 1024 -> 256)
+  alpha: coverage                # coverage (alpha = covered pixel fraction) | binary (release)
+  boundary_spacing: 0.01         # m between resampled boundary points (Jigsaw inputs)
+  boundary_tol_px: 2.0
+  point_cloud_points: 2048
+  point_cloud_inner_density: 0.25
+  point_cloud_views: 10
+  sketch_views: 4                # paper renders 24 around a circle
+  sketch_size: 256
+  sketch_fov: 40.0
+  shard_size: 32
+  compress_level: 0
+  image_dtype: float32
+  previews: 4
+  roundtrip_checks: 4
+  seed: 0
+  workers: 0

@@ -35,9 +35,15 @@ def _ingest_inputs(params: Params, root: Path) -> tuple[list[str], dict[str, Any
     return [str(src)], {"input_path": str(src)}
 
 
+def _rasterize_inputs(params: Params, root: Path) -> tuple[list[str], dict[str, Any]]:
+    src = str(root / "data" / "garments")
+    return [src], {"garments_dir": src}
+
+
 #: The DAG in execution order; later stages append here (rasterize, train_vae, encode, ...).
 PIPELINE: list[StageSpec] = [
     StageSpec("ingest", "data/garments", _ingest_inputs),
+    StageSpec("rasterize", "data/garmages", _rasterize_inputs),
 ]
 
 

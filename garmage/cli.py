@@ -57,6 +57,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     from garmage.io import FormatError, detect_format, load_garment
 
     path = Path(args.path)
+    if path.suffix.lower() == ".npz" or (path.is_dir() and (path / "index.json").is_file()):
+        return _inspect_garmage(path, args)
     try:
         fmt = detect_format(path)
         g = load_garment(path, edge_spacing=args.edge_spacing)
@@ -68,14 +70,117 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _inspect_garmage(path: Path, args: argparse.Namespace) -> int:
+    """A per-garment Garmage export (``<id>.npz``), a shard, or a sharded dataset folder."""
+    import zipfile
+
+    try:
+        if path.is_dir():
+            from garmage.shards import summarize_dataset
+
+            info = summarize_dataset(path)
+        else:
+            with zipfile.ZipFile(path) as z:
+                is_shard = "__ids__.npy" in z.namelist()
+            if is_shard:
+                from garmage.shards import summarize_shard
+
+                info = summarize_shard(path)
+            else:
+                from garmage.garmage_image import summarize_garmage_file
+
+                info = summarize_garmage_file(path)
+    except Exception as e:  # a corrupt archive surfaces as many exception types; report it on one line
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        _err(msg if str(path) in msg else f"{path}: not a readable Garmage file ({msg})")
+        return 2
+    print(json.dumps({"file": str(path), **info}, indent=None if args.compact else 2, default=str))
+    return 0
+
+
+def cmd_rasterize(args: argparse.Namespace) -> int:
+    """Per-garment export: ``<id>.npz`` (dims, bbox, images, labels, stitches, ...) for each input garment."""
+    from garmage.garmage_image import rasterize_garment, save_garmage
+    from garmage.io import FormatError, load_garment
+
+    try:
+        cfg = _params(args.params).rasterize
+    except ConfigError as e:
+        _err(str(e))
+        return 2
+    res = args.resolution or cfg.resolution
+    ss = args.supersample or cfg.supersample
+    src = Path(args.input)
+    if not src.exists():
+        _err(f"{src}: no such file or folder")
+        return 2
+    if src.is_file():
+        files = [src]
+    else:
+        raw = src / "raw"
+        base = raw if raw.is_dir() else src
+        files = sorted(p for p in base.iterdir() if p.suffix.lower() in (".obj", ".glb", ".gltf", ".json")
+                       and not (p.suffix == ".json" and p.with_suffix(".obj").exists()))
+    if not files:
+        _err(f"{src}: no garment files")
+        return 2
+    out = Path(args.out)
+    failed = written = 0
+    for f in files:
+        try:
+            g = load_garment(f)
+            gm = rasterize_garment(g, resolution=res, supersample=ss, alpha=cfg.alpha)
+            save_garmage(out / f"{g.id}.npz", gm)
+            written += 1
+        except (FormatError, ValueError, OSError, RuntimeError) as e:
+            failed += 1
+            msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            _err(f"rasterize: skipped {msg if str(f) in msg else f'{f}: {msg}'}")
+    print(json.dumps({"out": str(out), "garments": written, "failed": failed, "resolution": res}))
+    return 1 if failed else 0
+
+
+_STAGE_IO = {  # stage -> (default input, default output): the paths dvc.yaml names
+    "ingest": (None, "data/garments"),
+    "rasterize": ("data/garments", "data/garmages"),
+}
+
+
+def cmd_stage(args: argparse.Namespace) -> int:
+    """Run one DAG stage as ``dvc repro`` does: params from params.yaml, logged to MLflow."""
+    from garmage.io import FormatError
+
+    name = args.name
+    src, dst = _STAGE_IO[name]
+    try:
+        from tasks.runner import run_stage
+
+        params = _params(args.params)
+        kw = {}
+        if name == "rasterize":
+            kw["garments_dir"] = args.input or src
+        elif args.input:
+            kw["input_path"] = args.input
+        report = run_stage(name, params, args.out or dst, log=not args.no_log, **kw)
+    except (ConfigError, FormatError, ValueError, FileNotFoundError) as e:
+        _err(str(e).strip().splitlines()[0])
+        return 2
+    for f, msg in report.failures:
+        _err(f"{name}: skipped {msg if f in msg else f + ': ' + msg}")
+    fig = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in report.figures.items()
+           if not k.startswith(("label_", "category_"))}
+    print(json.dumps({"stage": name, "out": str(args.out or dst), "failed": len(report.failures), **fig}))
+    return 1 if report.failures else 0
+
+
 def cmd_ingest(args: argparse.Namespace) -> int:
     from garmage.io import FormatError
 
     try:
-        from tasks.runner import run_stage, with_ingest
+        from tasks.runner import run_stage, with_section
 
-        params = with_ingest(_params(args.params), source=args.source, input=args.input,
-                             edge_spacing=args.edge_spacing, workers=args.workers)
+        params = with_section(_params(args.params), "ingest", source=args.source, input=args.input,
+                              edge_spacing=args.edge_spacing, workers=args.workers)
         report = run_stage("ingest", params, args.out, log=not args.no_log)
     except (ConfigError, FormatError, ValueError) as e:
         _err(str(e).strip().splitlines()[0])
@@ -127,6 +232,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--edge-spacing", type=float, default=0.01, help="GarmentCode edge discretisation, m")
     p.add_argument("--compact", action="store_true", help="one-line JSON")
     p.set_defaults(func=cmd_inspect)
+
+    p = sub.add_parser("rasterize", help="export one Garmage .npz per garment (any supported format)")
+    p.add_argument("--input", required=True, help="a garment file, or a folder of them (canonical raw/ too)")
+    p.add_argument("--out", required=True, help="output folder for <id>.npz")
+    p.add_argument("--resolution", type=int, help="image size R (default: params.yaml rasterize.resolution)")
+    p.add_argument("--supersample", type=int, help="supersampling factor (default: params.yaml)")
+    p.add_argument("--params", help="params file (default: ./params.yaml if present)")
+    p.set_defaults(func=cmd_rasterize)
+
+    p = sub.add_parser("stage", help="run one pipeline stage as dvc repro does")
+    p.add_argument("name", choices=sorted(_STAGE_IO))
+    p.add_argument("--input", help="override the stage's input folder")
+    p.add_argument("--out", help="override the stage's output folder")
+    p.add_argument("--params", help="params file (default: ./params.yaml if present)")
+    p.add_argument("--no-log", action="store_true", help="do not log the run to MLflow")
+    p.set_defaults(func=cmd_stage)
 
     p = sub.add_parser("flow", help="run the end-to-end Prefect flow, or serve it on its schedule")
     p.add_argument("action", choices=("run", "serve"))

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 from typing import Any, Callable
 
-from garmage.config import IngestConfig, Params, to_dict
+from garmage.config import Params, to_dict
 from garmage.stages.common import MANIFEST, StageReport
 from tasks.tracking import log_stage
 
@@ -19,10 +20,17 @@ def _ingest(params: Params, out: Path, **kw: Any) -> StageReport:
     return ingest(params.ingest, out, kw.get("input_path"))
 
 
+def _rasterize(params: Params, out: Path, **kw: Any) -> StageReport:
+    from garmage.stages.rasterize import rasterize
+
+    return rasterize(params.rasterize, kw["garments_dir"], out)
+
+
 #: name -> (params section, function(params, out, **kw) -> StageReport); a stage without params names
 #: a section that does not exist.
 STAGES: dict[str, tuple[str, Stage]] = {
     "ingest": ("ingest", _ingest),
+    "rasterize": ("rasterize", _rasterize),
 }
 
 
@@ -33,12 +41,15 @@ def run_stage(name: str, params: Params, out: str | os.PathLike, *, log: bool = 
     if log:
         cfg = getattr(params, section, None)
         logged = {**(to_dict(cfg) if cfg is not None else {}), **{k: str(v) for k, v in kw.items() if v is not None}}
-        run_id = log_stage(name, logged, report.figures, [Path(out) / MANIFEST], params.tracking)
+        files = [Path(out) / MANIFEST, *map(Path, report.info.get("artifacts", []))]
+        run_id = log_stage(name, logged, report.figures, files, params.tracking)
         report.info["mlflow_run_id"] = run_id
     return report
 
 
-def with_ingest(params: Params, **changes: Any) -> Params:
-    """``params`` with fields of the ingest section replaced (CLI overrides)."""
-    fields = {**to_dict(params.ingest), **{k: v for k, v in changes.items() if v is not None}}
-    return Params(ingest=IngestConfig(**fields), tracking=params.tracking, schedule=params.schedule)
+def with_section(params: Params, section: str, **changes: Any) -> Params:
+    """``params`` with fields of one section replaced (CLI overrides; ``None`` = keep)."""
+    cfg = getattr(params, section)
+    fields = {**to_dict(cfg), **{k: v for k, v in changes.items() if v is not None}}
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
+    return dataclasses.replace(params, **{section: type(cfg)(**fields)})

@@ -18,8 +18,9 @@ BIN = Path(sys.executable).parent
 def _copy_project(dst: Path) -> None:
     stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
     paths = {"dvc.yaml", "params.yaml"}
+    outs = {o for st in stages.values() for o in st.get("outs", [])}
     for st in stages.values():
-        paths.update(d for d in st.get("deps", []))
+        paths.update(d for d in st.get("deps", []) if d not in outs)
     for rel in sorted(paths):
         src = REPO / rel
         if src.is_dir():
@@ -44,7 +45,9 @@ def test_dvc_repro_then_noop(tmp_path):
     _run([str(BIN / "dvc"), "init", "-q"], proj)
     _run([str(BIN / "dvc"), "config", "core.analytics", "false"], proj)
     r1 = _run([str(BIN / "dvc"), "repro"], proj)
-    assert "Running stage 'ingest'" in r1.stdout
+    assert "Running stage 'ingest'" in r1.stdout and "Running stage 'rasterize'" in r1.stdout
+    idx = json.loads((proj / "data" / "garmages" / "index.json").read_text())
+    assert sum(len(s["ids"]) for s in idx["shards"]) == 4
     man = json.loads((proj / "data" / "garments" / "manifest.json").read_text())
     assert len(man["items"]) == 4 and man["failures"] == []
     lock = yaml.safe_load((proj / "dvc.lock").read_text())
@@ -58,6 +61,6 @@ def test_dvc_repro_then_noop(tmp_path):
     p["ingest"]["edge_spacing"] = 0.02
     (proj / "params.yaml").write_text(yaml.safe_dump(p))
     r3 = _run([str(BIN / "dvc"), "repro"], proj)
-    assert "Running stage 'ingest'" in r3.stdout
+    assert "Running stage 'ingest'" in r3.stdout and "Running stage 'rasterize'" in r3.stdout
     man3 = json.loads((proj / "data" / "garments" / "manifest.json").read_text())
     assert man3["figures"]["vertices_mean"] < man["figures"]["vertices_mean"] / 2

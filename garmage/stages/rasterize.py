@@ -1,0 +1,311 @@
+"""The ``rasterize`` stage: canonical garments -> sharded Garmages with their aligned modalities.
+
+Input: a garments folder written by ``ingest`` (``raw/<id>.obj`` + sidecars; optional ``split.json``).
+Output (``data/garmages/`` by default)::
+
+    index.json                  shard list (file, split, ids), counts, resolution (see garmage.shards)
+    split.json                  {"train": [...], "val": [...], "test": [...]} as used
+    shards/<split>-<k>.npz      GarmageRecords: Garmage + boundary points + point cloud + sketches + caption
+    previews/<id>.png           for the first ``previews`` garments: xyz tiles, decoded points, point cloud,
+                                boundary points (sewing red), sketches — to look at
+    manifest.json               params, figures, per-garment items, failures, SHA-256 of every file
+
+The split comes from ``garments_dir/split.json`` when present (``{"train": [ids], ...}`` or ``{id: split}``;
+ids it does not list fall back to the hash rule), otherwise it is deterministic by id: ``u = int(sha256(id)
+[:8], 16) / 2^32``; ``u < 0.8`` train, ``u < 0.9`` val, else test. Within a split, ids are sorted and cut
+into shards of ``shard_size``. Shards are the unit of parallel work (a process pool of ``workers``; each
+worker holds one garment at a time and writes its shard itself, so memory stays flat) and the output bytes
+do not depend on scheduling. A garment that fails is reported in ``report.failures`` and skipped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from garmage.config import RasterizeConfig, to_dict
+from garmage.stages.common import StageReport, staged_output, write_manifest
+
+_ERRORS = (ValueError, OSError, RuntimeError, IndexError, KeyError, ArithmeticError)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Splits
+# ----------------------------------------------------------------------------------------------------------
+
+
+def hash_split(gid: str) -> str:
+    """Deterministic 80/10/10 split of an id: ``int(sha256(id)[:8], 16) / 2^32`` against 0.8 / 0.9."""
+    u = int(hashlib.sha256(gid.encode("utf-8")).hexdigest()[:8], 16) / 2**32
+    return "train" if u < 0.8 else "val" if u < 0.9 else "test"
+
+
+def read_split(path: str | os.PathLike) -> dict[str, str]:
+    """``split.json`` as ``{id: split}``; accepts ``{"train": [ids], ...}`` or ``{id: split}``."""
+    d = json.loads(Path(path).read_text(encoding="utf-8"))
+    if not isinstance(d, dict):
+        raise ValueError(f"{path}: split file must be a JSON object")
+    out: dict[str, str] = {}
+    for k, v in d.items():
+        if isinstance(v, list):
+            for gid in v:
+                out[str(gid)] = str(k)
+        elif isinstance(v, str):
+            out[str(k)] = v
+        else:
+            raise ValueError(f"{path}: entry {k!r} must be a list of ids or a split name")
+    return out
+
+
+def assign_splits(ids: list[str], split_file: Path | None) -> dict[str, str]:
+    given = read_split(split_file) if split_file is not None and split_file.is_file() else {}
+    return {gid: given.get(gid, hash_split(gid)) for gid in ids}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# One garment
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _seed(cfg: RasterizeConfig, gid: str) -> int:
+    import zlib
+
+    return (cfg.seed * 1_000_003 + zlib.crc32(gid.encode("utf-8"))) % (2**31)
+
+
+def process_garment(g, cfg: RasterizeConfig, timings: dict[str, float] | None = None):
+    """Rasterize one :class:`Garment` and build its modalities; returns a :class:`GarmageRecord`."""
+    from garmage.garmage_image import Garmage, rasterize_garment
+    from garmage.modalities.boundary import boundary_points
+    from garmage.modalities.pointcloud import sample_point_cloud
+    from garmage.modalities.sketch import render_sketches
+    from garmage.shards import GarmageRecord
+
+    tm = timings if timings is not None else {}
+    gm = rasterize_garment(g, resolution=cfg.resolution, supersample=cfg.supersample, alpha=cfg.alpha, timings=tm)
+    t0 = time.perf_counter()
+    bp = boundary_points(g, gm, cfg.boundary_spacing, tol_px=cfg.boundary_tol_px)
+    t1 = time.perf_counter()
+    pc = (sample_point_cloud(g, cfg.point_cloud_points, cfg.point_cloud_inner_density, cfg.point_cloud_views,
+                             seed=_seed(cfg, g.id)) if cfg.point_cloud_points > 0 else None)
+    t2 = time.perf_counter()
+    sk = render_sketches(g, cfg.sketch_views, cfg.sketch_size, cfg.sketch_fov) if cfg.sketch_views > 0 else None
+    t3 = time.perf_counter()
+    for k, v in (("boundary", t1 - t0), ("point_cloud", t2 - t1), ("sketch", t3 - t2)):
+        tm[k] = tm.get(k, 0.0) + v
+    if cfg.image_dtype == "float16":
+        gm = Garmage(**{**gm.__dict__, "images": gm.images.astype(np.float16)})
+    return GarmageRecord(gm, bp, pc, sk)
+
+
+def _checks(g, rec, full: bool) -> dict[str, Any]:
+    """Cheap per-garment quality figures (area and stitch round trip); the Chamfer one when ``full``."""
+    from garmage.garmage_image import Garmage, decode_stitches, panel_areas, roundtrip_errors, vertex_pixel_coords
+    from garmage.modalities.boundary import partner_stats
+
+    gm = rec.garmage
+    if gm.images.dtype != np.float32:
+        gm = Garmage(**{**gm.__dict__, "images": gm.images.astype(np.float32)})
+    if full:
+        out = roundtrip_errors(g, gm, n_samples=10000, max_points=100000)
+    else:
+        true = np.array([p.area_2d for p in g.panels])
+        err = np.abs(panel_areas(gm) - true) / true * 100
+        out = {"area_err_pct": float(err.mean()), "area_err_pct_max": float(err.max()), "stitch_px_err_max": 0.0}
+        if len(g.stitches):
+            dec = decode_stitches(gm.stitches, gm)
+            src = np.concatenate(vertex_pixel_coords(g, gm))[g.panel_offsets()[g.stitches[..., 0]] + g.stitches[..., 1]]
+            out["stitch_px_err_max"] = float(np.abs(dec.q - src).max() * gm.resolution)
+    out["finite"] = bool(np.isfinite(gm.images).all())
+    if rec.boundary is not None:
+        out.update({f"boundary_{k}": v for k, v in partner_stats(rec.boundary).items()})
+    return out
+
+
+def _preview(g, rec, path: Path) -> None:
+    import cv2
+
+    from garmage.garmage_image import Garmage, decode_points
+    from garmage.modalities import preview as pv
+
+    gm = rec.garmage
+    if gm.images.dtype != np.float32:
+        gm = Garmage(**{**gm.__dict__, "images": gm.images.astype(np.float32)})
+    rows = [pv.garmage_tiles(gm.images, gm.labels, cols=8, tile=120)]
+    pts, lab = decode_points(gm)
+    step = max(1, len(pts) // 60000)
+    rows.append(pv.project_points(pts[::step], pv.label_colors(lab[::step]), size=300, views=("front", "side", "top")))
+    if rec.point_cloud is not None:
+        rows.append(pv.project_points(rec.point_cloud.points, pv.label_colors(rec.point_cloud.panel), size=300,
+                                      views=("front", "side", "top"), radius=2))
+    if rec.boundary is not None:
+        rows.append(pv.boundary_preview(rec.boundary.xyz, rec.boundary.sewing, rec.boundary.partner, size=300))
+    if rec.sketches is not None:
+        s = pv.sketch_strip(rec.sketches.images)
+        if s.shape[0] != 300:
+            s = cv2.resize(s, (int(s.shape[1] * 300 / s.shape[0]), 300), interpolation=cv2.INTER_AREA)
+        rows.append(s)
+    w = max(r.shape[1] for r in rows)
+    rows = [np.pad(r, ((0, 6), (0, w - r.shape[1]), (0, 0)), constant_values=255) for r in rows]
+    img = np.concatenate(rows, 0)
+    cv2.putText(img, f"{g.id}: {g.meta.caption[:90]}", (4, img.shape[0] - 2), cv2.FONT_HERSHEY_SIMPLEX, 0.35,
+                (0, 0, 0), 1, cv2.LINE_AA)
+    pv.write_png(path, img)
+
+
+def _one_line(e: BaseException) -> str:
+    msg = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {msg[0]}" if msg else type(e).__name__
+
+
+def _init_worker() -> None:
+    """Pool initializer: one thread per worker process for OpenMP users (Open3D), before they load —
+    the pool already gives one process per core, more threads would only oversubscribe."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def _run_shard(job: dict[str, Any]) -> dict[str, Any]:
+    """Worker: rasterize the garments of one shard and write it. Returns items, failures and timings."""
+    from garmage.io.obj import read_obj
+    from garmage.shards import ShardWriter
+
+    cfg = RasterizeConfig(**job["cfg"])
+    out = Path(job["out"])
+    items, failures = [], []
+    timings: dict[str, float] = {}
+    writer = ShardWriter(out / job["file"], cfg.compress_level)
+    try:
+        for path in job["paths"]:
+            try:
+                g = read_obj(path)
+                t0 = time.perf_counter()
+                rec = process_garment(g, cfg, timings)
+                t1 = time.perf_counter()
+                slot = writer.add(rec)
+                t2 = time.perf_counter()
+                timings["write"] = timings.get("write", 0.0) + (t2 - t1)
+                figs = _checks(g, rec, g.id in job["check"])
+                if g.id in job["preview"]:
+                    _preview(g, rec, out / "previews" / f"{g.id}.png")
+                items.append({
+                    "id": g.id, "split": job["split"], "shard": job["file"], "slot": slot,
+                    "panels": len(g.panels), "stitches": int(len(g.stitches)), "caption": g.meta.caption,
+                    "boundary_points": len(rec.boundary) if rec.boundary is not None else 0,
+                    "point_cloud_points": len(rec.point_cloud) if rec.point_cloud is not None else 0,
+                    **figs,
+                })
+            except _ERRORS as e:
+                failures.append((str(path), _one_line(e)))
+        if writer.ids:
+            info = writer.close()
+        else:
+            writer.abort()
+            info = None
+    except BaseException:
+        writer.abort()
+        raise
+    return {"items": items, "failures": failures, "timings": timings, "shard": info}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The stage
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _figures(items: list[dict[str, Any]], failures: list) -> dict[str, float]:
+    """Deterministic figures (what goes into the manifest; timings go only into the report)."""
+    fig: dict[str, float] = {"garments": float(len(items)), "failed": float(len(failures))}
+    if items:
+        def arr(k):
+            return np.array([it[k] for it in items if k in it], np.float64)
+
+        fig["panels_mean"] = float(arr("panels").mean())
+        fig["area_err_pct_max"] = float(arr("area_err_pct_max").max())
+        fig["area_err_pct_mean"] = float(arr("area_err_pct").mean())
+        fig["stitch_px_err_max"] = float(arr("stitch_px_err_max").max())
+        ch = arr("chamfer_mm")
+        if len(ch):
+            fig["chamfer_mm_mean"] = float(ch.mean())
+            fig["chamfer_mm_max"] = float(ch.max())
+        fig["boundary_points_mean"] = float(arr("boundary_points").mean())
+        sf = arr("boundary_sewing_fraction")
+        if len(sf):
+            fig["sewing_fraction_mean"] = float(sf.mean())
+        fig["all_finite"] = float(all(it.get("finite", True) for it in items))
+    return fig
+
+
+def rasterize(cfg: RasterizeConfig, garments_dir: str | os.PathLike, out_dir: str | os.PathLike) -> StageReport:
+    """Rasterize every ``garments_dir/raw/*.obj`` into a sharded dataset at ``out_dir``.
+
+    Returns a :class:`StageReport` (figures: counts, quality, time split; ``failures``: ``(file, error)``).
+    Raises :class:`FileNotFoundError` when ``garments_dir/raw`` holds no garment.
+    """
+    from garmage.shards import chunk, write_index
+
+    t0 = time.perf_counter()
+    src = Path(garments_dir)
+    files = sorted((src / "raw").glob("*.obj"))
+    if not files:
+        raise FileNotFoundError(f"{src / 'raw'}: no garment .obj files")
+    by_id = {f.stem: f for f in files}
+    splits = assign_splits(sorted(by_id), src / "split.json")
+    order = sorted(by_id)
+    preview = set(order[: cfg.previews])
+    check = set(order[: cfg.roundtrip_checks])
+    jobs = []
+    with staged_output(out_dir) as tmp:
+        for split in sorted(set(splits.values()), key=lambda s: (s not in ("train", "val", "test"), s)):
+            ids = [g for g in order if splits[g] == split]
+            for k, part in enumerate(chunk(ids, cfg.shard_size)):
+                jobs.append({"cfg": to_dict(cfg), "out": str(tmp), "file": f"shards/{split}-{k:05d}.npz",
+                             "split": split, "paths": [str(by_id[g]) for g in part],
+                             "preview": sorted(preview & set(part)), "check": sorted(check & set(part))})
+        workers = cfg.workers or (os.cpu_count() or 1)
+        workers = max(1, min(workers, len(jobs)))
+        if workers > 1:
+            # spawn, not fork: no inherited Open3D/TBB thread state from the parent (a script calling this
+            # needs the usual `if __name__ == "__main__":` guard)
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool:
+                results = list(pool.map(_run_shard, jobs))
+        else:
+            results = [_run_shard(j) for j in jobs]
+        items: list[dict[str, Any]] = []
+        failures: list[tuple[str, str]] = []
+        timings: dict[str, float] = {}
+        shards = []
+        for job, r in zip(jobs, results):
+            items += r["items"]
+            failures += r["failures"]
+            for k, v in r["timings"].items():
+                timings[k] = timings.get(k, 0.0) + v
+            if r["shard"] is not None:
+                shards.append({"file": job["file"], "split": job["split"], "ids": r["shard"]["ids"],
+                               "bytes": r["shard"]["bytes"]})
+        done = {it["id"] for it in items}
+        from garmage.io.atomic import atomic_write_json
+
+        split_out = {s: [g for g in order if splits[g] == s and g in done] for s in ("train", "val", "test")}
+        for s in sorted(set(splits.values()) - set(split_out)):
+            split_out[s] = [g for g in order if splits[g] == s and g in done]
+        atomic_write_json(tmp / "split.json", split_out)
+        write_index(tmp, shards, resolution=cfg.resolution, supersample=cfg.supersample, alpha=cfg.alpha,
+                    image_dtype=cfg.image_dtype, boundary_spacing=cfg.boundary_spacing)
+        figures = _figures(items, failures)
+        write_manifest(tmp, "rasterize", {"input": str(src), **to_dict(cfg)}, figures, items, failures)
+    dt = time.perf_counter() - t0
+    previews = sorted(Path(out_dir).glob("previews/*.png"))
+    figures = {**figures, **{f"{k}_seconds": float(v) for k, v in sorted(timings.items())}}
+    figures.update({"seconds": dt, "garments_per_second": len(items) / dt if dt > 0 else 0.0,
+                    "workers": float(workers)})
+    return StageReport("rasterize", Path(out_dir), figures, failures,
+                       {"items": items, "shards": shards, "artifacts": [str(p) for p in previews]})
