@@ -144,3 +144,25 @@ def test_ingest_is_deterministic(tmp_path):
     assert diff == [Path("manifest.json")]  # only the recorded worker count differs
     ma, mb = json.loads(fa[Path("manifest.json")]), json.loads(fb[Path("manifest.json")])
     assert ma["files"] == mb["files"] and ma["items"] == mb["items"]
+
+
+def test_rasterize_export_and_inspect_npz(tmp_path):
+    import numpy as np
+
+    out = tmp_path / "gm"
+    src = tmp_path / "in"
+    shutil.copytree(EMBEDDED, src)
+    (src / "yy_bad_specification.json").write_text("[1, 2]")
+    r = run("rasterize", "--input", str(src), "--out", str(out), "--resolution", "32", "--supersample", "2")
+    assert r.returncode == 1 and "yy_bad_specification.json" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert json.loads(r.stdout)["garments"] == 4
+    with np.load(out / "shirt_mean.npz", allow_pickle=False) as z:
+        assert z["images"].shape == (8, 32, 32, 4) and z["images"].dtype == np.float32
+        assert z["dims"].shape == (8, 2) and z["bbox"].shape == (8, 6) and z["labels"].shape == (8,)
+        assert z["stitches"].shape[1:] == (2, 2) and len(z["stitches"]) > 300
+    info = json.loads(run("inspect", str(out / "shirt_mean.npz")).stdout)
+    assert info["panels"] == 8 and info["resolution"] == 32 and info["finite"] is True
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    r = run("inspect", str(tmp_path / "junk.npz"))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "junk.npz" in r.stderr
