@@ -16,7 +16,7 @@ from typing import Any, Mapping
 
 import yaml
 
-SOURCES = ("garmageset", "garmentcode", "glb")
+SOURCES = ("synthetic", "garmageset", "garmentcode", "glb")
 
 
 class ConfigError(ValueError):
@@ -27,13 +27,16 @@ class ConfigError(ValueError):
 class IngestConfig:
     """Read a garment source into canonical garments (``data/garments/``).
 
-    source : one of ``garmageset`` (a ``raw/*.obj`` + ``captions.csv`` folder), ``garmentcode`` (a folder or
+    source : one of ``synthetic`` (the procedural corpus, the embedded default), ``garmageset`` (a ``raw/*.obj`` + ``captions.csv`` folder), ``garmentcode`` (a folder or
         file of GarmentCode JSON specifications), ``glb`` (GarmageSet GLB files).
     input : path of the source folder or file, relative to the repository root.
     edge_spacing : metres between points when discretising GarmentCode edges.
     min_angle : minimum triangle angle (degrees) for constrained Delaunay meshing of GarmentCode panels.
     max_panels : garments with more panels are rejected (the paper pads to 32).
     workers : processes used to read files in parallel (0 = one per core).
+    n : garments of the procedural corpus (``source: synthetic``).
+    seed : seed of the procedural corpus and of the stratified train/val/test split.
+    particle_distance : mesh resolution of the procedural corpus in metres (0 = its CPU default).
     """
 
     source: str = "garmentcode"
@@ -42,8 +45,15 @@ class IngestConfig:
     min_angle: float = 25.0
     max_panels: int = 32
     workers: int = 0
+    n: int = 200
+    seed: int = 0
+    particle_distance: float = 0.0
 
     def __post_init__(self) -> None:
+        if self.n < 1:
+            raise ConfigError(f"ingest.n: must be >= 1, got {self.n}")
+        if self.particle_distance < 0:
+            raise ConfigError(f"ingest.particle_distance: must be >= 0, got {self.particle_distance}")
         if self.source not in SOURCES:
             raise ConfigError(f"ingest.source: {self.source!r} is not one of {', '.join(SOURCES)}")
         if not self.edge_spacing > 0:

@@ -15,6 +15,7 @@ bytes do not depend on scheduling.
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -25,18 +26,28 @@ import numpy as np
 from garmage.config import IngestConfig, to_dict
 from garmage.garment import LABELS
 from garmage.io import read_source_file, source_captions, source_files
+from garmage.io.atomic import atomic_write_json
 from garmage.io.garmageset import write_captions
 from garmage.io.obj import FormatError, write_obj
 from garmage.stages.common import StageReport, staged_output, write_manifest
 
 
-def _read_one(args: tuple[str, str, dict[str, str], dict[str, Any]]) -> dict[str, Any]:
-    source, path, captions, kw = args
+def _process_one(job: dict[str, Any]) -> dict[str, Any]:
+    """Worker: read (or generate) one garment and write it to ``job["part"]``; return its summary.
+
+    Garments never travel back to the parent process, so memory stays flat however large the corpus.
+    """
     try:
-        g = read_source_file(source, path, captions, **kw)
-    except (FormatError, ValueError, OSError) as e:
-        return {"file": path, "error": _one_line(e)}
-    return {"file": path, "garment": g}
+        if job["source"] == "synthetic":
+            from garmage.synthetic import generate_garment
+
+            g = generate_garment(job["index"], job["seed"], **job["kw"])
+        else:
+            g = read_source_file(job["source"], job["file"], job["captions"], **job["kw"])
+    except (FormatError, ValueError, OSError, ArithmeticError) as e:
+        return {"file": job["file"], "error": _one_line(e)}
+    write_obj(g, job["part"])
+    return {"file": job["file"], "summary": _summary(g)}
 
 
 def _one_line(e: BaseException) -> str:
@@ -80,55 +91,101 @@ def corpus_statistics(items: list[dict[str, Any]]) -> dict[str, float]:
     return fig
 
 
-def ingest(cfg: IngestConfig, out: str | os.PathLike, input_path: str | os.PathLike | None = None) -> StageReport:
-    """Read ``cfg.source`` at ``input_path`` (default ``cfg.input``) and write canonical garments to ``out``.
-
-    Returns a :class:`StageReport`; ``report.failures`` lists ``(file, one-line error)`` for every file that
-    could not be read. Raises :class:`FormatError` only when the source itself is missing or empty.
-    """
-    t0 = time.perf_counter()
-    src = Path(input_path if input_path is not None else cfg.input)
+def _jobs(cfg: IngestConfig, src: Path, parts: Path) -> list[dict[str, Any]]:
+    if cfg.source == "synthetic":
+        kw = {} if cfg.particle_distance <= 0 else {"particle_distance": cfg.particle_distance}
+        return [{"source": "synthetic", "file": f"synthetic:{cfg.seed}:{i}", "index": i, "seed": cfg.seed,
+                 "kw": kw, "part": str(parts / f"{i:07d}.obj")} for i in range(cfg.n)]
     files = source_files(cfg.source, src)
     if not files:
         raise FormatError(f"{src}: no {cfg.source} garment files found")
     captions = source_captions(cfg.source, src)
     kw = {"edge_spacing": cfg.edge_spacing, "min_angle": cfg.min_angle, "max_panels": cfg.max_panels}
-    workers = cfg.workers or (os.cpu_count() or 1)
-    workers = max(1, min(workers, len(files)))
-    jobs = [(cfg.source, str(f), captions, kw) for f in files]
+    return [{"source": cfg.source, "file": str(f), "captions": captions, "kw": kw,
+             "part": str(parts / f"{k:07d}.obj")} for k, f in enumerate(files)]
+
+
+def ingest(cfg: IngestConfig, out: str | os.PathLike, input_path: str | os.PathLike | None = None) -> StageReport:
+    """Read ``cfg.source`` at ``input_path`` (default ``cfg.input``), or generate the procedural corpus
+    (``source: synthetic``), and write canonical garments plus a stratified ``split.json`` to ``out``.
+
+    Returns a :class:`StageReport`; ``report.failures`` lists ``(file, one-line error)`` for every input that
+    could not be read. Raises :class:`FormatError` only when the source itself is missing or empty.
+    """
+    t0 = time.perf_counter()
+    src = Path(input_path if input_path is not None else cfg.input)
     items: list[dict[str, Any]] = []
     failures: list[tuple[str, str]] = []
     seen: dict[str, str] = {}
-    t_read = time.perf_counter()
     with staged_output(out) as tmp:
+        parts = tmp / ".parts"
+        parts.mkdir()
+        (tmp / "raw").mkdir()
+        jobs = _jobs(cfg, src, parts)
+        workers = cfg.workers or (os.cpu_count() or 1)
+        workers = max(1, min(workers, len(jobs)))
         if workers > 1:
             with ProcessPoolExecutor(max_workers=workers) as pool:
-                results = pool.map(_read_one, jobs, chunksize=max(1, len(jobs) // (4 * workers)))
-                results = list(results)
+                results = pool.map(_process_one, jobs, chunksize=max(1, min(16, len(jobs) // (4 * workers))))
+                for r, job in zip(results, jobs):
+                    _collect(r, job, tmp, seen, items, failures)
         else:
-            results = [_read_one(j) for j in jobs]
-        t_write = time.perf_counter()
-        for r in results:
-            if "error" in r:
-                failures.append((r["file"], r["error"]))
-                continue
-            g = r["garment"]
-            if g.id in seen:
-                failures.append((r["file"], f"{r['file']}: duplicate garment id {g.id!r} (also {seen[g.id]})"))
-                continue
-            seen[g.id] = r["file"]
-            write_obj(g, tmp / "raw" / f"{g.id}.obj")
-            items.append(_summary(g))
+            for job in jobs:
+                _collect(_process_one(job), job, tmp, seen, items, failures)
+        shutil.rmtree(parts)
         write_captions({it["id"]: it["caption"] for it in items}, tmp / "captions.csv")
+        split = make_split([it["id"] for it in items], [it["category"] for it in items], cfg.seed)
+        atomic_write_json(tmp / "split.json", {s: [g for g in sorted(split) if split[g] == s]
+                                               for s in ("train", "val", "test")})
+        for it in items:
+            it["split"] = split[it["id"]]
         figures = corpus_statistics(items)
         figures["failed"] = float(len(failures))
-        write_manifest(tmp, "ingest", {"input": str(src), **to_dict(cfg)}, figures, items, failures)
+        params = {"input": str(src) if cfg.source != "synthetic" else "", **to_dict(cfg)}
+        write_manifest(tmp, "ingest", params, figures, items, failures)
     dt = time.perf_counter() - t0
     timing = {
         "seconds": dt,
-        "read_seconds": t_write - t_read,
-        "write_seconds": time.perf_counter() - t_write,
         "garments_per_second": len(items) / dt if dt > 0 else 0.0,
         "workers": float(workers),
     }
     return StageReport("ingest", Path(out), {**figures, **timing}, failures, {"items": items})
+
+
+def _collect(r: dict[str, Any], job: dict[str, Any], tmp: Path, seen: dict[str, str],
+             items: list[dict[str, Any]], failures: list[tuple[str, str]]) -> None:
+    """Move one worker's output into ``raw/<id>.obj`` (+ sidecar), in input order; reject duplicate ids."""
+    if "error" in r:
+        failures.append((r["file"], r["error"]))
+        return
+    summ = r["summary"]
+    gid = summ["id"]
+    part = Path(job["part"])
+    if gid in seen:
+        failures.append((r["file"], f"{r['file']}: duplicate garment id {gid!r} (also {seen[gid]})"))
+        part.unlink(missing_ok=True)
+        part.with_suffix(".json").unlink(missing_ok=True)
+        return
+    seen[gid] = r["file"]
+    os.replace(part, tmp / "raw" / f"{gid}.obj")
+    os.replace(part.with_suffix(".json"), tmp / "raw" / f"{gid}.json")
+    items.append(summ)
+
+
+def make_split(ids: list[str], categories: list[str], seed: int,
+               fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)) -> dict[str, str]:
+    """Stratified train/val/test split: within each category, ids are shuffled by ``seed`` and cut by
+    ``fractions`` (largest-remainder rounding, at least one train garment per category)."""
+    out: dict[str, str] = {}
+    rng = np.random.default_rng(seed)
+    for cat in sorted(set(categories)):
+        members = sorted(g for g, c in zip(ids, categories) if c == cat)
+        order = [members[k] for k in rng.permutation(len(members))]
+        n = len(order)
+        n_val = int(round(fractions[1] * n))
+        n_test = int(round(fractions[2] * n))
+        if n - n_val - n_test < 1:
+            n_val, n_test = (0, 0) if n < 3 else (n_val, max(0, n - n_val - 1))
+        for k, g in enumerate(order):
+            out[g] = "val" if k < n_val else "test" if k < n_val + n_test else "train"
+    return out
