@@ -98,6 +98,40 @@ def _inspect_garmage(path: Path, args: argparse.Namespace) -> int:
     return 0
 
 
+def _garment_files(src: Path) -> list[Path]:
+    """A garment file, or the garment files of a folder (``raw/`` of a canonical folder, sidecars skipped)."""
+    if src.is_file():
+        return [src]
+    raw = src / "raw"
+    base = raw if raw.is_dir() else src
+    return sorted(p for p in base.iterdir() if p.suffix.lower() in (".obj", ".glb", ".gltf", ".json")
+                  and not (p.suffix == ".json" and p.with_suffix(".obj").exists()))
+
+
+def cmd_preview(args: argparse.Namespace) -> int:
+    from garmage.io import FormatError, load_garment
+
+    src = Path(args.path)
+    if not src.exists():
+        _err(f"{src}: no such file or folder")
+        return 2
+    garments, failed = [], 0
+    for f in _garment_files(src)[: args.max]:
+        try:
+            garments.append(load_garment(f))
+        except (FormatError, ValueError, OSError) as e:
+            failed += 1
+            _err(f"preview: skipped {str(e).strip().splitlines()[0]}")
+    if not garments:
+        _err(f"{src}: no readable garments")
+        return 2
+    from garmage.render import contact_sheet
+
+    out = contact_sheet(garments, args.out, cols=args.cols)
+    print(json.dumps({"out": str(out), "garments": len(garments), "failed": failed}))
+    return 1 if failed else 0
+
+
 def cmd_rasterize(args: argparse.Namespace) -> int:
     """Per-garment export: ``<id>.npz`` (dims, bbox, images, labels, stitches, ...) for each input garment."""
     from garmage.garmage_image import rasterize_garment, save_garmage
@@ -114,13 +148,7 @@ def cmd_rasterize(args: argparse.Namespace) -> int:
     if not src.exists():
         _err(f"{src}: no such file or folder")
         return 2
-    if src.is_file():
-        files = [src]
-    else:
-        raw = src / "raw"
-        base = raw if raw.is_dir() else src
-        files = sorted(p for p in base.iterdir() if p.suffix.lower() in (".obj", ".glb", ".gltf", ".json")
-                       and not (p.suffix == ".json" and p.with_suffix(".obj").exists()))
+    files = _garment_files(src)
     if not files:
         _err(f"{src}: no garment files")
         return 2
@@ -180,7 +208,8 @@ def cmd_ingest(args: argparse.Namespace) -> int:
         from tasks.runner import run_stage, with_section
 
         params = with_section(_params(args.params), "ingest", source=args.source, input=args.input,
-                              edge_spacing=args.edge_spacing, workers=args.workers)
+                              edge_spacing=args.edge_spacing, workers=args.workers, n=args.n, seed=args.seed,
+                              particle_distance=args.particle_distance)
         report = run_stage("ingest", params, args.out, log=not args.no_log)
     except (ConfigError, FormatError, ValueError) as e:
         _err(str(e).strip().splitlines()[0])
@@ -224,8 +253,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", help="params file (default: ./params.yaml if present)")
     p.add_argument("--edge-spacing", type=float, help="GarmentCode edge discretisation, metres")
     p.add_argument("--workers", type=int, help="reader processes (0 = one per core)")
+    p.add_argument("--n", type=int, help="synthetic: number of garments")
+    p.add_argument("--seed", type=int, help="synthetic: corpus seed (also seeds the split)")
+    p.add_argument("--particle-distance", type=float, help="synthetic: mesh resolution in metres")
     p.add_argument("--no-log", action="store_true", help="do not log the run to MLflow")
     p.set_defaults(func=cmd_ingest)
+
+    p = sub.add_parser("preview", help="contact sheet PNG: 3D drape on the avatar + flat pattern per garment")
+    p.add_argument("path", help="a garment file, or a folder of garments (canonical raw/ too)")
+    p.add_argument("--out", required=True, help="output PNG")
+    p.add_argument("--max", type=int, default=48, help="at most this many garments (default 48)")
+    p.add_argument("--cols", type=int, default=6)
+    p.set_defaults(func=cmd_preview)
 
     p = sub.add_parser("inspect", help="print a JSON summary of a garment file")
     p.add_argument("path")
