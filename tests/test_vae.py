@@ -1,0 +1,241 @@
+"""The Garmage VAE (models/vae.py) and its registry (models/registry.py), on synthetic geometry images."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from models.train import EpochBatches, TrainConfig, seed_everything, train
+from models.vae import (AttnBlock, GarmageVAE, PanelBatch, VAEConfig, VAELoss, VAELossConfig, VAEOutput,
+                        DiagonalGaussian, chamfer_distance, decoded_points, evaluate_reconstruction,
+                        geometry_rmse_mm, mask_geometry, mask_iou, vae_config)
+
+torch.set_num_threads(1)
+
+
+def synthetic_panels(n: int, R: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """``(n, R, R, 4)`` float32 Garmage-like images (ellipses / star blobs as alpha, a bent, rotated sheet
+    normalised by its bbox as xyz, zero outside) and ``(n, 3)`` half-extents in metres."""
+    rng = np.random.default_rng(seed)
+    c = (np.arange(R) + 0.5) / R * 2 - 1
+    u, v = np.meshgrid(c, -c)
+    rho, th = np.hypot(u, v), np.arctan2(v, u)
+    imgs, hs = np.zeros((n, R, R, 4), np.float32), np.zeros((n, 3), np.float32)
+    for i in range(n):
+        if rng.random() < 0.5:
+            a, b = rng.uniform(0.6, 0.98, 2)
+            inside = (u / a) ** 2 + (v / b) ** 2 <= 1
+        else:
+            r = 0.75 + sum(rng.uniform(-0.1, 0.1) * np.cos(m * th + rng.uniform(0, 6.3)) for m in range(1, 5))
+            inside = rho <= r
+        w, h = rng.uniform(0.1, 0.6, 2)
+        X, Y = u * w / 2, v * h / 2
+        k = rng.uniform(0.5, 4.0) * rng.choice([-1, 1])
+        P = np.stack([np.sin(k * X) / k, Y, (1 - np.cos(k * X)) / k], -1)
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        a, b, cq, d = q
+        rot = np.array([[a*a+b*b-cq*cq-d*d, 2*(b*cq-a*d), 2*(b*d+a*cq)], [2*(b*cq+a*d), a*a-b*b+cq*cq-d*d, 2*(cq*d-a*b)],
+                        [2*(b*d-a*cq), 2*(cq*d+a*b), a*a-b*b-cq*cq+d*d]])
+        P = P @ rot.T
+        lo, hi = P[inside].min(0), P[inside].max(0)
+        o, s = (lo + hi) / 2, np.maximum((hi - lo) / 2, 1e-4)
+        imgs[i, ..., :3] = np.where(inside[..., None], (P - o) / s, 0)
+        imgs[i, ..., 3] = inside
+        hs[i] = s
+    return imgs, hs
+
+
+# -- architecture --------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("size,R", [("tiny", 16), ("tiny", 32), ("cpu", 32), ("cpu", 64), ("paper", 64),
+                                    ("cpu", 128), ("cpu", 256), ("paper", 256)])
+def test_shapes_image_to_64d_latent_and_back(size, R):
+    cfg = vae_config(size, R)
+    model = GarmageVAE(cfg).eval()
+    x = torch.rand(2, 4, R, R)
+    with torch.no_grad():
+        z = model.latents(x)
+        assert z.shape == (2, 64) and cfg.latent_dim == 64
+        assert model.decode(z).shape == (2, 4, R, R)
+        out = model(x)
+        assert isinstance(out, VAEOutput) and out.recon.shape == (2, 4, R, R) and out.z.shape == (2, 1, 8, 8)
+        assert model.reconstruct(x).shape == (2, 4, R, R)
+
+
+def test_paper_size_has_the_release_block_counts():
+    assert vae_config("paper", 256).block_out_channels == (16, 32, 32, 64, 64, 128)
+    assert vae_config("paper", 64).block_out_channels == (16, 32, 32, 64)
+    c = vae_config("paper", 256)
+    assert (c.layers_per_block, c.decoder_layers, c.norm_groups, c.mid_attention, c.patch_size) == (2, 3, 8, True, 1)
+
+
+def test_paper_size_matches_diffusers_autoencoderkl():
+    diffusers = pytest.importorskip("diffusers")
+    cfg = vae_config("paper", 64)
+    n = len(cfg.block_out_channels)
+    ref = diffusers.AutoencoderKL(in_channels=4, out_channels=4, down_block_types=["DownEncoderBlock2D"] * n,
+                                  up_block_types=["UpDecoderBlock2D"] * n, block_out_channels=list(cfg.block_out_channels),
+                                  layers_per_block=2, latent_channels=1, norm_num_groups=8, sample_size=64).eval()
+    ours = GarmageVAE(cfg).eval()
+    ours.load_state_dict(ref.state_dict())                    # same parameter names and shapes
+    x = torch.rand(2, 4, 64, 64)
+    with torch.no_grad():
+        a = ours.decode(ours.encode(x).mode())
+        b = ref.decode(ref.encode(x).latent_dist.mode()).sample
+    assert torch.allclose(a, b, atol=1e-4)
+
+
+def test_config_validation_and_roundtrip():
+    with pytest.raises(ValueError, match="resolution"):
+        VAEConfig(resolution=100)
+    with pytest.raises(ValueError, match="unknown size"):
+        vae_config("huge", 64)
+    with pytest.raises(ValueError):
+        vae_config("cpu", 48)
+    c = vae_config("cpu", 64, mid_attention=True)
+    assert VAEConfig.from_dict(c.to_dict()) == c
+    with pytest.raises(ValueError, match="unknown keys"):
+        VAEConfig.from_dict({**c.to_dict(), "extra": 1})
+
+
+def test_fresh_attention_block_is_identity():
+    model = GarmageVAE(vae_config("tiny", 16, mid_attention=True))
+    blk = next(m for m in model.modules() if isinstance(m, AttnBlock))
+    x = torch.randn(2, 32, 8, 8)
+    assert torch.equal(blk(x), x)
+
+
+def test_posterior_kl_and_sampling():
+    params = torch.zeros(3, 2, 8, 8)                          # mean 0, logvar 0 -> N(0, I): KL = 0
+    post = DiagonalGaussian(params)
+    assert torch.allclose(post.kl(), torch.zeros(3))
+    post = DiagonalGaussian(torch.cat([torch.ones(1, 1, 8, 8), torch.zeros(1, 1, 8, 8)], 1))
+    assert post.kl().item() == pytest.approx(0.5 * 64)
+    g1, g2 = torch.Generator().manual_seed(1), torch.Generator().manual_seed(1)
+    assert torch.equal(post.sample(g1), post.sample(g2))
+
+
+# -- masking and loss ----------------------------------------------------------------------------------
+
+def test_geometry_masking_probability_and_content():
+    torch.manual_seed(0)
+    x = torch.rand(20000, 4, 2, 2) + 0.1
+    out, drop = mask_geometry(x, 0.25)
+    frac = drop.float().mean().item()
+    assert abs(frac - 0.25) < 4 * math.sqrt(0.25 * 0.75 / 20000)
+    assert torch.all(out[drop, :3] == 0) and torch.equal(out[drop, 3], x[drop, 3])     # silhouette kept
+    assert torch.equal(out[~drop], x[~drop])
+    assert not mask_geometry(x, 0.0)[1].any() and mask_geometry(x, 1.0)[1].all()
+    # the loss applies it to the encoder input only
+    seen = []
+
+    class Spy(torch.nn.Module):
+        def forward(self, xin, sample=True):
+            seen.append(xin)
+            return VAEOutput(torch.zeros_like(xin), DiagonalGaussian(torch.zeros(len(xin), 2, 8, 8)), torch.zeros(1))
+
+    terms = VAELoss(VAELossConfig(mask_prob=1.0))(Spy(), PanelBatch(x[:8]))
+    assert torch.all(seen[0][:, :3] == 0) and terms["masked_frac"].item() == 1.0
+    assert terms["xyz_mse"].item() > 0                                                 # target keeps the xyz
+
+
+def test_inside_loss_ignores_xyz_outside_the_panel():
+    x = torch.zeros(1, 4, 8, 8)
+    x[:, 3, 2:6, 2:6] = 1
+    x[:, :3, 2:6, 2:6] = 0.5
+
+    class Fixed(torch.nn.Module):
+        def __init__(self, rec):
+            super().__init__()
+            self.rec = rec
+
+        def forward(self, xin, sample=True):
+            return VAEOutput(self.rec, DiagonalGaussian(torch.zeros(1, 2, 8, 8)), torch.zeros(1))
+
+    rec = x.clone()
+    rec[:, :3, 0, 0] = 9.0                                   # garbage xyz outside the panel
+    inside = VAELoss(VAELossConfig(mask_prob=0.0))(Fixed(rec), PanelBatch(x))
+    plain = VAELoss(VAELossConfig(mask_prob=0.0, geometry="all"))(Fixed(rec), PanelBatch(x))
+    assert inside["loss"].item() == pytest.approx(0.0) and plain["loss"].item() > 0.5
+
+
+def test_tiny_vae_training_loss_halves():
+    imgs, hs = synthetic_panels(128, 32, seed=0)
+    X = torch.from_numpy(imgs).permute(0, 3, 1, 2).contiguous()
+    data = EpochBatches(len(X), 16, lambda i: PanelBatch(X[i]), seed=0)
+    seed_everything(0)
+    model = GarmageVAE(vae_config("tiny", 32))
+    r = train(model, VAELoss(), data, TrainConfig(steps=150, lr=2e-3, warmup_steps=10, progress=False, seed=0))
+    losses = [h["loss"] for h in r.history]
+    first, last = np.mean(losses[:5]), np.mean(losses[-5:])
+    assert last <= 0.5 * first, (first, last)
+    ev = evaluate_reconstruction(model, X[:16], hs[:16])
+    assert ev["iou"] > 0.6 and ev["sil_iou"] > 0.6
+
+
+# -- metrics -------------------------------------------------------------------------------------------
+
+def test_metrics_on_known_cases():
+    t = np.zeros((1, 4, 8, 8), np.float32)
+    t[0, 3, :4, :4] = 1                                      # 16 px
+    p = np.zeros_like(t)
+    p[0, 3, :4, :2] = 1                                      # 8 px, all inside
+    assert mask_iou(p, t)[0] == pytest.approx(0.5)
+    assert mask_iou(np.zeros_like(t), np.zeros_like(t))[0] == 1.0
+    p = t.copy()
+    p[0, 0, :4, :4] = 0.1                                    # x off by 0.1 normalised
+    s = np.array([[0.5, 1.0, 1.0]], np.float32)              # x half-extent 0.5 m -> 50 mm
+    assert geometry_rmse_mm(p, t, s)[0] == pytest.approx(50.0, rel=1e-5)
+    assert geometry_rmse_mm(np.moveaxis(p, 1, -1), np.moveaxis(t, 1, -1), s)[0] == pytest.approx(50.0, rel=1e-5)
+    pts = decoded_points(t[0], s[0], center=np.array([1.0, 2.0, 3.0]))
+    assert pts.shape == (16, 3) and np.allclose(pts, [1.0, 2.0, 3.0])
+    a = np.random.default_rng(0).normal(size=(50, 3))
+    assert chamfer_distance(a, a) == 0.0
+    assert chamfer_distance(a, a + [0.0, 0.0, 1e-3]) == pytest.approx(1e-3)
+    assert chamfer_distance(a, np.zeros((0, 3))) == math.inf
+
+
+# -- registry ------------------------------------------------------------------------------------------
+
+def test_registry_aliases_and_pyfunc(tmp_path: Path, monkeypatch):
+    pytest.importorskip("mlflow")
+    import mlflow
+
+    from models.registry import CANDIDATE, CHAMPION, REGISTERED_NAME, is_better, log_vae, metric_direction
+
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    mlflow.set_experiment(experiment_id=mlflow.create_experiment("vae-test", artifact_location=(tmp_path / "art").as_uri()))
+    assert metric_direction("chamfer_mm") == "min" and metric_direction("val/iou") == "max"
+    assert is_better(1.0, 2.0, "min") and not is_better(2.0, 2.0, "min") and not is_better(float("nan"), None, "min")
+    with pytest.raises(ValueError):
+        metric_direction("speed")
+
+    seed_everything(0)
+    model = GarmageVAE(vae_config("tiny", 16))
+    client = mlflow.MlflowClient()
+    v1 = log_vae(model, {"chamfer_mm": 5.0, "iou": 0.8})
+    assert v1.promoted and v1.champion_version == v1.version
+    v2 = log_vae(model, {"chamfer_mm": 7.0, "iou": 0.9})                           # worse chamfer
+    assert not v2.promoted
+    assert str(client.get_model_version_by_alias(REGISTERED_NAME, CANDIDATE).version) == v2.version
+    assert str(client.get_model_version_by_alias(REGISTERED_NAME, CHAMPION).version) == v1.version
+    v3 = log_vae(model, {"chamfer_mm": 3.0, "iou": 0.7})                           # better chamfer
+    assert v3.promoted
+    assert str(client.get_model_version_by_alias(REGISTERED_NAME, CHAMPION).version) == v3.version
+    assert str(client.get_model_version_by_alias(REGISTERED_NAME, CANDIDATE).version) == v3.version
+
+    loaded = mlflow.pyfunc.load_model(f"models:/{REGISTERED_NAME}@{CHAMPION}")
+    imgs, _ = synthetic_panels(3, 16, seed=1)
+    out = loaded.predict(imgs)
+    assert out.shape == (3, 16, 16, 4) and out.dtype == np.float32
+    ref = model.reconstruct(torch.from_numpy(imgs).permute(0, 3, 1, 2)).permute(0, 2, 3, 1).numpy()
+    assert np.allclose(out, ref, atol=1e-5)
+    sil = loaded.predict(imgs, params={"silhouette_only": True})
+    assert sil.shape == out.shape
+    assert loaded.metadata.signature is not None
