@@ -27,3 +27,24 @@ stages:
       - rasterize
     outs:
       - data/garmages
+  train_vae:
+    cmd: garmage stage train_vae
+    deps:
+      - data/garmages
+      - models/vae.py
+      - models/train.py
+      - garmage/stages/train_vae.py
+    params:
+      - train_vae
+    outs:
+      - checkpoints/vae
+  encode:
+    cmd: garmage stage encode
+    deps:
+      - checkpoints/vae
+      - data/garmages
+      - garmage/stages/train_vae.py
+    params:
+      - encode
+    outs:
+      - data/tokens

@@ -37,3 +37,24 @@ rasterize:
   roundtrip_checks: 4
   seed: 0
   workers: 0
+
+train_vae:
+  size: cpu                      # cpu (fast CPU blocks) | paper (authors' AutoencoderKL layout) | tiny
+  steps: 1500
+  batch_size: 32
+  lr: 0.0005
+  weight_decay: 0.00001
+  grad_clip: 5.0
+  warmup_steps: 100
+  precision: bf16
+  mask_prob: 0.25                # paper: geometry channels masked with p = 0.25
+  kl_weight: 0.000001            # paper: MSE + 1e-6 KL
+  seed: 0
+  max_seconds: 300.0             # CPU budget of the loop (VAE + encode <= 6 min)
+  val_panels: 512
+  threads: 0
+  progress: false
+
+encode:
+  max_panels: 32
+  threads: 0

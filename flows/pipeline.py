@@ -40,10 +40,22 @@ def _rasterize_inputs(params: Params, root: Path) -> tuple[list[str], dict[str, 
     return [src], {"garments_dir": src}
 
 
+def _train_vae_inputs(params: Params, root: Path) -> tuple[list[str], dict[str, Any]]:
+    src = str(root / "data" / "garmages")
+    return [src], {"garmages_dir": src}
+
+
+def _encode_inputs(params: Params, root: Path) -> tuple[list[str], dict[str, Any]]:
+    vae, src = str(root / "checkpoints" / "vae"), str(root / "data" / "garmages")
+    return [vae, src], {"vae_dir": vae, "garmages_dir": src}
+
+
 #: The DAG in execution order; later stages append here (rasterize, train_vae, encode, ...).
 PIPELINE: list[StageSpec] = [
     StageSpec("ingest", "data/garments", _ingest_inputs),
     StageSpec("rasterize", "data/garmages", _rasterize_inputs),
+    StageSpec("train_vae", "checkpoints/vae", _train_vae_inputs),
+    StageSpec("encode", "data/tokens", _encode_inputs),
 ]
 
 

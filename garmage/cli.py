@@ -171,6 +171,8 @@ def cmd_rasterize(args: argparse.Namespace) -> int:
 _STAGE_IO = {  # stage -> (default input, default output): the paths dvc.yaml names
     "ingest": (None, "data/garments"),
     "rasterize": ("data/garments", "data/garmages"),
+    "train_vae": ("data/garmages", "checkpoints/vae"),
+    "encode": ("data/garmages", "data/tokens"),
 }
 
 
@@ -187,6 +189,11 @@ def cmd_stage(args: argparse.Namespace) -> int:
         kw = {}
         if name == "rasterize":
             kw["garments_dir"] = args.input or src
+        elif name == "train_vae":
+            kw["garmages_dir"] = args.input or src
+        elif name == "encode":
+            kw["garmages_dir"] = args.input or src
+            kw["vae_dir"] = args.vae or "checkpoints/vae"
         elif args.input:
             kw["input_path"] = args.input
         report = run_stage(name, params, args.out or dst, log=not args.no_log, **kw)
@@ -197,7 +204,8 @@ def cmd_stage(args: argparse.Namespace) -> int:
         _err(f"{name}: skipped {msg if f in msg else f + ': ' + msg}")
     fig = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in report.figures.items()
            if not k.startswith(("label_", "category_"))}
-    print(json.dumps({"stage": name, "out": str(args.out or dst), "failed": len(report.failures), **fig}))
+    extra = {"registered": report.info["registered"]} if "registered" in report.info else {}
+    print(json.dumps({"stage": name, "out": str(args.out or dst), **fig, "failures": len(report.failures), **extra}))
     return 1 if report.failures else 0
 
 
@@ -284,6 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name", choices=sorted(_STAGE_IO))
     p.add_argument("--input", help="override the stage's input folder")
     p.add_argument("--out", help="override the stage's output folder")
+    p.add_argument("--vae", help="encode: the trained VAE folder (default: checkpoints/vae)")
     p.add_argument("--params", help="params file (default: ./params.yaml if present)")
     p.add_argument("--no-log", action="store_true", help="do not log the run to MLflow")
     p.set_defaults(func=cmd_stage)

@@ -147,6 +147,55 @@ class RasterizeConfig:
 
 
 @dataclass(frozen=True)
+class VAEStageConfig:
+    """Train the masked UNet VAE (``checkpoints/vae/``) through the shared loop.
+
+    size : ``cpu`` (fast CPU blocks, the default) or ``paper`` (the authors' AutoencoderKL layout) or ``tiny``.
+    steps, batch_size, lr, weight_decay, grad_clip, warmup_steps, precision : the training loop's
+        (paper: AdamW 5e-4, batch 256, 200 epochs; release: wd 1e-5, clip 5).
+    mask_prob : probability of zeroing a panel's geometry channels (paper 0.25).
+    kl_weight : weight of the KL term (paper 1e-6).
+    max_seconds : wall-clock cap of the training loop (the CPU budget); 0 = none.
+    val_panels : held-out panels evaluated at the end.
+    threads : torch threads (0 = one per core).
+    """
+
+    size: str = "cpu"
+    steps: int = 1500
+    batch_size: int = 32
+    lr: float = 5e-4
+    weight_decay: float = 1e-5
+    grad_clip: float = 5.0
+    warmup_steps: int = 100
+    precision: str = "bf16"
+    mask_prob: float = 0.25
+    kl_weight: float = 1e-6
+    seed: int = 0
+    max_seconds: float = 300.0
+    val_panels: int = 512
+    threads: int = 0
+    progress: bool = False
+
+    def __post_init__(self) -> None:
+        if self.size not in ("cpu", "paper", "tiny"):
+            raise ConfigError(f"train_vae.size: must be cpu, paper or tiny, got {self.size!r}")
+        if self.precision not in ("fp32", "bf16"):
+            raise ConfigError(f"train_vae.precision: must be fp32 or bf16, got {self.precision!r}")
+        if self.steps < 1 or self.batch_size < 1:
+            raise ConfigError("train_vae: steps and batch_size must be >= 1")
+        if not 0 <= self.mask_prob <= 1:
+            raise ConfigError(f"train_vae.mask_prob: must be in [0, 1], got {self.mask_prob}")
+
+
+@dataclass(frozen=True)
+class EncodeConfig:
+    """Encode garments into padded 72-d tokens (``data/tokens/``): D (2) + B (6) + Z (64)."""
+
+    max_panels: int = 32
+    threads: int = 0
+
+
+@dataclass(frozen=True)
 class TrackingConfig:
     """MLflow tracking. ``uri`` empty = ``$MLFLOW_TRACKING_URI`` or SQLite under ``.state/mlflow``."""
 
@@ -169,6 +218,8 @@ class Params:
 
     ingest: IngestConfig = field(default_factory=IngestConfig)
     rasterize: RasterizeConfig = field(default_factory=RasterizeConfig)
+    train_vae: VAEStageConfig = field(default_factory=VAEStageConfig)
+    encode: EncodeConfig = field(default_factory=EncodeConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
 

@@ -26,11 +26,25 @@ def _rasterize(params: Params, out: Path, **kw: Any) -> StageReport:
     return rasterize(params.rasterize, kw["garments_dir"], out)
 
 
+def _train_vae(params: Params, out: Path, **kw: Any) -> StageReport:
+    from garmage.stages.train_vae import train_vae
+
+    return train_vae(params.train_vae, kw["garmages_dir"], out)
+
+
+def _encode(params: Params, out: Path, **kw: Any) -> StageReport:
+    from garmage.stages.train_vae import encode
+
+    return encode(params.encode, kw["vae_dir"], kw["garmages_dir"], out)
+
+
 #: name -> (params section, function(params, out, **kw) -> StageReport); a stage without params names
 #: a section that does not exist.
 STAGES: dict[str, tuple[str, Stage]] = {
     "ingest": ("ingest", _ingest),
     "rasterize": ("rasterize", _rasterize),
+    "train_vae": ("train_vae", _train_vae),
+    "encode": ("encode", _encode),
 }
 
 
@@ -42,8 +56,13 @@ def run_stage(name: str, params: Params, out: str | os.PathLike, *, log: bool = 
         cfg = getattr(params, section, None)
         logged = {**(to_dict(cfg) if cfg is not None else {}), **{k: str(v) for k, v in kw.items() if v is not None}}
         files = [Path(out) / MANIFEST, *map(Path, report.info.get("artifacts", []))]
-        run_id = log_stage(name, logged, report.figures, files, params.tracking)
+        run_id = log_stage(name, logged, report.figures, files, params.tracking,
+                           history=report.info.get("history"))
         report.info["mlflow_run_id"] = run_id
+        if name == "train_vae":
+            from tasks.tracking import register_vae
+
+            report.info["registered"] = register_vae(report, logged, params.tracking)
     return report
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import os
+import time
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -60,8 +61,8 @@ def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 
 def log_stage(stage: str, params: Mapping[str, Any], figures: Mapping[str, float],
               artifacts: Iterable[str | os.PathLike] = (), cfg: TrackingConfig | None = None,
-              tags: Mapping[str, str] | None = None) -> str:
-    """Log one stage run (params, numeric figures, files) as an MLflow run; returns the run id."""
+              tags: Mapping[str, str] | None = None, history: list[dict[str, float]] | None = None) -> str:
+    """Log one stage run (params, numeric figures, files, per-step curves) as an MLflow run; returns its id."""
     mlflow = _mlflow(cfg)
     with mlflow.start_run(run_name=stage, tags={"stage": stage, **(tags or {})}) as run:
         flat = {k: (v if isinstance(v, (int, float, str, bool)) else str(v)) for k, v in _flatten(params).items()}
@@ -70,8 +71,29 @@ def log_stage(stage: str, params: Mapping[str, Any], figures: Mapping[str, float
         nums = {k: float(v) for k, v in figures.items() if isinstance(v, (int, float))}
         if nums:
             mlflow.log_metrics(nums)
+        if history:
+            from mlflow.entities import Metric
+
+            now = int(time.time() * 1000)
+            rows = [Metric(f"train/{k}", float(v), now, int(h["step"]))
+                    for h in history for k, v in h.items() if k != "step" and isinstance(v, (int, float))]
+            client = mlflow.tracking.MlflowClient()
+            for i in range(0, len(rows), 1000):
+                client.log_batch(run.info.run_id, metrics=rows[i:i + 1000])
         for a in artifacts:
             p = Path(a)
             if p.is_file():
                 mlflow.log_artifact(str(p))
         return run.info.run_id
+
+
+def register_vae(report, params: Mapping[str, Any], cfg: TrackingConfig | None = None) -> dict[str, Any]:
+    """Log the trained VAE as the pyfunc model ``garmage-vae``; ``candidate`` moves to the new version,
+    ``champion`` only when its validation Chamfer beats the current champion's."""
+    _mlflow(cfg)
+    from models.registry import log_vae
+
+    import dataclasses
+
+    v = log_vae(report.info["model"], report.info["metrics"], selection_metric="chamfer_mm", params=params)
+    return dataclasses.asdict(v)

@@ -35,6 +35,8 @@ def test_scheduled_run_executes_on_local_server(tmp_path, two_panel_garment, pre
     write_garmageset([two_panel_garment], src)
     (tmp_path / "params.yaml").write_text(yaml.safe_dump({
         "ingest": {"source": "garmageset", "input": str(src), "workers": 1},
+        "rasterize": {"resolution": 32, "point_cloud_points": 256, "sketch_views": 1, "workers": 1},
+        "train_vae": {"size": "tiny", "steps": 10, "threads": 1},
         "schedule": {"name": "ci-nightly", "cron": "0 3 * * *"},
     }))
     d = build_deployment("params.yaml", str(tmp_path))
@@ -53,3 +55,4 @@ def test_scheduled_run_executes_on_local_server(tmp_path, two_panel_garment, pre
     run = asyncio.run(go())
     assert run.state.type == StateType.COMPLETED, run.state
     assert (tmp_path / "data" / "garments" / "raw" / "g-001.obj").is_file()
+    assert (tmp_path / "data" / "tokens" / "tokens.npz").is_file()  # the whole DAG ran

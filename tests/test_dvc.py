@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
@@ -41,11 +42,17 @@ def test_dvc_repro_then_noop(tmp_path):
     proj = tmp_path / "proj"
     proj.mkdir()
     _copy_project(proj)
+    p = yaml.safe_load((proj / "params.yaml").read_text())
+    p["rasterize"].update(resolution=32, point_cloud_points=256, sketch_views=1, previews=1)
+    p["train_vae"].update(size="tiny", steps=20, max_seconds=60.0)
+    (proj / "params.yaml").write_text(yaml.safe_dump(p))
     _run(["git", "init", "-q"], proj)
     _run([str(BIN / "dvc"), "init", "-q"], proj)
     _run([str(BIN / "dvc"), "config", "core.analytics", "false"], proj)
     r1 = _run([str(BIN / "dvc"), "repro"], proj)
-    assert "Running stage 'ingest'" in r1.stdout and "Running stage 'rasterize'" in r1.stdout
+    for st in ("ingest", "rasterize", "train_vae", "encode"):
+        assert f"Running stage '{st}'" in r1.stdout
+    assert np.load(proj / "data" / "tokens" / "tokens.npz")["tokens"].shape[1:] == (32, 72)
     idx = json.loads((proj / "data" / "garmages" / "index.json").read_text())
     assert sum(len(s["ids"]) for s in idx["shards"]) == 4
     man = json.loads((proj / "data" / "garments" / "manifest.json").read_text())
