@@ -3,12 +3,17 @@ stages:
     cmd: garmage stage ingest
     deps:
       - garmage/data/garmentcode
+      - garmage/data/avatar
+      - garmage/synthetic
       - garmage/io
       - garmage/garment.py
       - garmage/mesh.py
       - garmage/stages/ingest.py
     params:
       - ingest.source
+      - ingest.n
+      - ingest.seed
+      - ingest.particle_distance
       - ingest.input
       - ingest.edge_spacing
       - ingest.min_angle

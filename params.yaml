@@ -2,8 +2,11 @@
 # dvc.yaml pins the exact keys each stage depends on.
 
 ingest:
-  source: garmentcode            # garmageset | garmentcode | glb
-  input: garmage/data/garmentcode  # embedded GarmentCode sample patterns (MIT); the procedural corpus replaces it
+  source: synthetic              # synthetic (procedural corpus, the embedded default) | garmageset | garmentcode | glb
+  n: 200                         # synthetic: garments (GarmageSet has 14,801; 200 fits the 2-core budget)
+  seed: 0                        # synthetic corpus + stratified split
+  particle_distance: 0.0         # synthetic mesh resolution, m (0 = 18 mm CPU default; paper 6 mm)
+  input: garmage/data/garmentcode  # for the file sources: embedded GarmentCode sample patterns (MIT)
   edge_spacing: 0.01             # m between GarmentCode edge points (paper's particle distance: 0.006)
   min_angle: 25.0                # degrees, constrained Delaunay quality bound
   max_panels: 32

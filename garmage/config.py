@@ -39,7 +39,7 @@ class IngestConfig:
     particle_distance : mesh resolution of the procedural corpus in metres (0 = its CPU default).
     """
 
-    source: str = "garmentcode"
+    source: str = "synthetic"
     input: str = "garmage/data/garmentcode"
     edge_spacing: float = 0.01
     min_angle: float = 25.0

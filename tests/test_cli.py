@@ -166,3 +166,21 @@ def test_rasterize_export_and_inspect_npz(tmp_path):
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     r = run("inspect", str(tmp_path / "junk.npz"))
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "junk.npz" in r.stderr
+
+
+def test_ingest_synthetic_is_byte_identical_across_workers(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for out, w in ((a, "1"), (b, "2")):
+        r = run("ingest", "--source", "synthetic", "--n", "4", "--seed", "3", "--workers", w, "--out", str(out),
+                "--no-log")
+        assert r.returncode == 0, r.stderr
+        assert json.loads(r.stdout)["garments"] == 4
+    fa = {p.relative_to(a): p.read_bytes() for p in a.rglob("*") if p.is_file()}
+    fb = {p.relative_to(b): p.read_bytes() for p in b.rglob("*") if p.is_file()}
+    assert sorted(str(k) for k in fa if k.suffix == ".obj") == [f"raw/syn-0003-00000{i}.obj" for i in range(4)]
+    assert [k for k in fa if fa[k] != fb.get(k)] == [Path("manifest.json")]  # only the worker count differs
+    split = json.loads((a / "split.json").read_text())
+    assert sorted(sum(split.values(), [])) == [f"syn-0003-00000{i}" for i in range(4)]
+    info = json.loads(run("inspect", str(a / "raw" / "syn-0003-000000.obj")).stdout)
+    assert info["source"] == "synthetic:v1" and len(info["caption"].split(", ")) >= 3
+    assert info["panels"] >= 3 and info["stitches"] > 0

@@ -10,7 +10,7 @@ REPO = Path(__file__).resolve().parents[1]
 def test_repo_params_load_into_frozen_dataclasses():
     p = load_params(REPO / "params.yaml")
     assert isinstance(p, Params) and isinstance(p.ingest, IngestConfig)
-    assert p.ingest.source == "garmentcode" and p.ingest.max_panels == 32
+    assert p.ingest.source == "synthetic" and p.ingest.max_panels == 32 and p.ingest.n >= 100
     assert (REPO / p.ingest.input).is_dir()
     with pytest.raises(Exception):
         p.ingest.source = "glb"  # frozen

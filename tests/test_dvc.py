@@ -43,6 +43,7 @@ def test_dvc_repro_then_noop(tmp_path):
     proj.mkdir()
     _copy_project(proj)
     p = yaml.safe_load((proj / "params.yaml").read_text())
+    p["ingest"].update(n=6, workers=1)
     p["rasterize"].update(resolution=32, point_cloud_points=256, sketch_views=1, previews=1)
     p["train_vae"].update(size="tiny", steps=20, max_seconds=60.0)
     (proj / "params.yaml").write_text(yaml.safe_dump(p))
@@ -54,20 +55,20 @@ def test_dvc_repro_then_noop(tmp_path):
         assert f"Running stage '{st}'" in r1.stdout
     assert np.load(proj / "data" / "tokens" / "tokens.npz")["tokens"].shape[1:] == (32, 72)
     idx = json.loads((proj / "data" / "garmages" / "index.json").read_text())
-    assert sum(len(s["ids"]) for s in idx["shards"]) == 4
+    assert sum(len(s["ids"]) for s in idx["shards"]) == 6
     man = json.loads((proj / "data" / "garments" / "manifest.json").read_text())
-    assert len(man["items"]) == 4 and man["failures"] == []
+    assert len(man["items"]) == 6 and man["failures"] == []
     lock = yaml.safe_load((proj / "dvc.lock").read_text())
-    assert lock["stages"]["ingest"]["params"]["params.yaml"]["ingest.source"] == "garmentcode"
+    assert lock["stages"]["ingest"]["params"]["params.yaml"]["ingest.source"] == "synthetic"
     mtime = (proj / "data" / "garments" / "manifest.json").stat().st_mtime_ns
     r2 = _run([str(BIN / "dvc"), "repro"], proj)
     assert "Running stage" not in r2.stdout and "up to date" in r2.stdout
     assert (proj / "data" / "garments" / "manifest.json").stat().st_mtime_ns == mtime
     # a params change the stage depends on re-runs it
     p = yaml.safe_load((proj / "params.yaml").read_text())
-    p["ingest"]["edge_spacing"] = 0.02
+    p["ingest"]["particle_distance"] = 0.036
     (proj / "params.yaml").write_text(yaml.safe_dump(p))
     r3 = _run([str(BIN / "dvc"), "repro"], proj)
     assert "Running stage 'ingest'" in r3.stdout and "Running stage 'rasterize'" in r3.stdout
     man3 = json.loads((proj / "data" / "garments" / "manifest.json").read_text())
-    assert man3["figures"]["vertices_mean"] < man["figures"]["vertices_mean"] / 2
+    assert man3["figures"]["vertices_mean"] < man["figures"]["vertices_mean"] / 2  # twice the spacing

@@ -1,0 +1,483 @@
+"""From seams and panel outlines on parametric surfaces to a stitched, draped and flattened garment.
+
+* A :class:`Seam` is a curve sampled once at the particle distance (equal 3D arc length steps): its 3D
+  points are canonical, and every panel whose outline uses it takes exactly those points as boundary
+  vertices, so stitched vertices coincide and both sides have the same number of points. It carries its
+  parameters on each surface it lies on.
+* A :class:`PanelSpec` is a closed outline (a sequence of seams, each possibly reversed) on one surface, plus
+  optional darts (a seam used twice by the outline: both legs, closed in 3D, opened into a wedge in the
+  chart) and interior seams (where a patch pocket is sewn on).
+* :func:`build_panel` triangulates the outline in an approximately isometric chart of the surface (row and
+  column arc lengths of a parameter grid), with Shewchuk's Triangle (``pq..a..YY``: no Steiner points on
+  any segment, so the seam points are exactly the boundary vertices) and maps the interior points back to
+  the surface.
+* :func:`assemble` pushes any vertex closer than the clearance out of the avatar (a pure function of the
+  position, so coinciding vertices stay coinciding), flattens every piece with ARAP (the 2D pattern is the
+  flattening of the 3D piece), rotates it so the warp (the chart's +v) is +v, lays the pieces out side by
+  side, and turns every seam used twice into vertex-pair stitches.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import triangle
+
+from garmage.garment import Garment, GarmentMeta, Panel, dedupe_stitches
+from garmage.mesh import signed_areas_2d
+from garmage.synthetic.flatten import arap, lscm, true_boundary
+from garmage.synthetic.surfaces import Surface
+
+
+class DraftError(RuntimeError):
+    """A panel could not be built (degenerate outline, triangulation failure)."""
+
+
+@dataclass(eq=False)
+class Seam:
+    key: str
+    xyz: np.ndarray                      # (n, 3) canonical points
+    params: dict[str, np.ndarray]        # surface name -> (n, 2)
+
+    @property
+    def n(self) -> int:
+        return len(self.xyz)
+
+    def on(self, surface: Surface, params: np.ndarray) -> "Seam":
+        self.params[surface.name] = np.asarray(params, np.float64)
+        return self
+
+    def length(self) -> float:
+        return float(np.linalg.norm(np.diff(self.xyz, axis=0), axis=1).sum())
+
+    def alias(self, surface: Surface, shift: tuple[float, float]) -> "Seam":
+        """The same seam (same key and points) with parameters on ``surface`` shifted, e.g. by 2 pi."""
+        return Seam(self.key, self.xyz, {surface.name: self.params[surface.name] + np.asarray(shift)})
+
+    def reversed_copy(self, key: str) -> "Seam":
+        return Seam(key, self.xyz[::-1].copy(), {k: v[::-1].copy() for k, v in self.params.items()})
+
+
+def sample_curve(key: str, surface: Surface, fn, pd: float, n: int | None = None, dense: int = 256,
+                 min_segments: int = 1) -> Seam:
+    """Sample the parameter curve ``fn(s) -> (a, b)``, ``s`` in [0, 1], at equal 3D arc-length steps."""
+    s = np.linspace(0.0, 1.0, dense)
+    a, b = fn(s)
+    a = np.broadcast_to(np.asarray(a, np.float64), s.shape)
+    b = np.broadcast_to(np.asarray(b, np.float64), s.shape)
+    p = surface.eval(a, b)
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    cum = np.r_[0.0, np.cumsum(seg)]
+    L = cum[-1]
+    if n is None:
+        n = max(min_segments, int(math.ceil(L / pd - 0.3)))
+    target = np.linspace(0.0, L, n + 1)
+    s2 = np.interp(target, cum, s) if L > 0 else np.linspace(0, 1, n + 1)
+    a2, b2 = fn(s2)
+    a2 = np.broadcast_to(np.asarray(a2, np.float64), s2.shape).copy()
+    b2 = np.broadcast_to(np.asarray(b2, np.float64), s2.shape).copy()
+    xyz = surface.eval(a2, b2)
+    return Seam(key, xyz, {surface.name: np.c_[a2, b2]})
+
+
+def line(a0: float, b0: float, a1: float, b1: float):
+    return lambda s: (a0 + (a1 - a0) * s, b0 + (b1 - b0) * s)
+
+
+def polyline(pts):
+    """Parameter curve through control points (piecewise linear in the parameter ``s``, by chord length)."""
+    P = np.asarray(pts, np.float64)
+    d = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))]
+    d = d / d[-1]
+    return lambda s: (np.interp(s, d, P[:, 0]), np.interp(s, d, P[:, 1]))
+
+
+def curve(fa, fb):
+    return lambda s: (fa(s), fb(s))
+
+
+@dataclass
+class Edge:
+    seam: Seam
+    reverse: bool = False
+    dart_side: int = 0  # -1 / +1 for the two legs of a dart
+
+
+@dataclass
+class Dart:
+    seam: Seam          # from the mouth on the outline (sample 0) to the tip (last sample)
+    width: float        # chart opening at the mouth (m)
+
+
+@dataclass
+class PanelSpec:
+    id: str
+    label: str
+    surface: Surface
+    edges: list[Edge]
+    darts: list[Dart] = field(default_factory=list)
+    interior: list[Seam] = field(default_factory=list)
+
+
+@dataclass
+class PanelMesh:
+    spec: PanelSpec
+    chart: np.ndarray     # (n, 2) chart (init of the flattening; +v = warp)
+    xyz: np.ndarray       # (n, 3)
+    faces: np.ndarray     # (f, 3)
+    refs: list[tuple[str, int, int]]  # (seam key, sample index, vertex index) per seam usage
+    usages: list[tuple[str, list[int]]]  # (seam key, vertex per sample) per edge / interior seam
+
+
+# ----------------------------------------------------------------------------------------- chart
+
+
+class _Chart:
+    """Row/column arc-length chart of a surface over a parameter box."""
+
+    def __init__(self, surface: Surface, lo: np.ndarray, hi: np.ndarray, na: int = 36, nb: int = 36) -> None:
+        self.lo, self.hi = lo, hi
+        self.na, self.nb = na, nb
+        A = np.linspace(lo[0], hi[0], na)
+        B = np.linspace(lo[1], hi[1], nb)
+        AA, BB = np.meshgrid(A, B)  # (nb, na)
+        P = surface.eval(AA.ravel(), BB.ravel()).reshape(nb, na, 3)
+        du = np.linalg.norm(np.diff(P, axis=1), axis=2)
+        dv = np.linalg.norm(np.diff(P, axis=0), axis=2)
+        u = np.concatenate([np.zeros((nb, 1)), np.cumsum(du, axis=1)], axis=1)
+        jc = na // 2
+        u = u - u[:, [jc]]
+        v = np.concatenate([np.zeros((1, na)), np.cumsum(dv, axis=0)], axis=0)
+        self.U, self.V = u, v
+        self.AA, self.BB = AA, BB
+        self._inv = None
+
+    def _cells(self, a: np.ndarray, b: np.ndarray):
+        sa = (self.na - 1) / (self.hi[0] - self.lo[0])
+        sb = (self.nb - 1) / (self.hi[1] - self.lo[1])
+        fa = np.clip((a - self.lo[0]) * sa, 0, self.na - 1.000001)
+        fb = np.clip((b - self.lo[1]) * sb, 0, self.nb - 1.000001)
+        i, j = np.floor(fb).astype(int), np.floor(fa).astype(int)
+        return i, j, fa - j, fb - i, sa, sb
+
+    def forward(self, a: np.ndarray, b: np.ndarray, jac: bool = False):
+        i, j, wa, wb, sa, sb = self._cells(np.asarray(a, float), np.asarray(b, float))
+        out, J = [], []
+        for T in (self.U, self.V):
+            t00, t01, t10, t11 = T[i, j], T[i, j + 1], T[i + 1, j], T[i + 1, j + 1]
+            out.append(t00 * (1 - wa) * (1 - wb) + t01 * wa * (1 - wb) + t10 * (1 - wa) * wb + t11 * wa * wb)
+            if jac:
+                J.append(((t01 - t00) * (1 - wb) + (t11 - t10) * wb) * sa)
+                J.append(((t10 - t00) * (1 - wa) + (t11 - t01) * wa) * sb)
+        f = np.c_[out[0], out[1]]
+        if not jac:
+            return f
+        return f, np.stack([np.c_[J[0], J[1]], np.c_[J[2], J[3]]], axis=1)  # (n, 2, 2): rows u, v
+
+    def inverse(self, uv: np.ndarray) -> np.ndarray:
+        """Parameters of chart points: nearest grid node, then Newton steps on the bilinear chart."""
+        from scipy.spatial import cKDTree
+
+        if self._inv is None:
+            self._inv = cKDTree(np.c_[self.U.ravel(), self.V.ravel()])
+        _, k = self._inv.query(uv)
+        a = self.AA.ravel()[k].astype(float)
+        b = self.BB.ravel()[k].astype(float)
+        for _ in range(8):
+            f, J = self.forward(a, b, jac=True)
+            r = uv - f
+            det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+            det = np.where(np.abs(det) < 1e-14, 1e-14, det)
+            da = (J[:, 1, 1] * r[:, 0] - J[:, 0, 1] * r[:, 1]) / det
+            db = (-J[:, 1, 0] * r[:, 0] + J[:, 0, 0] * r[:, 1]) / det
+            a = np.clip(a + da, self.lo[0], self.hi[0])
+            b = np.clip(b + db, self.lo[1], self.hi[1])
+            if np.abs(r).max() < 1e-9:
+                break
+        return np.c_[a, b]
+
+
+def _dart_shift(u: np.ndarray, v: np.ndarray, darts: list[tuple[np.ndarray, np.ndarray, float]],
+                side: np.ndarray | None = None) -> np.ndarray:
+    """Chart shift of points ``(u, v)`` (unshifted) that opens each dart into a wedge."""
+    sh = np.zeros_like(u)
+    for k, (du, dv, w0) in enumerate(darts):
+        vm, vt = dv[0], dv[-1]
+        f = (v - vt) / (vm - vt) if vm != vt else np.zeros_like(v)
+        inside = (f >= 0) & (f <= 1 + 1e-9)
+        order = np.argsort(dv)
+        ud = np.interp(v, dv[order], du[order])
+        sgn = np.where(u < ud, -1.0, 1.0)
+        if side is not None:
+            sgn = np.where(side[:, k] != 0, side[:, k], sgn)
+        sh += np.where(inside, sgn * 0.5 * w0 * np.clip(f, 0, 1), 0.0)
+    return sh
+
+
+# ----------------------------------------------------------------------------------------- panel
+
+
+def _check_pslg(pts: np.ndarray, seg: np.ndarray, pid: str, pd: float) -> None:
+    """Refuse outlines Triangle cannot mesh safely: repeated points, crossing or touching segments."""
+    if not np.isfinite(pts).all():
+        raise DraftError(f"panel {pid}: non-finite chart coordinates")
+    q = np.round(pts / (1e-6 * pd), 0)
+    if len(np.unique(q, axis=0)) < len(q):
+        raise DraftError(f"panel {pid}: repeated outline points")
+    a, b = pts[seg[:, 0]], pts[seg[:, 1]]
+    lo = np.minimum(a, b)
+    hi = np.maximum(a, b)
+    m = len(seg)
+    # candidate pairs by bounding boxes (vectorised in blocks)
+    for i0 in range(0, m, 256):
+        i1 = min(m, i0 + 256)
+        ov = ((lo[i0:i1, None, 0] <= hi[None, :, 0]) & (hi[i0:i1, None, 0] >= lo[None, :, 0])
+              & (lo[i0:i1, None, 1] <= hi[None, :, 1]) & (hi[i0:i1, None, 1] >= lo[None, :, 1]))
+        ii, jj = np.nonzero(ov)
+        ii = ii + i0
+        keep = jj > ii
+        ii, jj = ii[keep], jj[keep]
+        share = ((seg[ii, 0] == seg[jj, 0]) | (seg[ii, 0] == seg[jj, 1]) | (seg[ii, 1] == seg[jj, 0])
+                 | (seg[ii, 1] == seg[jj, 1]))
+        ii, jj = ii[~share], jj[~share]
+        if len(ii) == 0:
+            continue
+        p1, p2, p3, p4 = a[ii], b[ii], a[jj], b[jj]
+
+        def orient(p, q, r):
+            return (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0])
+
+        d1, d2, d3, d4 = orient(p3, p4, p1), orient(p3, p4, p2), orient(p1, p2, p3), orient(p1, p2, p4)
+        cross = (d1 * d2 <= 0) & (d3 * d4 <= 0)
+        if cross.any():
+            k = int(np.argmax(cross))
+            raise DraftError(f"panel {pid}: outline segments {int(ii[k])} and {int(jj[k])} cross")
+
+
+def build_panel(spec: PanelSpec, pd: float, min_angle: float = 28.0) -> PanelMesh:
+    surf = spec.surface
+    loop_p, loop_x, refs, sides = [], [], [], []
+    usages: list[tuple[str, list[int]]] = []
+    k = 0
+    nd = len(spec.darts)
+    dart_keys = {d.seam.key: i for i, d in enumerate(spec.darts)}
+    for e in spec.edges:
+        if surf.name not in e.seam.params:
+            raise DraftError(f"panel {spec.id}: seam {e.seam.key} has no parameters on {surf.name}")
+        P = e.seam.params[surf.name]
+        X = e.seam.xyz
+        idx = np.arange(e.seam.n)
+        if e.reverse:
+            P, X, idx = P[::-1], X[::-1], idx[::-1]
+        if loop_x and np.linalg.norm(loop_x[-1][-1] - X[0]) > 1e-6:
+            raise DraftError(f"panel {spec.id}: seam {e.seam.key} does not start where the previous ends "
+                             f"({np.linalg.norm(loop_x[-1][-1] - X[0]):.4f} m)")
+        loop_p.append(P[:-1])
+        loop_x.append(X)
+        s = np.zeros((len(P) - 1, max(nd, 1)))
+        if e.dart_side and e.seam.key in dart_keys:
+            s[:, dart_keys[e.seam.key]] = e.dart_side  # the tip has zero opening whatever its side
+        sides.append(s)
+        verts = list(range(k, k + len(P) - 1)) + [-1]  # last = next edge's first (filled below)
+        usages.append((e.seam.key, [int(v) for v in (np.array(verts)[np.argsort(idx)] if e.reverse else verts)]))
+        refs.append((e.seam.key, idx, len(P) - 1))
+        k += len(P) - 1
+    nb_ = k
+    if np.linalg.norm(loop_x[-1][-1] - loop_x[0][0]) > 1e-6:
+        raise DraftError(f"panel {spec.id}: outline is not closed ({np.linalg.norm(loop_x[-1][-1] - loop_x[0][0]):.4f} m)")
+    # Resolve the "-1" (end of edge = start of the next edge).
+    starts, acc = [], 0
+    for (_, _, m) in refs:
+        starts.append(acc)
+        acc += m
+    fixed = []
+    for ei, (key, verts) in enumerate(usages):
+        nxt = starts[(ei + 1) % len(starts)]
+        fixed.append((key, [nxt if v == -1 else v for v in verts]))
+    usages = fixed
+    params = np.concatenate(loop_p)
+    bxyz = np.concatenate([x[:-1] for x in loop_x])
+    side = np.concatenate(sides)
+    # Interior seams (pocket placements): polylines inside the outline.
+    int_p, int_x, int_seg = [], [], []
+    for s in spec.interior:
+        P = s.params[surf.name]
+        base = nb_ + sum(len(q) for q in int_p)
+        usages.append((s.key, list(range(base, base + s.n))))
+        int_seg += [(base + i, base + i + 1) for i in range(s.n - 1)]
+        int_p.append(P)
+        int_x.append(s.xyz)
+    all_p = np.concatenate([params] + int_p) if int_p else params
+    all_x = np.concatenate([bxyz] + int_x) if int_x else bxyz
+    side = np.concatenate([side] + [np.zeros((len(q), side.shape[1])) for q in int_p]) if int_p else side
+
+    lo, hi = all_p.min(axis=0), all_p.max(axis=0)
+    pad = (hi - lo) * 0.02 + 1e-6
+    chart = _Chart(getattr(surf, "chart_surface", None) or surf, lo - pad, hi + pad)
+    c0 = chart.forward(all_p[:, 0], all_p[:, 1])
+    darts = []
+    for d in spec.darts:
+        dc = chart.forward(d.seam.params[surf.name][:, 0], d.seam.params[surf.name][:, 1])
+        darts.append((dc[:, 0], dc[:, 1], d.width))
+    if darts:
+        c0[:, 0] += _dart_shift(c0[:, 0], c0[:, 1], darts, side)
+    n_in = len(c0)
+    seg = np.c_[np.arange(nb_), (np.arange(nb_) + 1) % nb_]
+    if int_seg:
+        seg = np.r_[seg, np.asarray(int_seg)]
+    _check_pslg(c0, seg, spec.id, pd)
+    center = c0.mean(axis=0)
+    max_area = 1.5 * math.sqrt(3.0) / 4.0 * 0.92
+    try:
+        out = triangle.triangulate({"vertices": (c0 - center) / pd, "segments": seg},
+                                   f"pq{min_angle:.3f}a{max_area:.6f}YYQ")
+    except Exception as ex:  # noqa: BLE001
+        raise DraftError(f"panel {spec.id}: triangulation failed ({ex})") from None
+    if "triangles" not in out or len(out["triangles"]) == 0:
+        raise DraftError(f"panel {spec.id}: triangulation produced no triangles")
+    V = np.asarray(out["vertices"], np.float64) * pd + center
+    F = np.asarray(out["triangles"], np.int64).reshape(-1, 3)
+    if len(V) < n_in or not np.allclose(V[:n_in], c0, atol=1e-9):
+        raise DraftError(f"panel {spec.id}: triangulation moved or dropped outline points")
+    extra = V[n_in:]
+    if len(extra):
+        ue = extra[:, 0].copy()
+        if darts:
+            u = ue.copy()
+            for _ in range(4):
+                u = extra[:, 0] - _dart_shift(u, extra[:, 1], darts)
+            ue = u
+        ab = chart.inverse(np.c_[ue, extra[:, 1]])
+        ex3 = surf.eval(ab[:, 0], ab[:, 1])
+        xyz = np.r_[all_x, ex3]
+    else:
+        xyz = all_x
+    used = np.zeros(len(V), bool)
+    used[F.ravel()] = True
+    if not used.all():
+        raise DraftError(f"panel {spec.id}: unused vertices after triangulation")
+    sa = signed_areas_2d(V, F)
+    F[sa < 0] = F[sa < 0][:, ::-1]
+    return PanelMesh(spec, V, xyz, F, [], usages)
+
+
+# ----------------------------------------------------------------------------------------- garment
+
+
+def _push_out(meshes: list[PanelMesh], body, clearance: float, iterations: int = 5) -> None:
+    """Move vertices closer than ``clearance`` to the avatar out along the distance gradient.
+
+    Vertices on the sagittal plane (x = 0: centre seams shared with a mirror image) move within the plane,
+    so they stay shared. The displacement is spread to interior neighbours so no spike remains.
+    """
+    for it in range(iterations):
+        allx = np.concatenate([m.xyz for m in meshes])
+        sd, cp = body.signed_distance(allx, with_closest=True)
+        bad = sd < clearance
+        if not bad.any():
+            return
+        d = allx - cp
+        nrm = np.linalg.norm(d, axis=1, keepdims=True)
+        dirn = np.where(sd[:, None] >= 0, d, -d) / np.maximum(nrm, 1e-12)
+        sag = np.abs(allx[:, 0]) < 1e-9
+        if sag.any():
+            dp = dirn[sag].copy()
+            dp[:, 0] = 0.0
+            ln = np.linalg.norm(dp, axis=1, keepdims=True)
+            dp = np.where(ln > 0.3, dp / np.maximum(ln, 1e-12), np.array([0.0, -1.0, 0.0]))
+            dirn[sag] = dp
+            step = (clearance + 0.0015 - sd[sag]) / np.maximum(ln[:, 0], 0.3)
+        target = cp + dirn * (clearance + 0.0015)
+        disp = np.where(bad[:, None], target - allx, 0.0)
+        if sag.any():
+            disp[sag] = np.where(bad[sag][:, None], dirn[sag] * step[:, None] * (1.0 + 0.5 * it), 0.0)
+        off = 0
+        for m in meshes:
+            n = len(m.xyz)
+            dm = disp[off:off + n]
+            off += n
+            if not np.any(dm):
+                continue
+            dm = _diffuse(m, dm)
+            m.xyz = m.xyz + dm
+            m.xyz[np.abs(m.xyz[:, 0]) < 1e-9, 0] = 0.0
+
+
+def _diffuse(m: PanelMesh, disp: np.ndarray, steps: int = 6) -> np.ndarray:
+    n = len(m.xyz)
+    F = m.faces
+    I = np.r_[F[:, 0], F[:, 1], F[:, 2], F[:, 1], F[:, 2], F[:, 0]]
+    J = np.r_[F[:, 1], F[:, 2], F[:, 0], F[:, 0], F[:, 1], F[:, 2]]
+    deg = np.bincount(I, minlength=n).astype(float)
+    fixed = np.zeros(n, bool)
+    for _, verts in m.usages:
+        fixed[np.asarray(verts)] = True
+    mag = np.linalg.norm(disp, axis=1)
+    out = disp.copy()
+    for _ in range(steps):
+        nb = np.stack([np.bincount(I, out[J, k], minlength=n) for k in range(3)], axis=1) / np.maximum(deg, 1)[:, None]
+        # keep the larger push where a vertex itself needs it; spread to neighbours otherwise
+        nbm = np.linalg.norm(nb, axis=1)
+        take = (~fixed) & (nbm > np.linalg.norm(out, axis=1))
+        out[take] = 0.5 * (out[take] + nb[take])
+        out[mag > 0] = disp[mag > 0]
+    return out
+
+
+def _initial_flattening(m: PanelMesh) -> np.ndarray:
+    """LSCM of the piece (aligned to the chart), or the chart itself where LSCM is degenerate."""
+    from garmage.mesh import boundary_edges, triangle_areas_3d
+
+    nb = len(np.unique(boundary_edges(m.faces)))
+    if nb < 0.22 * len(m.xyz):  # broad pieces: the chart is already close and converges fast
+        return m.chart
+    try:
+        u = lscm(m.xyz, m.faces, m.chart)
+    except Exception:  # noqa: BLE001 - singular systems on odd pieces
+        return m.chart
+    sa = signed_areas_2d(u, m.faces)
+    a3 = triangle_areas_3d(m.xyz, m.faces)
+    r = np.abs(sa) / np.maximum(a3, 1e-15)
+    if not np.isfinite(u).all() or (np.sign(sa) != np.sign(np.median(sa))).mean() > 0.002 or np.percentile(r, 5) < 0.7 \
+            or np.percentile(r, 95) > 1.4:
+        return m.chart
+    return u
+
+
+def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: float, body,
+             clearance: float = 0.003, arap_iters: int = 12, gap: float = 0.05,
+             boundary_weight: float = 15.0) -> Garment:
+    _push_out(meshes, body, clearance)
+    panels = []
+    x_cursor = 0.0
+    for m in meshes:
+        k = arap_iters if len(m.xyz) > 600 else (2 * arap_iters if len(m.xyz) > 250 else 3 * arap_iters)
+        init = _initial_flattening(m)
+        uv = arap(m.xyz, m.faces, init, iterations=k, max_iterations=k, tol=0.0, boundary_weight=boundary_weight)
+        uv = true_boundary(m.xyz, m.faces, uv)
+        uv = uv - [uv[:, 0].min() - x_cursor, uv[:, 1].min()]
+        x_cursor = uv[:, 0].max() + gap
+        panels.append(Panel(m.spec.id, m.spec.label, uv, m.xyz, m.faces, np.array([0.0, 1.0])))
+    # Stitches: every seam used by exactly two outline edges / interior placements.
+    uses: dict[str, list[tuple[int, list[int]]]] = {}
+    for pi, m in enumerate(meshes):
+        for key, verts in m.usages:
+            uses.setdefault(key, []).append((pi, verts))
+    st = []
+    for key in sorted(uses, key=lambda k: [u[0] for u in uses[k]] + [0]):
+        u = uses[key]
+        if len(u) == 1:
+            continue
+        if len(u) != 2:
+            raise DraftError(f"seam {key} is used {len(u)} times")
+        (pa, va), (pb, vb) = u
+        for a, b in zip(va, vb):
+            st.append(((pa, a), (pb, b)))
+    stitches = dedupe_stitches(np.asarray(st, np.int64).reshape(-1, 2, 2))
+    return Garment(garment_id, tuple(panels), stitches, meta)
+
+
+def seam_table(meshes_or_garment) -> None:  # pragma: no cover - debugging aid
+    pass

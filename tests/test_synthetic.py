@@ -1,0 +1,238 @@
+"""The procedural corpus (garmage.synthetic): invariants over a generated set, the issue's example designs,
+determinism, label coverage, captions, statistics, splits."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from garmage.garment import CATEGORIES, PANEL_CLASSES, Garment
+from garmage.io.obj import read_obj, write_obj
+from garmage.synthetic import (DEFAULT_PARTICLE_DISTANCE, category_for, check_invariants, draft,
+                               generate_garment, stratified_split, violations)
+
+SEED = 3
+CATS = ("tops", "outerwear", "pants", "skirts", "dresses")
+PER_CATEGORY = 7
+
+
+@pytest.fixture(scope="module")
+def corpus() -> list[Garment]:
+    """35 garments at the default resolution, 7 per category (indices 0..34, category forced round-robin)."""
+    return [generate_garment(i, SEED, category=CATS[i % len(CATS)]) for i in range(PER_CATEGORY * len(CATS))]
+
+
+@pytest.fixture(scope="module")
+def figures(corpus) -> list[dict[str, float]]:
+    return [check_invariants(g) for g in corpus]
+
+
+def test_all_invariants_hold(corpus, figures):
+    bad = {g.id: violations(f) for g, f in zip(corpus, figures) if violations(f)}
+    assert not bad, json.dumps(bad, indent=1)
+
+
+def test_invariant_figures_are_measured(figures):
+    for f in figures:
+        assert f["stitch_gap_max_mm"] <= 0.5
+        assert f["seam_mismatch_max_pct"] <= 2.0
+        assert abs(f["area_ratio_median"] - 1) <= 0.05
+        assert 0.75 <= f["area_ratio_p5"] and f["area_ratio_p95"] <= 1.25
+        assert f["min_signed_distance_mm"] >= 2.0
+        assert f["seams"] >= 3 and f["stitches"] > 0
+
+
+def test_violations_reports_broken_limits():
+    f = {"stitch_gap_max_mm": 3.0, "seam_mismatch_max_pct": 0.1, "area_ratio_median_dev": 0.0,
+         "area_ratio_p5": 0.9, "area_ratio_p95": 1.1, "min_signed_distance_mm": -1.0, "warp_ok": 1.0}
+    v = violations(f)
+    assert len(v) == 2 and any("stitch_gap" in x for x in v) and any("signed_distance" in x for x in v)
+
+
+def test_metadata_captions_and_warp(corpus):
+    for i, g in enumerate(corpus):
+        assert g.id == f"syn-{SEED:04d}-{i:06d}"
+        assert g.meta.category in CATS and g.meta.category in CATEGORIES
+        assert g.meta.source == "synthetic:v1"
+        json.dumps(g.meta.attributes)  # JSON-serialisable
+        parts = [p.strip() for p in g.meta.caption.split(",")]
+        first = {"tops": "top", "outerwear": "jacket", "pants": "pants", "skirts": "skirt", "dresses": "dress"}
+        assert parts[0] == first[g.meta.category]
+        assert len(parts) >= 3 and all(parts)
+        for p in g.panels:
+            assert p.label in PANEL_CLASSES
+            assert np.allclose(p.warp, [0.0, 1.0])
+
+
+def test_panel_statistics(corpus):
+    n = np.array([len(g.panels) for g in corpus])
+    assert n.mean() >= 8.0, f"panels per garment {n.mean():.2f} +- {n.std():.2f}"
+    assert n.max() <= 32
+    assert len({g.meta.category for g in corpus}) == 5
+
+
+def test_garments_validate_and_round_trip(corpus, tmp_path):
+    g = corpus[4]
+    path = write_obj(g, tmp_path / f"{g.id}.obj")
+    back = read_obj(path)
+    assert back.labels == g.labels and back.meta.caption == g.meta.caption
+    assert np.array_equal(back.stitches, g.stitches)
+    assert np.allclose(back.panels[0].uv, g.panels[0].uv, atol=1e-8)
+    Garment(g.id, g.panels, g.stitches, g.meta)  # validation by construction
+
+
+def test_byte_identical_determinism(tmp_path):
+    a = generate_garment(11, 5)
+    b = generate_garment(11, 5)
+    pa, pb = write_obj(a, tmp_path / "a" / "g.obj"), write_obj(b, tmp_path / "b" / "g.obj")
+    assert pa.read_bytes() == pb.read_bytes()
+    assert pa.with_suffix(".json").read_bytes() == pb.with_suffix(".json").read_bytes()
+    c = generate_garment(12, 5)
+    assert c.meta.attributes != a.meta.attributes or c.n_vertices != a.n_vertices
+
+
+def test_category_for_matches_generation():
+    for i in range(2):
+        assert generate_garment(i, 9).meta.category == category_for(i, 9)
+    cats = [category_for(i, 1) for i in range(400)]
+    assert set(cats) == set(CATS)
+
+
+# ------------------------------------------------------------------------------- the issue's examples
+
+
+def _stitch_partners(g: Garment, panel_id: str) -> set[str]:
+    k = [p.id for p in g.panels].index(panel_id)
+    out = set()
+    for (pa, _), (pb, _) in g.stitches:
+        if pa == k and pb != k:
+            out.add(g.panels[pb].id)
+        if pb == k and pa != k:
+            out.add(g.panels[pa].id)
+    return out
+
+
+def _ok(g: Garment) -> None:
+    assert not violations(check_invariants(g)), violations(check_invariants(g))
+
+
+def test_six_gore_flared_midi_skirt():
+    g = draft("skirts", {"silhouette": "flared", "length": "midi", "gores": 6, "waistband": True,
+                         "skirt_detail": "plain", "waistline": "natural"})
+    skirt = [p for p in g.panels if p.label.startswith("skirt_pant")]
+    assert len(skirt) == 6
+    assert [p.label for p in g.panels].count("waist") == 1
+    assert _stitch_partners(g, "waistband") >= {p.id for p in skirt}  # many-to-one: band across 6 gores
+    assert "6 gores" in g.meta.caption and g.meta.caption.startswith("skirt, flared, midi length")
+    _ok(g)
+
+
+def test_straight_trousers_with_waistband():
+    g = draft("pants", {"silhouette": "straight", "length": "full", "waistband": True, "cuffs": False})
+    labels = g.labels
+    assert labels.count("skirt_pant_front") == 2 and labels.count("skirt_pant_back") == 2
+    assert labels.count("waist") == 2
+    # each waistband half spans a front and a back panel; the halves meet at centre front and back
+    assert _stitch_partners(g, "waistband_L") == {"pant_front_L", "pant_back_L", "waistband_R"}
+    assert "pant_front_R" in _stitch_partners(g, "pant_front_L")  # crotch seam
+    _ok(g)
+
+
+def test_tshirt_set_in_short_sleeves_rib_collar():
+    g = draft("tops", {"silhouette": "regular", "length": "hip", "sleeve_length": "short", "sleeve_type": "set-in",
+                       "collar": "rib", "neckline": "crew", "opening": "none", "two_piece_sleeves": False,
+                       "princess_seams": False, "hem_band": False})
+    assert g.labels.count("sleeve") == 2 and g.labels.count("collar") == 1
+    front = [p.id for p in g.panels if p.label == "body_front"]
+    back = [p.id for p in g.panels if p.label == "body_back"]
+    assert set(front + back) <= _stitch_partners(g, "collar")  # the collar sits across front and back
+    assert {"front"} <= _stitch_partners(g, "sleeve_L") and (set(back) & _stitch_partners(g, "sleeve_L"))
+    assert "short sleeves" in g.meta.caption and "rib collar" in g.meta.caption
+    _ok(g)
+
+
+def test_long_sleeve_shirt_cuffs_stand_collar():
+    g = draft("tops", {"sleeve_length": "long", "cuffs": True, "collar": "stand", "opening": "buttoned",
+                       "neckline": "round", "sleeve_type": "set-in"})
+    assert g.labels.count("cuff") == 2 and g.labels.count("collar") == 1 and g.labels.count("stripe") == 1
+    assert g.labels.count("body_front") >= 2  # left and right fronts either side of the button stand
+    assert any("sleeve" in pid for pid in _stitch_partners(g, "cuff_L"))
+    assert "cuffs" in g.meta.caption and "stand collar" in g.meta.caption
+    _ok(g)
+
+
+def test_dress_fitted_bodice_waist_seam_gathered_skirt():
+    g = draft("dresses", {"silhouette": "fit-and-flare", "waistline": "natural", "skirt_detail": "gathers",
+                          "length": "knee", "sleeve_length": "short", "sleeve_type": "puff", "neckline": "round",
+                          "gores": 4, "opening": "none", "collar": "none"})
+    skirts = [p.id for p in g.panels if p.label.startswith("skirt_pant")]
+    bodice = [p.id for p in g.panels if p.label in ("body_front", "body_back")]
+    assert len(skirts) == 4 and bodice
+    waist_partners = set().union(*[_stitch_partners(g, s) for s in skirts])
+    assert set(bodice) <= waist_partners  # the waist seam joins every bodice piece to the skirt
+    assert g.meta.attributes["skirt_detail"] == "gathers"
+    assert g.meta.caption.startswith("dress, fit-and-flare, knee length, fitted waist, short puff sleeves")
+    _ok(g)
+
+
+def test_open_front_jacket_with_lapels():
+    g = draft("outerwear", {"collar": "lapel", "opening": "open", "length": "hip", "sleeve_length": "long"})
+    lapels = [p for p in g.panels if p.id.startswith("lapel")]
+    assert len(lapels) == 2 and all(p.label == "collar" for p in lapels)
+    assert _stitch_partners(g, "lapel_L") == {"front_L"}
+    assert "open front" in g.meta.caption and "lapels" in g.meta.caption
+    _ok(g)
+
+
+def test_darts_are_stitched_within_their_panel():
+    g = draft("dresses", {"silhouette": "a-line", "waistline": "natural", "darts": True, "princess_seams": False,
+                          "opening": "none", "gores": 2, "skirt_detail": "plain"})
+    k = [p.id for p in g.panels].index("front")
+    inner = [(a, b) for (pa, a), (pb, b) in g.stitches if pa == k and pb == k]
+    assert len(inner) >= 4  # two darts, both legs paired
+    _ok(g)
+
+
+def test_design_validation():
+    with pytest.raises(ValueError):
+        draft("skirts", {"silhouette": "balloon"})
+    with pytest.raises(ValueError):
+        draft("skirts", {"no_such_key": 1})
+    with pytest.raises(ValueError):
+        draft("hats", {})
+
+
+# ------------------------------------------------------------------------------- coverage and splits
+
+
+def test_label_coverage_over_built_garments():
+    """>= 10 of the 15 classes over 100 built garments (at a coarse 7 cm particle distance and without the
+    invariant check, for speed: the panel structure and labels do not depend on the mesh resolution)."""
+    labels = set()
+    for i in range(100):
+        g = draft(category_for(i, 101), garment_id=f"cov-{i}", seed=101, index=i, particle_distance=0.07,
+                  validate=False)
+        labels.update(g.labels)
+    assert len(labels & set(PANEL_CLASSES)) >= 10, sorted(labels)
+
+
+def test_stratified_split():
+    ids = [f"g{i}" for i in range(300)]
+    cats = [CATS[i % 5] if i % 7 else "dresses" for i in range(300)]
+    s1 = stratified_split(ids, cats, seed=4)
+    assert s1 == stratified_split(list(reversed(ids)), list(reversed(cats)), seed=4)
+    assert set(s1.values()) == {"train", "val", "test"}
+    for c in set(cats):
+        members = [i for i, cc in zip(ids, cats) if cc == c]
+        n = len(members)
+        counts = {k: sum(1 for m in members if s1[m] == k) for k in ("train", "val", "test")}
+        assert abs(counts["train"] - 0.8 * n) <= 1 and abs(counts["val"] - 0.1 * n) <= 1
+    assert stratified_split(ids, cats, seed=5) != s1
+    with pytest.raises(ValueError):
+        stratified_split(ids, cats[:-1], seed=0)
+
+
+def test_default_particle_distance():
+    assert 0.01 <= DEFAULT_PARTICLE_DISTANCE <= 0.02
