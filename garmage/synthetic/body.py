@@ -23,7 +23,6 @@ left side), not taken from the measurement sheet, so that a different avatar of 
 from __future__ import annotations
 
 import functools
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path

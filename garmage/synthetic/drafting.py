@@ -30,8 +30,8 @@ import numpy as np
 from garmage.synthetic import shapes
 from garmage.synthetic.body import DH, Body
 from garmage.synthetic.panels import (DraftError, Dart, Edge, PanelMesh, PanelSpec, Seam, build_panel,
-                                      curve, line, polyline, sample_curve)
-from garmage.synthetic.surfaces import Offset, Sleeve, Tube, smoothstep
+                                      line, polyline, sample_curve)
+from garmage.synthetic.surfaces import Sleeve, Tube, smoothstep
 
 PI = math.pi
 HALF = PI / 2

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from garmage.synthetic.drafting import HALF, Draft, F, R, mirror_seam
+from garmage.synthetic.drafting import Draft, F, R
 from garmage.synthetic.panels import PanelSpec, Seam, line
 from garmage.synthetic.surfaces import Offset, smoothstep
 

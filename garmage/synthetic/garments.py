@@ -12,7 +12,7 @@ import numpy as np
 
 from garmage.synthetic.body import Body
 from garmage.synthetic.drafting import (HALF, PI, TWO_PI, Bodice, BodiceSpec, Draft, Edge, F, PantsSpec, R,
-                                     SkirtSpec, SleeveSpec, TorsoProfile, band, mirror_seam, neckband, pants,
+                                     SkirtSpec, SleeveSpec, TorsoProfile, band, mirror_seam, pants,
                                      skirt, sleeve, torso_tube)
 
 _FIT = {  # ease_upper, ease_bust, ease_waist, ease_hip, hang slope below the bust

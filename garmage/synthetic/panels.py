@@ -477,7 +477,3 @@ def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: fl
             st.append(((pa, a), (pb, b)))
     stitches = dedupe_stitches(np.asarray(st, np.int64).reshape(-1, 2, 2))
     return Garment(garment_id, tuple(panels), stitches, meta)
-
-
-def seam_table(meshes_or_garment) -> None:  # pragma: no cover - debugging aid
-    pass
