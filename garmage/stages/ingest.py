@@ -29,6 +29,7 @@ from garmage.io import read_source_file, source_captions, source_files
 from garmage.io.atomic import atomic_write_json
 from garmage.io.garmageset import write_captions
 from garmage.io.obj import FormatError, write_obj
+from garmage.split import stratified_split
 from garmage.stages.common import StageReport, staged_output, write_manifest
 
 
@@ -134,7 +135,7 @@ def ingest(cfg: IngestConfig, out: str | os.PathLike, input_path: str | os.PathL
                 _collect(_process_one(job), job, tmp, seen, items, failures)
         shutil.rmtree(parts)
         write_captions({it["id"]: it["caption"] for it in items}, tmp / "captions.csv")
-        split = make_split([it["id"] for it in items], [it["category"] for it in items], cfg.seed)
+        split = stratified_split([it["id"] for it in items], [it["category"] for it in items], cfg.seed)
         atomic_write_json(tmp / "split.json", {s: [g for g in sorted(split) if split[g] == s]
                                                for s in ("train", "val", "test")})
         for it in items:
@@ -170,22 +171,3 @@ def _collect(r: dict[str, Any], job: dict[str, Any], tmp: Path, seen: dict[str, 
     os.replace(part, tmp / "raw" / f"{gid}.obj")
     os.replace(part.with_suffix(".json"), tmp / "raw" / f"{gid}.json")
     items.append(summ)
-
-
-def make_split(ids: list[str], categories: list[str], seed: int,
-               fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)) -> dict[str, str]:
-    """Stratified train/val/test split: within each category, ids are shuffled by ``seed`` and cut by
-    ``fractions`` (largest-remainder rounding, at least one train garment per category)."""
-    out: dict[str, str] = {}
-    rng = np.random.default_rng(seed)
-    for cat in sorted(set(categories)):
-        members = sorted(g for g, c in zip(ids, categories) if c == cat)
-        order = [members[k] for k in rng.permutation(len(members))]
-        n = len(order)
-        n_val = int(round(fractions[1] * n))
-        n_test = int(round(fractions[2] * n))
-        if n - n_val - n_test < 1:
-            n_val, n_test = (0, 0) if n < 3 else (n_val, max(0, n - n_val - 1))
-        for k, g in enumerate(order):
-            out[g] = "val" if k < n_val else "test" if k < n_val + n_test else "train"
-    return out
