@@ -35,6 +35,9 @@ def pipeline(prefect_server, monkeypatch):
     from tasks import runner
 
     monkeypatch.setitem(runner.STAGES, "count", ("no_such_section", _count_stage))
+    # the cache mechanics are the same for every stage: test them on ingest (+ the tiny count stage),
+    # the whole DAG runs in test_deploy
+    monkeypatch.setattr(pl, "PIPELINE", pl.PIPELINE[:1])
     return pl
 
 
