@@ -19,6 +19,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from garmage.config import SOURCES, ConfigError, Params, load_params
+from garmage.stages.common import one_line
 
 
 def _err(msg: str) -> None:
@@ -63,7 +64,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         fmt = detect_format(path)
         g = load_garment(path, edge_spacing=args.edge_spacing)
     except (FormatError, ValueError, OSError) as e:
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        msg = one_line(e)
         _err(msg if str(path) in msg else f"{path}: {msg}")
         return 2
     print(json.dumps(garment_summary(g, path, fmt), indent=None if args.compact else 2))
@@ -91,7 +92,7 @@ def _inspect_garmage(path: Path, args: argparse.Namespace) -> int:
 
                 info = summarize_garmage_file(path)
     except Exception as e:  # a corrupt archive surfaces as many exception types; report it on one line
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        msg = one_line(e)
         _err(msg if str(path) in msg else f"{path}: not a readable Garmage file ({msg})")
         return 2
     print(json.dumps({"file": str(path), **info}, indent=None if args.compact else 2, default=str))
@@ -121,7 +122,7 @@ def cmd_preview(args: argparse.Namespace) -> int:
             garments.append(load_garment(f))
         except (FormatError, ValueError, OSError) as e:
             failed += 1
-            _err(f"preview: skipped {str(e).strip().splitlines()[0]}")
+            _err(f"preview: skipped {one_line(e)}")
     if not garments:
         _err(f"{src}: no readable garments")
         return 2
@@ -162,7 +163,7 @@ def cmd_rasterize(args: argparse.Namespace) -> int:
             written += 1
         except (FormatError, ValueError, OSError, RuntimeError) as e:
             failed += 1
-            msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            msg = one_line(e)
             _err(f"rasterize: skipped {msg if str(f) in msg else f'{f}: {msg}'}")
     print(json.dumps({"out": str(out), "garments": written, "failed": failed, "resolution": res}))
     return 1 if failed else 0
@@ -198,7 +199,7 @@ def cmd_stage(args: argparse.Namespace) -> int:
             kw["input_path"] = args.input
         report = run_stage(name, params, args.out or dst, log=not args.no_log, **kw)
     except (ConfigError, FormatError, ValueError, FileNotFoundError) as e:
-        _err(str(e).strip().splitlines()[0])
+        _err(one_line(e))
         return 2
     for f, msg in report.failures:
         _err(f"{name}: skipped {msg if f in msg else f + ': ' + msg}")
@@ -220,7 +221,7 @@ def cmd_ingest(args: argparse.Namespace) -> int:
                               particle_distance=args.particle_distance)
         report = run_stage("ingest", params, args.out, log=not args.no_log)
     except (ConfigError, FormatError, ValueError) as e:
-        _err(str(e).strip().splitlines()[0])
+        _err(one_line(e))
         return 2
     for f, msg in report.failures:
         _err(f"ingest: skipped {msg if f in msg else f + ': ' + msg}")

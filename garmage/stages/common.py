@@ -32,6 +32,12 @@ class StageReport:
         return not self.failures
 
 
+def one_line(e: BaseException) -> str:
+    """The first line of an exception's message (its type name when the message is empty)."""
+    msg = str(e).strip().splitlines()
+    return msg[0] if msg else type(e).__name__
+
+
 def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:

@@ -30,7 +30,7 @@ from garmage.io.atomic import atomic_write_json
 from garmage.io.garmageset import write_captions
 from garmage.io.obj import FormatError, write_obj
 from garmage.split import stratified_split
-from garmage.stages.common import StageReport, staged_output, write_manifest
+from garmage.stages.common import StageReport, one_line, staged_output, write_manifest
 
 
 def _process_one(job: dict[str, Any]) -> dict[str, Any]:
@@ -46,14 +46,9 @@ def _process_one(job: dict[str, Any]) -> dict[str, Any]:
         else:
             g = read_source_file(job["source"], job["file"], job["captions"], **job["kw"])
     except (FormatError, ValueError, OSError, ArithmeticError) as e:
-        return {"file": job["file"], "error": _one_line(e)}
+        return {"file": job["file"], "error": one_line(e)}
     write_obj(g, job["part"])
     return {"file": job["file"], "summary": _summary(g)}
-
-
-def _one_line(e: BaseException) -> str:
-    msg = str(e).strip().splitlines()
-    return msg[0] if msg else type(e).__name__
 
 
 def _summary(g) -> dict[str, Any]:
