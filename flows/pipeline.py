@@ -8,55 +8,14 @@ fingerprinted by their manifests).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from prefect import flow
 
-from garmage.config import Params, load_params, to_dict
+from garmage.config import load_params, to_dict
 from tasks.cached import code_fingerprint, output_is_current, stage_key, stage_task
-from tasks.runner import STAGES
-
-
-@dataclass(frozen=True)
-class StageSpec:
-    """A stage of the DAG: its name (in :data:`tasks.runner.STAGES`), output folder and inputs."""
-
-    name: str
-    out: str
-    #: (params, root) -> (input paths the stage reads, extra keyword arguments for the stage function)
-    inputs: Callable[[Params, Path], tuple[list[str], dict[str, Any]]]
-
-
-def _ingest_inputs(params: Params, root: Path) -> tuple[list[str], dict[str, Any]]:
-    src = Path(params.ingest.input)
-    src = src if src.is_absolute() else root / src
-    return [str(src)], {"input_path": str(src)}
-
-
-def _rasterize_inputs(params: Params, root: Path) -> tuple[list[str], dict[str, Any]]:
-    src = str(root / "data" / "garments")
-    return [src], {"garments_dir": src}
-
-
-def _train_vae_inputs(params: Params, root: Path) -> tuple[list[str], dict[str, Any]]:
-    src = str(root / "data" / "garmages")
-    return [src], {"garmages_dir": src}
-
-
-def _encode_inputs(params: Params, root: Path) -> tuple[list[str], dict[str, Any]]:
-    vae, src = str(root / "checkpoints" / "vae"), str(root / "data" / "garmages")
-    return [vae, src], {"vae_dir": vae, "garmages_dir": src}
-
-
-#: The DAG in execution order; later stages append here (rasterize, train_vae, encode, ...).
-PIPELINE: list[StageSpec] = [
-    StageSpec("ingest", "data/garments", _ingest_inputs),
-    StageSpec("rasterize", "data/garmages", _rasterize_inputs),
-    StageSpec("train_vae", "checkpoints/vae", _train_vae_inputs),
-    StageSpec("encode", "data/tokens", _encode_inputs),
-]
+from tasks.runner import PIPELINE, STAGES, StageSpec  # noqa: F401  (StageSpec: for extending PIPELINE)
 
 
 @flow(name="garmage-pipeline", log_prints=True)

@@ -169,35 +169,23 @@ def cmd_rasterize(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
-_STAGE_IO = {  # stage -> (default input, default output): the paths dvc.yaml names
-    "ingest": (None, "data/garments"),
-    "rasterize": ("data/garments", "data/garmages"),
-    "train_vae": ("data/garmages", "checkpoints/vae"),
-    "encode": ("data/garmages", "data/tokens"),
-}
-
-
 def cmd_stage(args: argparse.Namespace) -> int:
     """Run one DAG stage as ``dvc repro`` does: params from params.yaml, logged to MLflow."""
     from garmage.io import FormatError
 
-    name = args.name
-    src, dst = _STAGE_IO[name]
-    try:
-        from tasks.runner import run_stage
+    from tasks.runner import PIPELINE, run_stage
 
+    name = args.name
+    spec = next(s for s in PIPELINE if s.name == name)
+    dst = args.out or spec.out
+    try:
         params = _params(args.params)
-        kw = {}
-        if name == "rasterize":
-            kw["garments_dir"] = args.input or src
-        elif name == "train_vae":
-            kw["garmages_dir"] = args.input or src
-        elif name == "encode":
-            kw["garmages_dir"] = args.input or src
-            kw["vae_dir"] = args.vae or "checkpoints/vae"
-        elif args.input:
-            kw["input_path"] = args.input
-        report = run_stage(name, params, args.out or dst, log=not args.no_log, **kw)
+        _, kw = spec.inputs(params, Path("."))
+        if args.input:
+            kw[spec.input_key] = args.input
+        if args.vae and "vae_dir" in kw:
+            kw["vae_dir"] = args.vae
+        report = run_stage(name, params, dst, log=not args.no_log, **kw)
     except (ConfigError, FormatError, ValueError, FileNotFoundError) as e:
         _err(one_line(e))
         return 2
@@ -206,7 +194,7 @@ def cmd_stage(args: argparse.Namespace) -> int:
     fig = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in report.figures.items()
            if not k.startswith(("label_", "category_"))}
     extra = {"registered": report.info["registered"]} if "registered" in report.info else {}
-    print(json.dumps({"stage": name, "out": str(args.out or dst), **fig, "failures": len(report.failures), **extra}))
+    print(json.dumps({"stage": name, "out": str(dst), **fig, "failures": len(report.failures), **extra}))
     return 1 if report.failures else 0
 
 
@@ -252,6 +240,7 @@ def cmd_flow(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from tasks.runner import PIPELINE
     ap = argparse.ArgumentParser(prog="garmage", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="command", required=True)
 
@@ -290,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_rasterize)
 
     p = sub.add_parser("stage", help="run one pipeline stage as dvc repro does")
-    p.add_argument("name", choices=sorted(_STAGE_IO))
+    p.add_argument("name", choices=[spec.name for spec in PIPELINE])
     p.add_argument("--input", help="override the stage's input folder")
     p.add_argument("--out", help="override the stage's output folder")
     p.add_argument("--vae", help="encode: the trained VAE folder (default: checkpoints/vae)")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -72,3 +73,45 @@ def with_section(params: Params, section: str, **changes: Any) -> Params:
     fields = {**to_dict(cfg), **{k: v for k, v in changes.items() if v is not None}}
     fields = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
     return dataclasses.replace(params, **{section: type(cfg)(**fields)})
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """A stage of the DAG: its name (in :data:`tasks.runner.STAGES`), output folder and inputs."""
+
+    name: str
+    out: str
+    #: (params, root) -> (input paths the stage reads, extra keyword arguments for the stage function)
+    inputs: Callable[[Params, Path], tuple[list[str], dict[str, Any]]]
+    #: the keyword argument that ``garmage stage NAME --input PATH`` replaces
+    input_key: str = ""
+
+
+def _ingest_inputs(params: Params, root: Path) -> tuple[list[str], dict[str, Any]]:
+    src = Path(params.ingest.input)
+    src = src if src.is_absolute() else root / src
+    return [str(src)], {"input_path": str(src)}
+
+
+def _rasterize_inputs(params: Params, root: Path) -> tuple[list[str], dict[str, Any]]:
+    src = str(root / "data" / "garments")
+    return [src], {"garments_dir": src}
+
+
+def _train_vae_inputs(params: Params, root: Path) -> tuple[list[str], dict[str, Any]]:
+    src = str(root / "data" / "garmages")
+    return [src], {"garmages_dir": src}
+
+
+def _encode_inputs(params: Params, root: Path) -> tuple[list[str], dict[str, Any]]:
+    vae, src = str(root / "checkpoints" / "vae"), str(root / "data" / "garmages")
+    return [vae, src], {"vae_dir": vae, "garmages_dir": src}
+
+
+#: The DAG in execution order, with the paths dvc.yaml names; the Prefect flow and ``garmage stage`` use it.
+PIPELINE: list[StageSpec] = [
+    StageSpec("ingest", "data/garments", _ingest_inputs, "input_path"),
+    StageSpec("rasterize", "data/garmages", _rasterize_inputs, "garments_dir"),
+    StageSpec("train_vae", "checkpoints/vae", _train_vae_inputs, "garmages_dir"),
+    StageSpec("encode", "data/tokens", _encode_inputs, "garmages_dir"),
+]
