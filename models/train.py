@@ -79,8 +79,12 @@ class TrainConfig:
         (0 = off); ``early_stop_mode`` is ``"min"`` or ``"max"``.
     log_every : steps between ``on_metrics`` reports of the training losses.
     progress : show a tqdm bar (stderr).
-    max_seconds : wall-clock budget of this call (0 = none); the loop stops after the step that crosses it
-        (a time budget is not reproducible; the LR schedule still spans ``steps``).
+    max_seconds : wall-clock budget (0 = none); the loop stops after the step that crosses it (a time
+        budget is not reproducible). Counted per call, or over the whole run with ``time_schedule``.
+    time_schedule : the LR schedule runs on whichever budget binds first: its progress after warmup is
+        the larger of the step fraction and ``elapsed / max_seconds`` (elapsed over the whole run, kept in
+        the checkpoint), so a run cut by the clock still ends its cosine at ``min_lr_ratio * lr`` instead
+        of stopping at a high LR on a slow machine. Off: the schedule spans ``steps`` only (reproducible).
     """
 
     steps: int = 1000
@@ -105,6 +109,7 @@ class TrainConfig:
     log_every: int = 1
     progress: bool = True
     max_seconds: float = 0.0
+    time_schedule: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
@@ -153,11 +158,13 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def lr_at(step: int, cfg: TrainConfig, total_steps: int) -> float:
+def lr_at(step: int, cfg: TrainConfig, total_steps: int, elapsed: float = 0.0) -> float:
     """Learning rate of optimizer step ``step`` (0-based).
 
     Warmup: ``lr * (step + 1) / warmup_steps`` for ``step < warmup_steps``; then cosine from ``lr`` at
     ``step = warmup_steps`` to ``min_lr_ratio * lr`` at ``step = total_steps - 1`` (or constant ``lr``).
+    With ``cfg.time_schedule`` and a ``max_seconds`` budget the cosine's progress is the larger of that
+    step fraction and ``elapsed / max_seconds`` (``elapsed``: training seconds so far).
     """
     if step < cfg.warmup_steps:
         return cfg.lr * (step + 1) / cfg.warmup_steps
@@ -165,6 +172,8 @@ def lr_at(step: int, cfg: TrainConfig, total_steps: int) -> float:
         return cfg.lr
     span = max(total_steps - 1 - cfg.warmup_steps, 1)
     t = min(max(step - cfg.warmup_steps, 0) / span, 1.0)
+    if cfg.time_schedule and cfg.max_seconds > 0:
+        t = max(t, min(elapsed / cfg.max_seconds, 1.0))
     lo = cfg.lr * cfg.min_lr_ratio
     return lo + (cfg.lr - lo) * 0.5 * (1.0 + math.cos(math.pi * t))
 
@@ -366,6 +375,7 @@ def train(model: nn.Module, loss_fn: Callable[[nn.Module, Any], Mapping[str, Ten
     ema = _EMA(model, cfg.ema_decay) if cfg.ema_decay > 0 else None
 
     step, epoch, in_epoch = 0, 0, 0
+    prior_seconds = 0.0                            # training seconds of earlier calls (time_schedule)
     best: float | None = None
     bad_vals = 0
     if ckpt_path is not None and resume and ckpt_path.exists():
@@ -376,6 +386,7 @@ def train(model: nn.Module, loss_fn: Callable[[nn.Module, Any], Mapping[str, Ten
             ema.shadow = {k: v.to(device) for k, v in st["ema"].items()}
         step, epoch, in_epoch = st["step"], st["epoch"], st["in_epoch"]
         best, bad_vals = st.get("best"), st.get("bad_vals", 0)
+        prior_seconds = float(st.get("elapsed", 0.0))
         rng_state = st["rng"]
     else:
         seed_everything(cfg.seed)
@@ -387,12 +398,16 @@ def train(model: nn.Module, loss_fn: Callable[[nn.Module, Any], Mapping[str, Ten
         _atomic_write_text(out / "config.json", json.dumps(
             {"train": cfg.to_dict(), "model": mc, "model_class": type(model).__name__}, indent=2, default=str) + "\n")
 
+    def elapsed() -> float:
+        return prior_seconds + time.perf_counter() - t_start
+
     def save_checkpoint() -> None:
         if ckpt_path is None:
             return
         atomic_save({"model": model.state_dict(), "optimizer": optimizer.state_dict(),
                      "ema": None if ema is None else ema.shadow, "step": step, "epoch": epoch,
                      "in_epoch": in_epoch, "best": best, "bad_vals": bad_vals, "rng": _rng_state(),
+                     "elapsed": elapsed(),
                      "train_config": cfg.to_dict()}, ckpt_path)
 
     def validate() -> dict[str, float]:
@@ -443,7 +458,7 @@ def train(model: nn.Module, loss_fn: Callable[[nn.Module, Any], Mapping[str, Ten
                     raise ValueError(f"train: data yielded no batches in epoch {epoch}") from None
             in_epoch += 1
             batch = move_batch(batch, device, cfg.channels_last)
-            lr_scale = lr_at(step, cfg, total) / cfg.lr if cfg.lr > 0 else 0.0
+            lr_scale = lr_at(step, cfg, total, elapsed()) / cfg.lr if cfg.lr > 0 else 0.0
             for g, b in zip(optimizer.param_groups, base_lrs):
                 g["lr"] = b * lr_scale
 
@@ -479,7 +494,8 @@ def train(model: nn.Module, loss_fn: Callable[[nn.Module, Any], Mapping[str, Ten
                     bar.set_postfix(loss=f"{metrics['loss']:.4g}", sps=f"{metrics['samples_per_s']:.1f}")
             if bar is not None:
                 bar.update(1)
-            if cfg.max_seconds and time.perf_counter() - t_start >= cfg.max_seconds:
+            if cfg.max_seconds and (elapsed() if cfg.time_schedule else time.perf_counter() - t_start) \
+                    >= cfg.max_seconds:
                 stopped = True
             if val_fn is not None and ((cfg.val_every and step % cfg.val_every == 0) or step == total):
                 val = validate()

@@ -207,3 +207,34 @@ def test_batch_helpers_and_config_errors():
     for bad in (dict(precision="fp16"), dict(schedule="step"), dict(ema_decay=1.0), dict(warmup_steps=-1)):
         with pytest.raises(ValueError):
             TrainConfig(**bad)
+
+
+def test_time_schedule_ends_the_cosine_inside_the_budget(tmp_path: Path):
+    cfg = quiet(lr=1.0, warmup_steps=2, steps=102, max_seconds=10.0, time_schedule=True)
+    assert lr_at(2, cfg, 102, elapsed=0.0) == pytest.approx(1.0)
+    assert lr_at(2, cfg, 102, elapsed=5.0) == pytest.approx(0.5)             # half the time: cosine midpoint
+    assert lr_at(52, cfg, 102, elapsed=1.0) == pytest.approx(lr_at(52, cfg, 102))  # steps bind first
+    assert lr_at(2, cfg, 102, elapsed=20.0) == pytest.approx(0.0)
+    assert lr_at(2, quiet(lr=1.0, warmup_steps=2, steps=102, max_seconds=10.0), 102, elapsed=5.0) == 1.0
+
+    class Slow(Reg):
+        def forward(self, x):
+            import time as _t
+            _t.sleep(0.02)
+            return super().forward(x)
+
+    # a step budget far beyond the clock: the run stops on time with the LR at the cosine's floor
+    seed_everything(0)
+    r = train(Slow(), reg_loss, reg_data(), quiet(lr=1e-2, steps=100_000, warmup_steps=2, max_seconds=1.0,
+                                                   time_schedule=True, checkpoint_every=5),
+              out_dir=tmp_path / "t")
+    lrs = [h["lr"] for h in r.history]
+    assert 5 < r.step < 1000 and r.stopped_early
+    assert lrs[-1] < 0.05 * 1e-2 and max(lrs) > 0.5 * 1e-2
+    assert np.all(np.diff(lrs[2:]) <= 1e-12)                                 # monotone decay after warmup
+    st = torch.load(tmp_path / "t" / "checkpoint.pt", weights_only=False)
+    assert st["elapsed"] >= 1.0                                              # the clock survives a resume
+    again = train(Slow(), reg_loss, reg_data(), quiet(lr=1e-2, steps=100_000, warmup_steps=2, max_seconds=1.0,
+                                                       time_schedule=True, checkpoint_every=5),
+                  out_dir=tmp_path / "t")
+    assert again.step <= r.step + 1                                          # budget already spent: no new run
