@@ -239,3 +239,65 @@ def test_registry_aliases_and_pyfunc(tmp_path: Path, monkeypatch):
     sil = loaded.predict(imgs, params={"silhouette_only": True})
     assert sil.shape == out.shape
     assert loaded.metadata.signature is not None
+
+
+def test_sigmoid_alpha_decodes_in_unit_range_and_its_loss_is_zero_at_the_target():
+    torch.manual_seed(0)
+    model = GarmageVAE(vae_config("tiny", 32, alpha_activation="sigmoid"))
+    x = torch.rand(3, 4, 32, 32)
+    with torch.no_grad():
+        out = model(x)
+        a = model.decode(out.z)[:, 3]
+    assert torch.all((a > 0) & (a < 1)) and torch.allclose(out.recon[:, 3], torch.sigmoid(out.raw[:, 3]))
+    assert torch.allclose(out.recon[:, :3], out.raw[:, :3])
+    # the alpha term is the Bernoulli KL: 0 when the logits are exactly logit(target), > 0 otherwise
+    t = torch.zeros(1, 4, 8, 8)
+    t[0, 3, 2:6, 2:6] = 1.0
+    t[0, 3, 2, 2:6] = 0.3                                                    # coverage on the outline
+    t[0, :3, 2:6, 2:6] = 0.4
+
+    class Fixed(torch.nn.Module):
+        config = vae_config("tiny", 32, alpha_activation="sigmoid")
+
+        def __init__(self, logit):
+            super().__init__()
+            self.logit = logit
+
+        def forward(self, xin, sample=True):
+            raw = torch.cat([t[:, :3], self.logit], dim=1)
+            rec = torch.cat([raw[:, :3], torch.sigmoid(raw[:, 3:])], dim=1)
+            return VAEOutput(rec, DiagonalGaussian(torch.zeros(1, 2, 8, 8)), torch.zeros(1), raw)
+
+    exact = torch.logit(t[:, 3:].clamp(1e-6, 1 - 1e-6))
+    lossf = VAELoss(VAELossConfig(mask_prob=0.0, kl_weight=0.0))
+    assert lossf(Fixed(exact), PanelBatch(t))["loss"].item() == pytest.approx(0.0, abs=1e-4)
+    off = lossf(Fixed(exact + 1.0), PanelBatch(t))
+    assert off["alpha_loss"].item() > 1e-3 and off["xyz_mse"].item() == pytest.approx(0.0)
+    with pytest.raises(ValueError, match="alpha_activation"):
+        vae_config("tiny", 32, alpha_activation="relu")
+
+
+def test_mirror_augmentation_is_the_sagittal_mirror_of_the_panel():
+    from models.vae import mirror_panels
+
+    torch.manual_seed(0)
+    x = torch.rand(64, 4, 8, 8)
+    assert mirror_panels(x, 0.0) is x
+    m = mirror_panels(x, 1.0)
+    assert torch.equal(m[:, 0], -x[:, 0].flip(-1)) and torch.equal(m[:, 1:], x[:, 1:].flip(-1))
+    assert torch.equal(mirror_panels(m, 1.0), x)                             # an involution
+    half = mirror_panels(x, 0.5)
+    flipped = torch.tensor([torch.equal(half[i], m[i]) for i in range(64)])
+    kept = torch.tensor([torch.equal(half[i], x[i]) for i in range(64)])
+    assert torch.all(flipped ^ kept) and 16 <= int(flipped.sum()) <= 48
+    # the decoded 3D points of the mirrored image are the source points with x negated (about the centre)
+    t = torch.zeros(1, 4, 8, 8)
+    t[0, 3, 1:5, 2:7] = 1.0
+    t[0, 0, 1:5, 2:7] = torch.linspace(-0.9, 0.7, 5)
+    t[0, 1, 1:5, 2:7] = torch.linspace(-0.5, 0.5, 4)[:, None]
+    s = np.array([0.2, 0.3, 0.1])
+    p0 = decoded_points(t[0], s)
+    p1 = decoded_points(mirror_panels(t, 1.0)[0], s)
+    assert chamfer_distance(p1, p0 * np.array([-1.0, 1.0, 1.0])) == pytest.approx(0.0, abs=1e-7)
+    with pytest.raises(ValueError, match="mirror_prob"):
+        VAELossConfig(mirror_prob=1.5)
