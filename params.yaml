@@ -42,22 +42,27 @@ rasterize:
   workers: 0
 
 train_vae:
-  size: cpu                      # cpu (fast CPU blocks) | paper (authors' AutoencoderKL layout) | tiny
-  steps: 1500
+  size: cpu                      # cpu (fast CPU blocks, alpha as a BCE-trained logit) | paper (authors' AutoencoderKL layout) | tiny
+  steps: 4000                    # upper bound; on 2 cores the clock binds first (~1500-1900 steps)
+  epochs: 0                      # > 0: passes over the training panels instead of steps
   batch_size: 32
-  lr: 0.0005
+  lr: 0.002                      # measured best of 5e-4 / 1e-3 / 2e-3 / 4e-3 for the 290 s CPU budget
   weight_decay: 0.00001
   grad_clip: 5.0
   warmup_steps: 100
   precision: bf16
   mask_prob: 0.25                # paper: geometry channels masked with p = 0.25
+  mirror_prob: 0.5               # sagittal-mirror augmentation (x -> -x, columns reversed); paper: none
   kl_weight: 0.000001            # paper: MSE + 1e-6 KL
   seed: 0
-  max_seconds: 300.0             # CPU budget of the loop (VAE + encode <= 6 min)
+  max_seconds: 290.0             # CPU budget of the loop (VAE + encode <= 6 min)
+  time_schedule: true            # the cosine ends at LR 0 when the clock binds (reproducible only when steps bind)
   val_panels: 512
   threads: 0
   progress: false
+  device: cpu                    # cpu | cuda | cuda:N | auto
 
 encode:
   max_panels: 32
   threads: 0
+  device: cpu

@@ -173,13 +173,18 @@ def cmd_stage(args: argparse.Namespace) -> int:
     """Run one DAG stage as ``dvc repro`` does: params from params.yaml, logged to MLflow."""
     from garmage.io import FormatError
 
-    from tasks.runner import PIPELINE, run_stage
+    from tasks.runner import PIPELINE, STAGES, run_stage, with_section
 
     name = args.name
     spec = next(s for s in PIPELINE if s.name == name)
     dst = args.out or spec.out
     try:
         params = _params(args.params)
+        if args.device:
+            section = STAGES[name][0]
+            if not hasattr(getattr(params, section), "device"):
+                raise ConfigError(f"stage {name}: --device applies to train_vae and encode only")
+            params = with_section(params, section, device=args.device)
         _, kw = spec.inputs(params, Path("."))
         if args.input:
             kw[spec.input_key] = args.input
@@ -283,6 +288,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--input", help="override the stage's input folder")
     p.add_argument("--out", help="override the stage's output folder")
     p.add_argument("--vae", help="encode: the trained VAE folder (default: checkpoints/vae)")
+    p.add_argument("--device", help="train_vae / encode: cpu, cuda, cuda:N or auto (default: params.yaml)")
     p.add_argument("--params", help="params file (default: ./params.yaml if present)")
     p.add_argument("--no-log", action="store_true", help="do not log the run to MLflow")
     p.set_defaults(func=cmd_stage)

@@ -154,14 +154,20 @@ class VAEStageConfig:
     steps, batch_size, lr, weight_decay, grad_clip, warmup_steps, precision : the training loop's
         (paper: AdamW 5e-4, batch 256, 200 epochs; release: wd 1e-5, clip 5).
     mask_prob : probability of zeroing a panel's geometry channels (paper 0.25).
+    mirror_prob : probability of training on a panel's sagittal mirror image (augmentation; paper: none).
     kl_weight : weight of the KL term (paper 1e-6).
+    epochs : if > 0, train this many passes over the training panels instead of ``steps`` (paper: 200).
     max_seconds : wall-clock cap of the training loop (the CPU budget); 0 = none.
+    time_schedule : the LR cosine runs on whichever of ``steps`` / ``max_seconds`` binds first, so a slow
+        machine still ends the schedule at LR 0 inside the budget (see ``models.train.TrainConfig``).
     val_panels : held-out panels evaluated at the end.
     threads : torch threads (0 = one per core).
+    device : ``cpu``, ``cuda`` (``cuda:N``) or ``auto`` (cuda when torch sees a GPU).
     """
 
     size: str = "cpu"
     steps: int = 1500
+    epochs: int = 0
     batch_size: int = 32
     lr: float = 5e-4
     weight_decay: float = 1e-5
@@ -169,12 +175,15 @@ class VAEStageConfig:
     warmup_steps: int = 100
     precision: str = "bf16"
     mask_prob: float = 0.25
+    mirror_prob: float = 0.0
     kl_weight: float = 1e-6
     seed: int = 0
     max_seconds: float = 300.0
+    time_schedule: bool = False
     val_panels: int = 512
     threads: int = 0
     progress: bool = False
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
         if self.size not in ("cpu", "paper", "tiny"):
@@ -185,6 +194,11 @@ class VAEStageConfig:
             raise ConfigError("train_vae: steps and batch_size must be >= 1")
         if not 0 <= self.mask_prob <= 1:
             raise ConfigError(f"train_vae.mask_prob: must be in [0, 1], got {self.mask_prob}")
+        if not 0 <= self.mirror_prob <= 1:
+            raise ConfigError(f"train_vae.mirror_prob: must be in [0, 1], got {self.mirror_prob}")
+        if self.epochs < 0:
+            raise ConfigError(f"train_vae.epochs: must be >= 0, got {self.epochs}")
+        check_device(self.device, "train_vae")
 
 
 @dataclass(frozen=True)
@@ -193,6 +207,30 @@ class EncodeConfig:
 
     max_panels: int = 32
     threads: int = 0
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        check_device(self.device, "encode")
+
+
+def check_device(device: str, section: str) -> None:
+    """``cpu``, ``cuda``, ``cuda:N`` or ``auto``; anything else is a ConfigError naming the section."""
+    import re
+
+    if not re.fullmatch(r"cpu|auto|cuda(:\d+)?", device):
+        raise ConfigError(f"{section}.device: must be cpu, cuda, cuda:N or auto, got {device!r}")
+
+
+def resolve_device(device: str) -> str:
+    """The torch device of a config's ``device``: ``auto`` = ``cuda`` when a GPU is visible, else ``cpu``;
+    asking for ``cuda`` where torch sees none is a one-line error."""
+    import torch
+
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"device {device!r}: torch sees no CUDA GPU on this machine (use cpu or auto)")
+    return device
 
 
 @dataclass(frozen=True)

@@ -184,3 +184,17 @@ def test_ingest_synthetic_is_byte_identical_across_workers(tmp_path):
     info = json.loads(run("inspect", str(a / "raw" / "syn-0003-000000.obj")).stdout)
     assert info["source"] == "synthetic:v1" and len(info["caption"].split(", ")) >= 3
     assert info["panels"] >= 3 and info["stitches"] > 0
+
+
+def test_stage_device_flag_is_checked_in_one_line(tmp_path):
+    import torch
+
+    bad = run("stage", "train_vae", "--device", "tpu", "--no-log", "--out", str(tmp_path / "v"), cwd=REPO)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+    assert "train_vae.device: must be cpu, cuda, cuda:N or auto" in bad.stderr
+    wrong = run("stage", "ingest", "--device", "cuda", "--no-log", "--out", str(tmp_path / "g"), cwd=REPO)
+    assert wrong.returncode == 2 and "--device applies to train_vae and encode only" in wrong.stderr
+    if not torch.cuda.is_available():
+        r = run("stage", "train_vae", "--device", "cuda", "--no-log", "--out", str(tmp_path / "v"), cwd=REPO)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+        assert "torch sees no CUDA GPU" in r.stderr and not (tmp_path / "v").exists()

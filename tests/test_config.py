@@ -53,3 +53,33 @@ def test_load_params_file_errors(tmp_path):
     unk.write_text("ingest:\n  source: glb\n  colour: red\n")
     with pytest.raises(ConfigError, match="unk.yaml: ingest: unknown key 'colour'"):
         load_params(unk)
+
+
+def test_device_is_validated_and_cuda_without_a_gpu_is_one_line(tmp_path):
+    from garmage.config import resolve_device
+
+    with pytest.raises(ConfigError, match=r"params.yaml: train_vae.device: must be cpu, cuda, cuda:N or auto"):
+        params_from_dict({"train_vae": {"device": "tpu"}}, "params.yaml")
+    assert params_from_dict({"encode": {"device": "cuda:1"}}).encode.device == "cuda:1"
+    assert resolve_device("cpu") == "cpu"
+    import torch
+
+    if not torch.cuda.is_available():
+        assert resolve_device("auto") == "cpu"
+        with pytest.raises(ConfigError, match="torch sees no CUDA GPU") as ei:
+            resolve_device("cuda")
+        assert "\n" not in str(ei.value)
+
+
+def test_paper_profile_is_the_papers_setting():
+    """profiles/paper.yaml: the GPU profile of the same DAG (paper §4.2.1: 256², batch 256, 200 epochs, 5e-4)."""
+    p = load_params(REPO / "profiles" / "paper.yaml")
+    cpu = load_params(REPO / "params.yaml")
+    assert p.rasterize.resolution == 256 and p.rasterize.supersample == 4
+    v = p.train_vae
+    assert (v.size, v.batch_size, v.epochs, v.lr, v.mask_prob, v.kl_weight) == ("paper", 256, 200, 5e-4, 0.25, 1e-6)
+    assert v.max_seconds == 0 and v.device == "auto" and p.encode.device == "auto"
+    assert p.ingest.particle_distance == pytest.approx(0.006)
+    # the profile holds every section of params.yaml, with the same keys
+    assert set(to_dict(p)) == set(to_dict(cpu))
+    assert cpu.train_vae.time_schedule and cpu.train_vae.max_seconds <= 300

@@ -64,11 +64,13 @@ def train_vae(cfg: VAEStageConfig, garmages_dir: str | os.PathLike, out_dir: str
     """Train the VAE on the train split and evaluate it on the val split; see the module docstring."""
     import torch
 
+    from garmage.config import resolve_device
     from models.train import EpochBatches, TrainConfig, seed_everything, train
     from models.vae import GarmageVAE, PanelBatch, VAELoss, VAELossConfig, evaluate_reconstruction, vae_config
 
     t0 = time.perf_counter()
     _threads(cfg.threads)
+    device = resolve_device(cfg.device)
     tr_img, tr_half, _ = load_panels(garmages_dir, "train")
     va_img, va_half, _ = load_panels(garmages_dir, "val")
     if len(tr_img) == 0:
@@ -84,7 +86,7 @@ def train_vae(cfg: VAEStageConfig, garmages_dir: str | os.PathLike, out_dir: str
     mcfg = vae_config(cfg.size, R)
     seed_everything(cfg.seed)
     model = GarmageVAE(mcfg)
-    loss = VAELoss(VAELossConfig(mask_prob=cfg.mask_prob, kl_weight=cfg.kl_weight))
+    loss = VAELoss(VAELossConfig(mask_prob=cfg.mask_prob, kl_weight=cfg.kl_weight, mirror_prob=cfg.mirror_prob))
     timgs, thalf = torch.from_numpy(tr_img), torch.from_numpy(tr_half.astype(np.float32))
     bs = min(cfg.batch_size, len(tr_img))
 
@@ -92,16 +94,19 @@ def train_vae(cfg: VAEStageConfig, garmages_dir: str | os.PathLike, out_dir: str
         return PanelBatch(images=timgs[idx], half_extents=thalf[idx])
 
     data = EpochBatches(len(tr_img), bs, make_batch, seed=cfg.seed)
-    tcfg = TrainConfig(steps=cfg.steps, batch_size=bs, lr=cfg.lr, weight_decay=cfg.weight_decay,
-                       grad_clip=cfg.grad_clip, warmup_steps=min(cfg.warmup_steps, cfg.steps // 4),
-                       seed=cfg.seed, precision=cfg.precision, log_every=max(1, cfg.steps // 200),
-                       progress=cfg.progress, max_seconds=cfg.max_seconds)
+    total = cfg.epochs * len(data) if cfg.epochs > 0 else cfg.steps
+    tcfg = TrainConfig(steps=cfg.steps, epochs=cfg.epochs, batch_size=bs, lr=cfg.lr,
+                       weight_decay=cfg.weight_decay, grad_clip=cfg.grad_clip,
+                       warmup_steps=min(cfg.warmup_steps, total // 4), seed=cfg.seed, precision=cfg.precision,
+                       log_every=max(1, total // 200), progress=cfg.progress, max_seconds=cfg.max_seconds,
+                       time_schedule=cfg.time_schedule)
     with staged_output(out_dir) as tmp:
-        res = train(model, loss, data, tcfg, out_dir=tmp, resume=False, on_metrics=on_metrics,
+        res = train(model, loss, data, tcfg, out_dir=tmp, resume=False, on_metrics=on_metrics, device=device,
                     model_config={"model": mcfg.to_dict(), "model_class": "GarmageVAE", "stage": to_dict(cfg)})
         (tmp / "checkpoint.pt").unlink(missing_ok=True)
         t_eval = time.perf_counter()
         metrics = evaluate_reconstruction(model, va_img, va_half)
+        model.cpu()
         eval_s = time.perf_counter() - t_eval
         atomic_write_json(tmp / "metrics.json", metrics)
         hist = list(res.history)
@@ -169,11 +174,13 @@ def encode(cfg: EncodeConfig, vae_dir: str | os.PathLike, garmages_dir: str | os
     """Encode every garment into padded, normalised 72-d panel tokens; see the module docstring."""
     import torch
 
+    from garmage.config import resolve_device
     from garmage.shards import GarmageDataset
 
     t0 = time.perf_counter()
     _threads(cfg.threads)
-    model = load_vae(vae_dir)
+    device = resolve_device(cfg.device)
+    model = load_vae(vae_dir).to(device)
     ds = GarmageDataset(garmages_dir)
     N = cfg.max_panels
     ids, splits, raws, masks, labels = [], [], [], [], []
@@ -182,7 +189,8 @@ def encode(cfg: EncodeConfig, vae_dir: str | os.PathLike, garmages_dir: str | os
         for gid, arr in ds.iter_arrays(split, names=["images", "bbox", "dims", "labels"]):
             im = torch.from_numpy(np.ascontiguousarray(np.asarray(arr["images"], np.float32).transpose(0, 3, 1, 2)))
             with torch.no_grad():
-                z = torch.cat([model.latents(im[k:k + 64]) for k in range(0, len(im), 64)]).numpy()
+                z = torch.cat([model.latents(im[k:k + 64].to(device)).float().cpu()
+                               for k in range(0, len(im), 64)]).numpy()
             n = min(len(im), N)
             truncated += int(len(im) > N)
             tok = np.zeros((N, 72), np.float32)
@@ -201,8 +209,8 @@ def encode(cfg: EncodeConfig, vae_dir: str | os.PathLike, garmages_dir: str | os
     train_rows = raw[np.array(splits) == "train"][mask[np.array(splits) == "train"]]
     if len(train_rows) == 0:
         train_rows = raw[mask]
-    mean = train_rows.mean(0)
-    std = np.maximum(train_rows.std(0), 1e-6)
+    mean = train_rows.astype(np.float64).mean(0)
+    std = np.maximum(train_rows.astype(np.float64).std(0), 1e-6)
     tokens = np.where(mask[..., None], (raw - mean) / std, 0.0).astype(np.float32)
     with staged_output(out_dir) as tmp:
         from garmage.io.atomic import atomic_path
