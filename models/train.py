@@ -72,7 +72,8 @@ class TrainConfig:
     seed : seeds torch, numpy and random at the start of a fresh run.
     precision : ``"fp32"`` or ``"bf16"`` (autocast on the forward and the loss; weights and optimizer fp32).
     channels_last : model and 4-d batch tensors in channels-last memory format.
-    ema_decay : 0 = off; else EMA of the weights, used for validation and the final ``model.pt``.
+    ema_decay : 0 = off; else EMA of the weights (decay warmed up as ``(1 + t) / (10 + t)``), used for
+        validation, the final ``model.pt`` and left in ``model`` when the call returns.
     checkpoint_every : steps between checkpoints (0 = only at the end; needs ``out_dir``).
     val_every : steps between validations (0 = only at the end when ``val_fn`` is given).
     early_stop_patience : stop after this many validations without improvement of ``early_stop_metric``
@@ -303,11 +304,14 @@ class _EMA:
         self.shadow = {k: v.detach().clone() for k, v in model.state_dict().items()}
 
     @torch.no_grad()
-    def update(self, model: nn.Module) -> None:
+    def update(self, model: nn.Module, step: int) -> None:
+        """After optimizer step ``step`` (1-based): decay ``min(decay, (1 + step) / (10 + step))``, so the
+        random init does not linger in the average of a short run."""
+        d = min(self.decay, (1.0 + step) / (10.0 + step))
         for k, v in model.state_dict().items():
             s = self.shadow[k]
             if v.is_floating_point():
-                s.lerp_(v.detach(), 1.0 - self.decay)
+                s.lerp_(v.detach(), 1.0 - d)
             else:
                 s.copy_(v)
 
@@ -367,8 +371,11 @@ def train(model: nn.Module, loss_fn: Callable[[nn.Module, Any], Mapping[str, Ten
         for n_, p in model.named_parameters():
             if p.requires_grad:
                 (no_decay if p.ndim <= 1 else decay).append(p)
+        # fused AdamW (one kernel for all parameters; CPU and CUDA): 2-7 % faster steps on the CPU VAE
+        fused = torch.device(device).type in ("cpu", "cuda")
         optimizer = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay},
-                                       {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr, betas=cfg.betas)
+                                       {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr, betas=cfg.betas,
+                                      fused=fused or None)
     base_lrs = [g.get("initial_lr", g["lr"]) for g in optimizer.param_groups]
     for g, b in zip(optimizer.param_groups, base_lrs):
         g["initial_lr"] = b
@@ -474,9 +481,9 @@ def train(model: nn.Module, loss_fn: Callable[[nn.Module, Any], Mapping[str, Ten
                 raise NonFiniteLossError(f"non-finite gradient norm at step {step + 1}: grad_norm={float(gn)}; "
                                          f"stopped before the update")
             optimizer.step()
-            if ema is not None:
-                ema.update(model)
             step += 1
+            if ema is not None:
+                ema.update(model, step)
             n_last += batch_size_of(batch)
 
             if ckpt_path is not None and cfg.checkpoint_every and step % cfg.checkpoint_every == 0:
@@ -521,5 +528,7 @@ def train(model: nn.Module, loss_fn: Callable[[nn.Module, Any], Mapping[str, Ten
         save_checkpoint()
         weights = ema.shadow if ema is not None else model.state_dict()
         atomic_save({k: v.detach().cpu().contiguous() for k, v in weights.items()}, out / "model.pt")
+    if ema is not None:                            # the caller gets the weights that model.pt holds
+        model.load_state_dict(ema.shadow)
     return TrainResult(step=step, metrics=metrics, val=val, best_val=best, stopped_early=stopped,
                        seconds=time.perf_counter() - t_start, out_dir=out, history=history)

@@ -238,3 +238,16 @@ def test_time_schedule_ends_the_cosine_inside_the_budget(tmp_path: Path):
                                                        time_schedule=True, checkpoint_every=5),
                   out_dir=tmp_path / "t")
     assert again.step <= r.step + 1                                          # budget already spent: no new run
+
+
+def test_ema_weights_are_returned_and_saved(tmp_path: Path):
+    seed_everything(0)
+    plain = Reg()
+    seed_everything(0)
+    averaged = Reg()
+    train(plain, reg_loss, reg_data(), quiet(steps=30, lr=1e-2, seed=0))
+    train(averaged, reg_loss, reg_data(), quiet(steps=30, lr=1e-2, seed=0, ema_decay=0.9), out_dir=tmp_path)
+    saved = torch.load(tmp_path / "model.pt", weights_only=True)
+    assert all(torch.equal(saved[k], v) for k, v in averaged.state_dict().items())   # model == model.pt
+    diff = max(float((a - b).abs().max()) for a, b in zip(plain.state_dict().values(), averaged.state_dict().values()))
+    assert diff > 1e-4                                                       # and it is the average, not the last
