@@ -40,48 +40,9 @@ ISSUE_QUOTE = {"train_256": 1.0, "train_64": 21.0, "encode_256": 13.0, "encode_6
 def synthetic_panels(n: int, R: int, seed: int = 0):
     """``(n, R, R, 4)`` float32 images (ellipses, star blobs, convex polygons as alpha; a bent, waved,
     rotated sheet normalised by its bbox as xyz, zero outside) and ``(n, 3)`` half-extents in metres."""
-    import numpy as np
+    from garmage.synthetic.toy_panels import toy_panel_images
 
-    rng = np.random.default_rng(seed)
-    c = (np.arange(R) + 0.5) / R * 2 - 1
-    u, v = np.meshgrid(c, -c)
-    rho, th = np.hypot(u, v), np.arctan2(v, u)
-    imgs, hs = np.zeros((n, R, R, 4), np.float32), np.zeros((n, 3), np.float32)
-    for i in range(n):
-        kind = rng.integers(0, 3)
-        if kind == 0:
-            a, b = rng.uniform(0.6, 0.98, 2)
-            inside = (u / a) ** 2 + (v / b) ** 2 <= 1
-        elif kind == 1:
-            r = 0.75 + sum(rng.uniform(-0.1, 0.1) * np.cos(m * th + rng.uniform(0, 6.3)) for m in range(1, 6))
-            inside = rho <= r
-        else:
-            m = rng.integers(4, 7)
-            ang, rad = np.sort(rng.uniform(0, 2 * np.pi, m)), rng.uniform(0.7, 1.0, m)
-            px, py = rad * np.cos(ang), rad * np.sin(ang)
-            inside = np.ones_like(u, bool)
-            for j in range(m):
-                x0, y0, x1, y1 = px[j], py[j], px[(j + 1) % m], py[(j + 1) % m]
-                inside &= (x1 - x0) * (v - y0) - (y1 - y0) * (u - x0) >= 0
-            if inside.sum() < 0.1 * R * R:
-                inside = (u / 0.8) ** 2 + (v / 0.8) ** 2 <= 1
-        w, h = rng.uniform(0.1, 0.6, 2)
-        X, Y = u * w / 2, v * h / 2
-        k = rng.uniform(0.5, 4.0) * rng.choice([-1, 1])
-        P = np.stack([np.sin(k * X) / k, Y, (1 - np.cos(k * X)) / k
-                      + rng.uniform(0, 0.02) * np.sin(rng.uniform(2, 8) * Y + rng.uniform(0, 6))], -1)
-        q = rng.normal(size=4)
-        q /= np.linalg.norm(q)
-        a, b, cq, d = q
-        rot = np.array([[a*a+b*b-cq*cq-d*d, 2*(b*cq-a*d), 2*(b*d+a*cq)], [2*(b*cq+a*d), a*a-b*b+cq*cq-d*d, 2*(cq*d-a*b)],
-                        [2*(b*d-a*cq), 2*(cq*d+a*b), a*a-b*b-cq*cq+d*d]])
-        P = P @ rot.T
-        lo, hi = P[inside].min(0), P[inside].max(0)
-        o, s = (lo + hi) / 2, np.maximum((hi - lo) / 2, 1e-4)
-        imgs[i, ..., :3] = np.where(inside[..., None], (P - o) / s, 0)
-        imgs[i, ..., 3] = inside
-        hs[i] = s
-    return imgs, hs
+    return toy_panel_images(n, R, seed, polygons=True, harmonics=5, ripple=True)
 
 
 # -- models --------------------------------------------------------------------------------------------

@@ -9,45 +9,13 @@ import numpy as np
 import pytest
 import torch
 
+from garmage.synthetic.toy_panels import toy_panel_images
 from models.train import EpochBatches, TrainConfig, seed_everything, train
 from models.vae import (AttnBlock, GarmageVAE, PanelBatch, VAEConfig, VAELoss, VAELossConfig, VAEOutput,
                         DiagonalGaussian, chamfer_distance, decoded_points, evaluate_reconstruction,
                         geometry_rmse_mm, mask_geometry, mask_iou, vae_config)
 
 torch.set_num_threads(1)
-
-
-def synthetic_panels(n: int, R: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """``(n, R, R, 4)`` float32 Garmage-like images (ellipses / star blobs as alpha, a bent, rotated sheet
-    normalised by its bbox as xyz, zero outside) and ``(n, 3)`` half-extents in metres."""
-    rng = np.random.default_rng(seed)
-    c = (np.arange(R) + 0.5) / R * 2 - 1
-    u, v = np.meshgrid(c, -c)
-    rho, th = np.hypot(u, v), np.arctan2(v, u)
-    imgs, hs = np.zeros((n, R, R, 4), np.float32), np.zeros((n, 3), np.float32)
-    for i in range(n):
-        if rng.random() < 0.5:
-            a, b = rng.uniform(0.6, 0.98, 2)
-            inside = (u / a) ** 2 + (v / b) ** 2 <= 1
-        else:
-            r = 0.75 + sum(rng.uniform(-0.1, 0.1) * np.cos(m * th + rng.uniform(0, 6.3)) for m in range(1, 5))
-            inside = rho <= r
-        w, h = rng.uniform(0.1, 0.6, 2)
-        X, Y = u * w / 2, v * h / 2
-        k = rng.uniform(0.5, 4.0) * rng.choice([-1, 1])
-        P = np.stack([np.sin(k * X) / k, Y, (1 - np.cos(k * X)) / k], -1)
-        q = rng.normal(size=4)
-        q /= np.linalg.norm(q)
-        a, b, cq, d = q
-        rot = np.array([[a*a+b*b-cq*cq-d*d, 2*(b*cq-a*d), 2*(b*d+a*cq)], [2*(b*cq+a*d), a*a-b*b+cq*cq-d*d, 2*(cq*d-a*b)],
-                        [2*(b*d-a*cq), 2*(cq*d+a*b), a*a-b*b-cq*cq+d*d]])
-        P = P @ rot.T
-        lo, hi = P[inside].min(0), P[inside].max(0)
-        o, s = (lo + hi) / 2, np.maximum((hi - lo) / 2, 1e-4)
-        imgs[i, ..., :3] = np.where(inside[..., None], (P - o) / s, 0)
-        imgs[i, ..., 3] = inside
-        hs[i] = s
-    return imgs, hs
 
 
 # -- architecture --------------------------------------------------------------------------------------
@@ -165,7 +133,7 @@ def test_inside_loss_ignores_xyz_outside_the_panel():
 
 
 def test_tiny_vae_training_loss_halves():
-    imgs, hs = synthetic_panels(128, 32, seed=0)
+    imgs, hs = toy_panel_images(128, 32, seed=0)
     X = torch.from_numpy(imgs).permute(0, 3, 1, 2).contiguous()
     data = EpochBatches(len(X), 16, lambda i: PanelBatch(X[i]), seed=0)
     seed_everything(0)
@@ -231,7 +199,7 @@ def test_registry_aliases_and_pyfunc(tmp_path: Path, monkeypatch):
     assert str(client.get_model_version_by_alias(REGISTERED_NAME, CANDIDATE).version) == v3.version
 
     loaded = mlflow.pyfunc.load_model(f"models:/{REGISTERED_NAME}@{CHAMPION}")
-    imgs, _ = synthetic_panels(3, 16, seed=1)
+    imgs, _ = toy_panel_images(3, 16, seed=1)
     out = loaded.predict(imgs)
     assert out.shape == (3, 16, 16, 4) and out.dtype == np.float32
     ref = model.reconstruct(torch.from_numpy(imgs).permute(0, 3, 1, 2)).permute(0, 2, 3, 1).numpy()
@@ -301,3 +269,16 @@ def test_mirror_augmentation_is_the_sagittal_mirror_of_the_panel():
     assert chamfer_distance(p1, p0 * np.array([-1.0, 1.0, 1.0])) == pytest.approx(0.0, abs=1e-7)
     with pytest.raises(ValueError, match="mirror_prob"):
         VAELossConfig(mirror_prob=1.5)
+
+
+def test_toy_panel_images_are_valid_garmages():
+    imgs, hs = toy_panel_images(24, 32, seed=5, polygons=True, harmonics=5, ripple=True)
+    assert imgs.shape == (24, 32, 32, 4) and hs.shape == (24, 3) and imgs.dtype == np.float32
+    inside = imgs[..., 3] >= 0.5
+    assert np.all(np.abs(imgs[..., :3]) <= 1 + 1e-5) and np.all(imgs[~inside][:, :3] == 0)
+    # bbox-normalised: each channel spans [-1, 1] over the outline
+    for i in range(24):
+        xyz = imgs[i][inside[i]][:, :3]
+        assert np.allclose(xyz.min(0), -1, atol=1e-4) and np.allclose(xyz.max(0), 1, atol=1e-4)
+    again, _ = toy_panel_images(24, 32, seed=5, polygons=True, harmonics=5, ripple=True)
+    assert np.array_equal(imgs, again)
