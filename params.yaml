@@ -52,7 +52,7 @@ train_vae:
   warmup_steps: 100
   precision: bf16
   mask_prob: 0.25                # paper: geometry channels masked with p = 0.25
-  mirror_prob: 0.5               # sagittal-mirror augmentation (x -> -x, columns reversed); paper: none
+  mirror_prob: 0.0               # sagittal-mirror augmentation (x -> -x, columns reversed): no gain measured here; paper: none
   kl_weight: 0.000001            # paper: MSE + 1e-6 KL
   seed: 0
   max_seconds: 290.0             # CPU budget of the loop (VAE + encode <= 6 min)
