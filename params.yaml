@@ -55,7 +55,7 @@ train_vae:
   mirror_prob: 0.0               # sagittal-mirror augmentation (x -> -x, columns reversed): no gain measured here; paper: none
   kl_weight: 0.000001            # paper: MSE + 1e-6 KL
   seed: 0
-  max_seconds: 290.0             # CPU budget of the loop (VAE + encode <= 6 min)
+  max_seconds: 330.0             # CPU budget of the loop (+ eval ~6-15 s, encode ~3 s: VAE + encode <= 6 min)
   time_schedule: true            # the cosine ends at LR 0 when the clock binds (reproducible only when steps bind)
   val_panels: 512
   threads: 0
