@@ -82,4 +82,4 @@ def test_paper_profile_is_the_papers_setting():
     assert p.ingest.particle_distance == pytest.approx(0.006)
     # the profile holds every section of params.yaml, with the same keys
     assert set(to_dict(p)) == set(to_dict(cpu))
-    assert cpu.train_vae.time_schedule and cpu.train_vae.max_seconds <= 300
+    assert cpu.train_vae.time_schedule and cpu.train_vae.max_seconds <= 340   # + eval + encode <= 6 min
