@@ -43,10 +43,10 @@ rasterize:
 
 train_vae:
   size: cpu                      # cpu (fast CPU blocks, alpha as a BCE-trained logit) | paper (authors' AutoencoderKL layout) | tiny
-  steps: 4000                    # upper bound; on 2 cores the clock binds first (~1500-1900 steps)
+  steps: 4000                    # upper bound; on 2 cores the clock binds first (~1100-2200 steps)
   epochs: 0                      # > 0: passes over the training panels instead of steps
   batch_size: 32
-  lr: 0.002                      # measured best of 5e-4 / 1e-3 / 2e-3 / 4e-3 for the 290 s CPU budget
+  lr: 0.002                      # measured best of 5e-4 / 1e-3 / 2e-3 / 4e-3 at the CPU budget (150 s and 600-step sweeps)
   weight_decay: 0.00001
   grad_clip: 5.0
   warmup_steps: 100
