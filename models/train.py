@@ -28,11 +28,13 @@ EMA is on) and ``config.json`` (the train config and the caller's ``model_config
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import json
 import math
 import os
 import random
+import tempfile
 import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -41,8 +43,6 @@ from typing import Any, Callable, Iterable, Iterator, Mapping
 import numpy as np
 import torch
 from torch import Tensor, nn
-
-from garmage.io.atomic import atomic_path, atomic_write_text
 
 __all__ = [
     "TrainConfig", "TrainResult", "NonFiniteLossError", "train", "lr_at", "seed_everything", "EpochBatches",
@@ -213,12 +213,30 @@ def batch_size_of(batch: Any) -> int:
 
 
 def atomic_save(obj: Any, path: str | os.PathLike) -> None:
-    """``torch.save`` to a temporary file beside ``path``, fsync, then rename (never half-written)."""
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:
+    """``torch.save`` to a temporary file beside ``path``, fsync, then ``os.replace`` (never half-written)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
             torch.save(obj, f)
             f.flush()
             os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def load_weights(model: nn.Module, out_dir: str | os.PathLike) -> nn.Module:
@@ -384,7 +402,7 @@ def train(model: nn.Module, loss_fn: Callable[[nn.Module, Any], Mapping[str, Ten
         out.mkdir(parents=True, exist_ok=True)
         mc = (model_config.to_dict() if hasattr(model_config, "to_dict") else
               dataclasses.asdict(model_config) if dataclasses.is_dataclass(model_config) else model_config)
-        atomic_write_text(out / "config.json", json.dumps(
+        _atomic_write_text(out / "config.json", json.dumps(
             {"train": cfg.to_dict(), "model": mc, "model_class": type(model).__name__}, indent=2, default=str) + "\n")
 
     def elapsed() -> float:
