@@ -28,7 +28,6 @@ EMA is on) and ``config.json`` (the train config and the caller's ``model_config
 from __future__ import annotations
 
 import contextlib
-import copy
 import dataclasses
 import json
 import math
@@ -212,14 +211,18 @@ def batch_size_of(batch: Any) -> int:
     return 1
 
 
-def atomic_save(obj: Any, path: str | os.PathLike) -> None:
-    """``torch.save`` to a temporary file beside ``path``, fsync, then ``os.replace`` (never half-written)."""
+# models/ ships alone as the pyfunc model's code_paths (models/registry.py) and so does not import garmage:
+# this mirrors garmage.io.atomic.atomic_path.
+@contextlib.contextmanager
+def _atomic_file(path: str | os.PathLike, mode: str) -> Iterator[Any]:
+    """An open temporary file beside ``path``: flushed, fsynced and renamed over ``path`` on success,
+    removed on error (``path`` is never half-written and its previous version survives a failure)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
+        with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as f:
+            yield f
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -228,15 +231,10 @@ def atomic_save(obj: Any, path: str | os.PathLike) -> None:
         raise
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def atomic_save(obj: Any, path: str | os.PathLike) -> None:
+    """``torch.save`` to a temporary file beside ``path``, fsync, then ``os.replace`` (never half-written)."""
+    with _atomic_file(path, "wb") as f:
+        torch.save(obj, f)
 
 
 def load_weights(model: nn.Module, out_dir: str | os.PathLike) -> nn.Module:
@@ -402,8 +400,9 @@ def train(model: nn.Module, loss_fn: Callable[[nn.Module, Any], Mapping[str, Ten
         out.mkdir(parents=True, exist_ok=True)
         mc = (model_config.to_dict() if hasattr(model_config, "to_dict") else
               dataclasses.asdict(model_config) if dataclasses.is_dataclass(model_config) else model_config)
-        _atomic_write_text(out / "config.json", json.dumps(
-            {"train": cfg.to_dict(), "model": mc, "model_class": type(model).__name__}, indent=2, default=str) + "\n")
+        with _atomic_file(out / "config.json", "w") as f:
+            f.write(json.dumps({"train": cfg.to_dict(), "model": mc, "model_class": type(model).__name__},
+                               indent=2, default=str) + "\n")
 
     def elapsed() -> float:
         return prior_seconds + time.perf_counter() - t_start
