@@ -375,7 +375,7 @@ class VAEOutput:
     recon: Tensor              # (B, 4, R, R) decoded image (alpha activated when the config says so)
     posterior: DiagonalGaussian
     z: Tensor                  # (B, c, L, L) the latent that was decoded
-    raw: Tensor | None = None  # (B, 4, R, R) the decoder's output before the alpha activation
+    raw: Tensor | None = None  # (B, 4, R, R) the decoder's output before the alpha activation (None: no activation)
 
 
 class GarmageVAE(nn.Module):
@@ -430,7 +430,7 @@ class GarmageVAE(nn.Module):
         post = self.encode(x)
         z = post.sample(generator) if sample else post.mode()          # (B, c, L, L)
         raw = self.decode_raw(z)
-        return VAEOutput(self.activate(raw), post, z, raw)
+        return VAEOutput(self.activate(raw), post, z, raw if self.config.alpha_activation != "none" else None)
 
     @torch.no_grad()
     def latents(self, x: Tensor) -> Tensor:
@@ -589,7 +589,7 @@ class VAELoss:
         nv = w.sum().clamp_min(1.0)
         err = (rec - x).pow(2)                                          # (B, 4, R, R)
         alpha_mse = err[:, 3].mean(dim=(1, 2))                          # (B,)
-        if getattr(getattr(model, "config", None), "alpha_activation", "none") == "sigmoid" and out.raw is not None:
+        if out.raw is not None:                                         # alpha is a logit: raw[:, 3]
             # binary cross-entropy against the coverage alpha minus the target's own entropy: the KL between
             # Bernoulli(target) and Bernoulli(prediction) per pixel, 0 at a perfect outline.
             t = x[:, 3].clamp(0.0, 1.0)

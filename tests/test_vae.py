@@ -225,8 +225,6 @@ def test_sigmoid_alpha_decodes_in_unit_range_and_its_loss_is_zero_at_the_target(
     t[0, :3, 2:6, 2:6] = 0.4
 
     class Fixed(torch.nn.Module):
-        config = vae_config("tiny", 32, alpha_activation="sigmoid")
-
         def __init__(self, logit):
             super().__init__()
             self.logit = logit
