@@ -713,6 +713,8 @@ def evaluate_reconstruction(model: GarmageVAE, images: Tensor | np.ndarray, half
     s = _np(half_extents)
     dev = next(model.parameters()).device
     tgt = x.numpy()
+    srcs = (list(source_points) if source_points is not None
+            else [decoded_points(tgt[i], s[i]) for i in range(len(tgt))])   # once for both inputs
     out: dict[str, float] = {}
     for prefix, sil in (("", False), ("sil_", True)):
         raws = []
@@ -724,10 +726,7 @@ def evaluate_reconstruction(model: GarmageVAE, images: Tensor | np.ndarray, half
         raw = torch.cat(raws)
         rec = postprocess(raw).numpy()
         geo = raw.clamp(-1.0, 1.0).numpy()
-        ch = []
-        for i in range(len(tgt)):
-            src = source_points[i] if source_points is not None else decoded_points(tgt[i], s[i])
-            ch.append(chamfer_distance(decoded_points(rec[i], s[i]), src) * 1000.0)
+        ch = [chamfer_distance(decoded_points(rec[i], s[i]), srcs[i]) * 1000.0 for i in range(len(tgt))]
         out[prefix + "iou"] = float(np.mean(mask_iou(rec, tgt)))
         out[prefix + "rmse_mm"] = float(np.nanmean(geometry_rmse_mm(geo, tgt, s)))
         out[prefix + "chamfer_mm"] = float(np.mean(ch))
