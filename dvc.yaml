@@ -1,55 +1,170 @@
+# GENERATED from stages/registry.py by `garmage dag --write`; do not edit by hand
+# (`garmage dag --check` fails when this file and the registry differ).
 stages:
   ingest:
     cmd: garmage stage ingest
     deps:
-      - garmage/data/garmentcode
-      - garmage/data/avatar
-      - garmage/synthetic
-      - garmage/io
-      - garmage/garment.py
-      - garmage/mesh.py
-      - garmage/stages/ingest.py
+    - ${ingest.input}
+    - garmage/data/avatar
+    - garmage/__init__.py
+    - garmage/config.py
+    - garmage/garment.py
+    - garmage/io/__init__.py
+    - garmage/io/atomic.py
+    - garmage/io/garmageset.py
+    - garmage/io/garmentcode.py
+    - garmage/io/glb.py
+    - garmage/io/obj.py
+    - garmage/io/sidecar.py
+    - garmage/mesh.py
+    - garmage/split.py
+    - garmage/synthetic/__init__.py
+    - garmage/synthetic/body.py
+    - garmage/synthetic/checks.py
+    - garmage/synthetic/design.py
+    - garmage/synthetic/drafting.py
+    - garmage/synthetic/extras.py
+    - garmage/synthetic/flatten.py
+    - garmage/synthetic/garments.py
+    - garmage/synthetic/panels.py
+    - garmage/synthetic/shapes.py
+    - garmage/synthetic/surfaces.py
+    - stages/__init__.py
+    - stages/common.py
+    - stages/ingest.py
     params:
-      - ingest.source
-      - ingest.n
-      - ingest.seed
-      - ingest.particle_distance
-      - ingest.input
-      - ingest.edge_spacing
-      - ingest.min_angle
-      - ingest.max_panels
+    - ingest.source
+    - ingest.input
+    - ingest.edge_spacing
+    - ingest.min_angle
+    - ingest.max_panels
+    - ingest.n
+    - ingest.seed
+    - ingest.particle_distance
     outs:
-      - data/garments
+    - data/garments
   rasterize:
     cmd: garmage stage rasterize
     deps:
-      - data/garments
-      - garmage/garmage_image.py
-      - garmage/modalities
-      - garmage/shards.py
-      - garmage/stages/rasterize.py
+    - data/garments
+    - garmage/__init__.py
+    - garmage/config.py
+    - garmage/garmage_image.py
+    - garmage/garment.py
+    - garmage/io/__init__.py
+    - garmage/io/atomic.py
+    - garmage/io/garmageset.py
+    - garmage/io/garmentcode.py
+    - garmage/io/glb.py
+    - garmage/io/obj.py
+    - garmage/io/sidecar.py
+    - garmage/mesh.py
+    - garmage/modalities/__init__.py
+    - garmage/modalities/boundary.py
+    - garmage/modalities/pointcloud.py
+    - garmage/modalities/preview.py
+    - garmage/modalities/sketch.py
+    - garmage/shards.py
+    - stages/__init__.py
+    - stages/common.py
+    - stages/rasterize.py
     params:
-      - rasterize
+    - rasterize.resolution
+    - rasterize.supersample
+    - rasterize.alpha
+    - rasterize.boundary_spacing
+    - rasterize.boundary_tol_px
+    - rasterize.point_cloud_points
+    - rasterize.point_cloud_inner_density
+    - rasterize.point_cloud_views
+    - rasterize.sketch_views
+    - rasterize.sketch_size
+    - rasterize.sketch_fov
+    - rasterize.shard_size
+    - rasterize.compress_level
+    - rasterize.image_dtype
+    - rasterize.previews
+    - rasterize.roundtrip_checks
+    - rasterize.seed
     outs:
-      - data/garmages
+    - data/garmages
   train_vae:
     cmd: garmage stage train_vae
     deps:
-      - data/garmages
-      - models/vae.py
-      - models/train.py
-      - garmage/stages/train_vae.py
+    - data/garmages
+    - garmage/__init__.py
+    - garmage/config.py
+    - garmage/garmage_image.py
+    - garmage/garment.py
+    - garmage/io/__init__.py
+    - garmage/io/atomic.py
+    - garmage/io/garmageset.py
+    - garmage/io/garmentcode.py
+    - garmage/io/glb.py
+    - garmage/io/obj.py
+    - garmage/io/sidecar.py
+    - garmage/mesh.py
+    - garmage/modalities/__init__.py
+    - garmage/modalities/boundary.py
+    - garmage/modalities/pointcloud.py
+    - garmage/modalities/preview.py
+    - garmage/modalities/sketch.py
+    - garmage/shards.py
+    - models/__init__.py
+    - models/train.py
+    - models/vae.py
+    - stages/__init__.py
+    - stages/common.py
+    - stages/train_vae.py
     params:
-      - train_vae
+    - train_vae.size
+    - train_vae.mask_prob
+    - train_vae.mirror_prob
+    - train_vae.kl_weight
+    - train_vae.val_panels
+    - train_vae.train.steps
+    - train_vae.train.batch_size
+    - train_vae.train.lr
+    - train_vae.train.weight_decay
+    - train_vae.train.grad_clip
+    - train_vae.train.warmup_steps
+    - train_vae.train.seed
+    - train_vae.train.precision
+    - train_vae.train.log_every
+    - train_vae.train.max_seconds
     outs:
-      - checkpoints/vae
+    - checkpoints/vae
   encode:
     cmd: garmage stage encode
     deps:
-      - checkpoints/vae
-      - data/garmages
-      - garmage/stages/train_vae.py
+    - checkpoints/vae
+    - data/garmages
+    - garmage/__init__.py
+    - garmage/config.py
+    - garmage/garmage_image.py
+    - garmage/garment.py
+    - garmage/io/__init__.py
+    - garmage/io/atomic.py
+    - garmage/io/garmageset.py
+    - garmage/io/garmentcode.py
+    - garmage/io/glb.py
+    - garmage/io/obj.py
+    - garmage/io/sidecar.py
+    - garmage/mesh.py
+    - garmage/modalities/__init__.py
+    - garmage/modalities/boundary.py
+    - garmage/modalities/pointcloud.py
+    - garmage/modalities/preview.py
+    - garmage/modalities/sketch.py
+    - garmage/shards.py
+    - models/__init__.py
+    - models/train.py
+    - models/vae.py
+    - stages/__init__.py
+    - stages/common.py
+    - stages/encode.py
+    - stages/train_vae.py
     params:
-      - encode
+    - encode.max_panels
     outs:
-      - data/tokens
+    - data/tokens

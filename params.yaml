@@ -1,5 +1,5 @@
 # One section per stage; loaded into the frozen dataclasses of garmage/config.py (unknown keys fail).
-# dvc.yaml pins the exact keys each stage depends on.
+# dvc.yaml (generated from stages/registry.py) pins the exact keys each stage depends on.
 
 ingest:
   source: synthetic              # synthetic (procedural corpus, the embedded default) | garmageset | garmentcode | glb
@@ -43,26 +43,27 @@ rasterize:
 
 train_vae:
   size: cpu                      # cpu (fast CPU blocks, alpha as a BCE-trained logit) | paper (authors' AutoencoderKL layout) | tiny
-  steps: 4000                    # upper bound; on 2 cores the clock binds first (~1100-2200 steps)
-  epochs: 0                      # > 0: passes over the training panels instead of steps
-  batch_size: 32
-  lr: 0.002                      # measured best of 5e-4 / 1e-3 / 2e-3 / 4e-3 at the CPU budget (150 s and 600-step sweeps)
-  weight_decay: 0.00001
-  grad_clip: 5.0
-  warmup_steps: 100
-  precision: bf16
   mask_prob: 0.25                # paper: geometry channels masked with p = 0.25
   mirror_prob: 0.0               # sagittal-mirror augmentation (x -> -x, columns reversed): no gain measured here; paper: none
   kl_weight: 0.000001            # paper: MSE + 1e-6 KL
-  seed: 0
-  max_seconds: 330.0             # CPU budget of the loop (+ eval ~6-15 s, encode ~3 s: VAE + encode <= 6 min)
-  time_schedule: true            # the cosine ends at LR 0 when the clock binds (reproducible only when steps bind)
   val_panels: 512
   threads: 0
-  progress: false
   device: cpu                    # cpu | cuda | cuda:N | auto
+  train:                         # the training loop's own TrainConfig (models/train.py)
+    steps: 1600                  # step-bound: the same params give the same bytes
+    batch_size: 32
+    lr: 0.002                    # measured best of 5e-4 / 1e-3 / 2e-3 / 4e-3 at the CPU budget
+    weight_decay: 0.00001
+    grad_clip: 5.0
+    warmup_steps: 100
+    precision: bf16
+    seed: 0
+    log_every: 10
+    max_seconds: 0.0             # clock guard (0 = none)
+    progress: false
 
 encode:
   max_panels: 32
   threads: 0
   device: cpu
+

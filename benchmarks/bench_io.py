@@ -26,11 +26,11 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from garmage.config import IngestConfig  # noqa: E402
+from stages.ingest import IngestConfig  # noqa: E402
 from garmage.garment import Garment, GarmentMeta, Panel  # noqa: E402
 from garmage.io.garmentcode import read_garmentcode  # noqa: E402
 from garmage.io.obj import read_obj, write_obj  # noqa: E402
-from garmage.stages.ingest import ingest  # noqa: E402
+from stages.ingest import ingest  # noqa: E402
 
 
 def big_garment(n_panels: int = 14, verts_per_panel: int = 5200) -> Garment:

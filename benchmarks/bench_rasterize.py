@@ -97,7 +97,7 @@ def single_core(g, reps: int) -> dict:
 def stage(g, corpus: int, workers: int) -> dict:
     from garmage.garment import Garment
     from garmage.io.obj import write_obj
-    from garmage.stages.rasterize import RasterizeConfig, rasterize
+    from stages.rasterize import RasterizeConfig, rasterize
 
     tmp = Path(tempfile.mkdtemp())
     res = {}

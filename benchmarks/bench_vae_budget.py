@@ -1,12 +1,11 @@
-"""How VAE quality grows with the CPU budget: the default ``train_vae`` stage at k x its clock; prints JSON.
+"""How VAE quality grows with the budget: the default ``train_vae`` stage at k x its step count; prints JSON.
 
     python benchmarks/bench_vae_budget.py [--garmages data/garmages] [--scale 1 3] [--params params.yaml]
 
-Runs the stage exactly as ``dvc repro`` does (``params.yaml``'s ``train_vae`` section, ``time_schedule``
-on), with ``max_seconds`` multiplied by each ``--scale`` and ``steps`` raised so the clock binds, into a
-temporary folder, and reports the held-out figures (mask IoU, Chamfer / RMSE in mm, full and
-silhouette-only input), steps and seconds. Needs the default run's Garmages (``dvc repro rasterize``).
-It answers "what would the targets take" for the issue's quality targets on 2 cores.
+Runs the stage exactly as ``dvc repro`` does (``params.yaml``'s ``train_vae`` section) with ``train.steps``
+multiplied by each ``--scale``, into a temporary folder, and prints each row as it is measured: held-out
+figures (mask IoU, Chamfer / RMSE in mm, full and silhouette-only input), steps and seconds. Needs the
+default run's Garmages (``dvc repro rasterize``). It answers "what would the targets take" on 2 cores.
 """
 
 from __future__ import annotations
@@ -23,8 +22,8 @@ sys.path.insert(0, str(ROOT))
 
 
 def main() -> None:
-    from garmage.config import load_params
-    from garmage.stages.train_vae import train_vae
+    from stages.params import load_params
+    from stages.train_vae import train_vae
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--garmages", default=str(ROOT / "data" / "garmages"))
@@ -34,12 +33,11 @@ def main() -> None:
     base = load_params(args.params).train_vae
     rows = []
     for k in args.scale:
-        cfg = dataclasses.replace(base, max_seconds=base.max_seconds * k, steps=max(base.steps, int(base.steps * k)),
-                                  time_schedule=True)
+        cfg = dataclasses.replace(base, train=dataclasses.replace(base.train, steps=int(base.train.steps * k)))
         with tempfile.TemporaryDirectory() as tmp:
             rep = train_vae(cfg, args.garmages, Path(tmp) / "vae")
         f = rep.figures
-        row = {"scale": k, "max_seconds": cfg.max_seconds, "steps": f["steps"], "train_seconds": round(f["train_seconds"], 1),
+        row = {"scale": k, "steps": f["steps"], "train_seconds": round(f["train_seconds"], 1),
                **{key: round(f[f"val_{key}"], 4) for key in ("iou", "chamfer_mm", "rmse_mm", "sil_iou", "sil_chamfer_mm",
                                                               "sil_rmse_mm")}}
         rows.append(row)

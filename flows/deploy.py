@@ -12,7 +12,7 @@ from prefect.deployments.runner import EntrypointType, RunnerDeployment
 from prefect.schedules import Cron
 
 from flows.pipeline import garmage_pipeline
-from garmage.config import load_params
+from stages.params import load_params
 
 
 def build_deployment(params_path: str = "params.yaml", root: str = ".") -> RunnerDeployment:

@@ -1,6 +1,6 @@
 """``torch.nn.Module``s and their losses, one model per file, and the one training loop (:mod:`models.train`).
 
-No tracking/orchestration imports here: :mod:`models.registry` (MLflow) is imported explicitly by the
+No tracking/orchestration imports here: :mod:`tasks.registry` (MLflow) is imported explicitly by the
 callers that need it.
 """
 

@@ -1,8 +1,10 @@
 """The one cached Prefect task every stage runs through.
 
-Its cache key is computed by the flow from what the stage's result depends on: the stage's params section,
-the content fingerprints of its inputs (a stage output is fingerprinted by its ``manifest.json``), the
-source of the code that computes it, and the output path. Same key -> Prefect returns the persisted
+Its cache key is computed by the flow from what the stage's result depends on: the params of the stage's
+section that change results (``workers``, ``threads``, ``progress``, ``device`` do not), the content
+fingerprints of its inputs (a stage output is fingerprinted by its ``manifest.json``), the source of the
+code that computes it — the import closure of the stage function (:mod:`stages.deps`), the same files
+``dvc.yaml`` lists — and the output path. Same key -> Prefect returns the persisted
 result and the stage does not execute. The flow also checks that the output folder on disk is the one the
 key produced (recorded under ``.state/``); a deleted or replaced output forces a refresh.
 """
@@ -16,22 +18,17 @@ from typing import Any
 
 from prefect import task
 
-from garmage.config import load_params, to_dict
-from garmage.stages.common import fingerprint, read_manifest
+from stages import registry
+from stages.common import fingerprint, read_manifest
+from stages.deps import code_fingerprint as _closure_fingerprint
+from stages.params import load_params, to_dict
 from tasks.env import state_dir
-from tasks.runner import STAGES, run_stage
-
-_CODE_DIRS = ("garmage", "models", "tasks")
+from tasks.runner import run_stage
 
 
-def code_fingerprint(repo: Path | None = None) -> str:
-    """SHA-256 over the library's Python sources (any code change invalidates every stage's cache)."""
-    repo = repo or Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
-    for d in _CODE_DIRS:
-        for f in sorted((repo / d).rglob("*.py")):
-            h.update(str(f.relative_to(repo)).encode() + b"\0" + f.read_bytes())
-    return h.hexdigest()
+def code_fingerprint(stage: str) -> str:
+    """SHA-256 over the import closure of ``stage``'s function (a change elsewhere keeps its cache)."""
+    return _closure_fingerprint(registry.get(stage).module)
 
 
 def stage_key(stage: str, params_section: dict[str, Any], inputs: list[str], out: str, code: str,
@@ -52,17 +49,6 @@ def _key_record(stage: str) -> Path:
     return state_dir() / "prefect" / "stage-keys" / f"{stage}.json"
 
 
-def output_is_current(stage: str, out: str, key: str) -> bool:
-    """True when ``out`` holds exactly what the run with ``key`` wrote."""
-    rec = _key_record(stage)
-    man = read_manifest(out)
-    if man is None or not rec.is_file():
-        return False
-    try:
-        saved = json.loads(rec.read_text())
-    except (OSError, json.JSONDecodeError):
-        return False
-    return saved.get("key") == key and saved.get("manifest") == fingerprint(out)
 
 
 def _record(stage: str, out: str, key: str) -> None:
@@ -71,22 +57,47 @@ def _record(stage: str, out: str, key: str) -> None:
     atomic_write_json(_key_record(stage), {"key": key, "out": str(out), "manifest": fingerprint(out)})
 
 
+def key_of_run(stage: str, params_path: str, out: str, kwargs: dict[str, Any]) -> str:
+    """The cache key of running ``stage`` now: evaluated when the task starts, i.e. after its upstream
+    stages rewrote their outputs, so the input fingerprints are those of the data it will read."""
+    spec = registry.get(stage)
+    params = load_params(params_path)
+    return stage_key(stage, spec.result_params(getattr(params, stage)), list(kwargs.values()), out,
+                     code_fingerprint(stage), kwargs)
+
+
+def output_intact(stage: str, out: str) -> bool:
+    """True when ``out`` is still what the last run of ``stage`` recorded (not deleted or replaced behind
+    the flow's back). Independent of the key, so the flow can decide ``refresh_cache`` when it submits."""
+    rec = _key_record(stage)
+    if read_manifest(out) is None or not rec.is_file():
+        return False
+    try:
+        saved = json.loads(rec.read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return saved.get("out") == str(out) and saved.get("manifest") == fingerprint(out)
+
+
 def _cache_key(context: Any, parameters: dict[str, Any]) -> str:
-    return f"garmage-{parameters['stage']}-{parameters['cache_key']}"
+    """Evaluated when the task starts (after its upstream tasks finished), from the data it will read."""
+    stage, out = parameters["stage"], parameters["out"]
+    return f"garmage-{stage}-{key_of_run(stage, parameters['params_path'], out, parameters['kwargs'])}"
 
 
 @task(name="stage", task_run_name="{stage}", cache_key_fn=_cache_key, persist_result=True)
-def stage_task(stage: str, cache_key: str, params_path: str, out: str, kwargs: dict[str, Any]) -> dict[str, Any]:
-    """Run ``stage`` (logged to MLflow) and return its figures and failures; cached by ``cache_key``."""
+def stage_task(stage: str, params_path: str, out: str, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Run ``stage`` (logged to MLflow) and return its figures and failures; cached by :func:`_cache_key`."""
+    key = key_of_run(stage, params_path, out, kwargs)
     params = load_params(params_path)
     report = run_stage(stage, params, out, **kwargs)
-    _record(stage, out, cache_key)
-    section = getattr(params, STAGES[stage][0], None)
+    _record(stage, out, key)
     return {
         "stage": stage,
         "out": str(out),
-        "params": to_dict(section) if section is not None else {},
+        "params": to_dict(getattr(params, stage)),
         "figures": report.figures,
         "failures": [list(f) for f in report.failures],
         "mlflow_run_id": report.info.get("mlflow_run_id"),
+        "registered": report.info.get("registered"),
     }

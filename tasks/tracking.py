@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-from garmage.config import TrackingConfig
+from stages.params import TrackingConfig
 from tasks.env import state_dir
 
 
@@ -61,8 +61,12 @@ def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 
 def log_stage(stage: str, params: Mapping[str, Any], figures: Mapping[str, float],
               artifacts: Iterable[str | os.PathLike] = (), cfg: TrackingConfig | None = None,
-              tags: Mapping[str, str] | None = None, history: list[dict[str, float]] | None = None) -> str:
-    """Log one stage run (params, numeric figures, files, per-step curves) as an MLflow run; returns its id."""
+              tags: Mapping[str, str] | None = None, history: list[dict[str, float]] | None = None,
+              inside: Any = None) -> tuple[str, Any]:
+    """Log one stage run (params, numeric figures, files, per-step curves) as an MLflow run.
+
+    ``inside(run_id)``, if given, runs while that run is active (a model logged there belongs to the
+    stage's own run). Returns ``(run_id, inside's result or None)``."""
     mlflow = _mlflow(cfg)
     with mlflow.start_run(run_name=stage, tags={"stage": stage, **(tags or {})}) as run:
         flat = {k: (v if isinstance(v, (int, float, str, bool)) else str(v)) for k, v in _flatten(params).items()}
@@ -84,16 +88,18 @@ def log_stage(stage: str, params: Mapping[str, Any], figures: Mapping[str, float
             p = Path(a)
             if p.is_file():
                 mlflow.log_artifact(str(p))
-        return run.info.run_id
+        extra = inside(run.info.run_id) if inside is not None else None
+        return run.info.run_id, extra
 
 
-def register_vae(report, params: Mapping[str, Any], cfg: TrackingConfig | None = None) -> dict[str, Any]:
-    """Log the trained VAE as the pyfunc model ``garmage-vae``; ``candidate`` moves to the new version,
-    ``champion`` only when its validation Chamfer beats the current champion's."""
-    _mlflow(cfg)
-    from models.registry import log_vae
-
+def register_vae(report, params: Any, run_id: str) -> dict[str, Any]:
+    """Log the trained VAE (in the active stage run) as the pyfunc model ``garmage-vae``; ``candidate`` moves
+    to the new version, ``champion`` only when its validation Chamfer beats the current champion's on the
+    same reference (dataset fingerprint, resolution, split, metric)."""
     import dataclasses
 
-    v = log_vae(report.info["model"], report.info["metrics"], selection_metric="chamfer_mm", params=params)
+    from tasks.registry import log_vae
+
+    v = log_vae(report.info["model"], report.info["metrics"], selection_metric="chamfer_mm",
+                reference=report.info.get("reference", {}))
     return dataclasses.asdict(v)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from garmage.config import IngestConfig
+from stages.ingest import IngestConfig
 from garmage.io.obj import write_obj
 
 REPO = Path(__file__).resolve().parents[1]
@@ -109,7 +109,7 @@ def test_ingest_glb_and_bad_source(tmp_path, shared_data):
 
 
 def test_crash_mid_ingest_keeps_previous_output(tmp_path, monkeypatch):
-    from garmage.stages import ingest as stage
+    from stages import ingest as stage
 
     out = tmp_path / "garments"
     cfg = IngestConfig(source="garmentcode", input=str(EMBEDDED), workers=1)
@@ -132,7 +132,7 @@ def test_crash_mid_ingest_keeps_previous_output(tmp_path, monkeypatch):
 
 
 def test_ingest_is_deterministic(tmp_path):
-    from garmage.stages.ingest import ingest
+    from stages.ingest import ingest
 
     a, b = tmp_path / "a", tmp_path / "b"
     ingest(IngestConfig(source="garmentcode", input=str(EMBEDDED), workers=2), a)
@@ -193,7 +193,7 @@ def test_stage_device_flag_is_checked_in_one_line(tmp_path):
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
     assert "train_vae.device: must be cpu, cuda, cuda:N or auto" in bad.stderr
     wrong = run("stage", "ingest", "--device", "cuda", "--no-log", "--out", str(tmp_path / "g"), cwd=REPO)
-    assert wrong.returncode == 2 and "--device applies to train_vae and encode only" in wrong.stderr
+    assert wrong.returncode == 2 and "--device applies to stages with a device param only" in wrong.stderr
     if not torch.cuda.is_available():
         r = run("stage", "train_vae", "--device", "cuda", "--no-log", "--out", str(tmp_path / "v"), cwd=REPO)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1

@@ -16,12 +16,14 @@ REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
 
+
 def _copy_project(dst: Path) -> None:
     stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
-    paths = {"dvc.yaml", "params.yaml"}
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    paths = {"dvc.yaml", "params.yaml", params["ingest"]["input"]}
     outs = {o for st in stages.values() for o in st.get("outs", [])}
     for st in stages.values():
-        paths.update(d for d in st.get("deps", []) if d not in outs)
+        paths.update(d for d in st.get("deps", []) if d not in outs and "${" not in d)
     for rel in sorted(paths):
         src = REPO / rel
         if src.is_dir():
@@ -31,11 +33,29 @@ def _copy_project(dst: Path) -> None:
             shutil.copy2(src, dst / rel)
 
 
-def _run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}")
+def _run(cmd: list[str], cwd: Path, **extra_env: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", **extra_env)
     r = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, f"{cmd}: {r.stdout}\n{r.stderr}"
     return r
+
+
+def _check_code_deps(proj: Path, trace: Path) -> None:
+    """Every repository module a stage run loaded (traced by `garmage stage`: its lazy imports) is one of
+    its dvc.yaml deps; the orchestration layers and the DAG declaration are no stage's computation."""
+    sys.path.insert(0, str(REPO))
+    from stages.deps import DAG_MODULES, module_file
+
+    stages = yaml.safe_load((proj / "dvc.yaml").read_text())["stages"]
+    for name, st in stages.items():
+        loaded = json.loads((trace / f"{name}.json").read_text())
+        assert name != "rasterize" or any(m.startswith("garmage.modalities") for m in loaded), loaded
+        deps = set(st["deps"])
+        for m in loaded:
+            if m in DAG_MODULES or m.split(".")[0] not in ("garmage", "models", "stages"):
+                continue
+            rel = str(module_file(m, REPO).relative_to(REPO))
+            assert rel in deps, f"stage {name} imported {m} ({rel}) but dvc.yaml does not list it"
 
 
 def test_dvc_repro_then_noop(tmp_path):
@@ -45,14 +65,17 @@ def test_dvc_repro_then_noop(tmp_path):
     p = yaml.safe_load((proj / "params.yaml").read_text())
     p["ingest"].update(n=6, workers=1)
     p["rasterize"].update(resolution=32, point_cloud_points=256, sketch_views=1, previews=1)
-    p["train_vae"].update(size="tiny", steps=20, max_seconds=60.0)
+    p["train_vae"]["size"] = "tiny"
+    p["train_vae"]["train"].update(steps=20)
     (proj / "params.yaml").write_text(yaml.safe_dump(p))
     _run(["git", "init", "-q"], proj)
     _run([str(BIN / "dvc"), "init", "-q"], proj)
     _run([str(BIN / "dvc"), "config", "core.analytics", "false"], proj)
-    r1 = _run([str(BIN / "dvc"), "repro"], proj)
+    trace = tmp_path / "trace"
+    r1 = _run([str(BIN / "dvc"), "repro"], proj, GARMAGE_TRACE_IMPORTS=str(trace))
     for st in ("ingest", "rasterize", "train_vae", "encode"):
         assert f"Running stage '{st}'" in r1.stdout
+    _check_code_deps(proj, trace)
     assert np.load(proj / "data" / "tokens" / "tokens.npz")["tokens"].shape[1:] == (32, 72)
     idx = json.loads((proj / "data" / "garmages" / "index.json").read_text())
     assert sum(len(s["ids"]) for s in idx["shards"]) == 6

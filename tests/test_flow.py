@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from dataclasses import dataclass
+
 from garmage.io.garmageset import write_garmageset
 
 
@@ -18,41 +20,46 @@ def _setup_root(tmp_path: Path, garment) -> Path:
     return tmp_path
 
 
-def _count_stage(params, out: Path, **kw):
-    """A tiny downstream stage used to test cache propagation: counts garments with >= min_panels."""
-    from garmage.stages.common import StageReport, read_manifest, staged_output, write_manifest
+@dataclass(frozen=True)
+class CountConfig:
+    min_panels: int = 2
+    workers: int = 0
 
-    items = read_manifest(kw["upstream"])["items"]
-    n = sum(1 for it in items if it["panels"] >= kw["min_panels"])
-    with staged_output(out) as tmp:
-        write_manifest(tmp, "count", {"min_panels": kw["min_panels"]}, {"count": n}, [], [])
-    return StageReport("count", out, {"count": float(n)})
+
+def _count_stage(cfg: CountConfig, out_dir: Path, upstream: str):
+    """A tiny downstream stage used to test cache propagation: counts garments with >= min_panels."""
+    from stages.common import StageReport, read_manifest, staged_output, write_manifest
+
+    items = read_manifest(upstream)["items"]
+    n = sum(1 for it in items if it["panels"] >= cfg.min_panels)
+    with staged_output(out_dir) as tmp:
+        write_manifest(tmp, "count", {"min_panels": cfg.min_panels}, {"count": n}, [], [])
+    return StageReport("count", out_dir, {"count": float(n)})
 
 
 @pytest.fixture
 def pipeline(prefect_server, monkeypatch):
+    """The flow over a two-stage registry: ingest + the tiny count stage (the cache mechanics are the same
+    for every stage; the whole DAG runs in test_deploy)."""
     from flows import pipeline as pl
-    from tasks import runner
+    from stages import params as sp, registry
 
-    monkeypatch.setitem(runner.STAGES, "count", ("no_such_section", _count_stage))
-    # the cache mechanics are the same for every stage: test them on ingest (+ the tiny count stage),
-    # the whole DAG runs in test_deploy
-    monkeypatch.setattr(pl, "PIPELINE", pl.PIPELINE[:1])
+    count = registry.StageDef("count", _count_stage, CountConfig, "data/count",
+                              inputs={"upstream": "data/garments"})
+    monkeypatch.setattr(registry, "STAGES", (registry.get("ingest"), count))
+    monkeypatch.setattr(sp, "Params", sp._make_params())
     return pl
 
 
-def _with_count(pl, min_panels: int):
-    def inputs(params, root):
-        up = str(root / "data" / "garments")
-        return [up], {"upstream": up, "min_panels": min_panels}
-
-    return pl.PIPELINE[:1] + [pl.StageSpec("count", "data/count", inputs)]
+def _set(root: Path, section: str, **kv) -> None:
+    p = yaml.safe_load((root / "params.yaml").read_text())
+    p.setdefault(section, {}).update(kv)
+    (root / "params.yaml").write_text(yaml.safe_dump(p))
 
 
 def test_rerun_executes_nothing_and_params_change_reruns_dependants(tmp_path, two_panel_garment, pipeline, monkeypatch):
     pl = pipeline
     root = _setup_root(tmp_path, two_panel_garment)
-    monkeypatch.setattr(pl, "PIPELINE", _with_count(pl, 2))
 
     r1 = pl.garmage_pipeline(params_path="params.yaml", root=str(root))
     assert {k: v["status"] for k, v in r1.items()} == {"ingest": "executed", "count": "executed"}
@@ -62,8 +69,11 @@ def test_rerun_executes_nothing_and_params_change_reruns_dependants(tmp_path, tw
     r2 = pl.garmage_pipeline(params_path="params.yaml", root=str(root))
     assert {k: v["status"] for k, v in r2.items()} == {"ingest": "cached", "count": "cached"}
 
-    # a downstream-only change re-runs only the downstream stage
-    monkeypatch.setattr(pl, "PIPELINE", _with_count(pl, 3))
+    # a volatile param (workers) changes nothing; a downstream-only change re-runs only the downstream stage
+    _set(root, "count", workers=2)
+    r3 = pl.garmage_pipeline(params_path="params.yaml", root=str(root))
+    assert {k: v["status"] for k, v in r3.items()} == {"ingest": "cached", "count": "cached"}
+    _set(root, "count", min_panels=3)
     r3 = pl.garmage_pipeline(params_path="params.yaml", root=str(root))
     assert {k: v["status"] for k, v in r3.items()} == {"ingest": "cached", "count": "executed"}
     assert r3["count"]["figures"]["count"] == 0

@@ -12,8 +12,8 @@ from garmage.config import ConfigError
 from garmage.garment import Garment, GarmentMeta
 from garmage.io.obj import write_obj
 from garmage.shards import GarmageDataset, GarmageRecord, ShardWriter, iter_shard, summarize_dataset, summarize_shard
-from garmage.stages.common import read_manifest
-from garmage.stages.rasterize import RasterizeConfig, hash_split, rasterize
+from stages.common import read_manifest
+from stages.rasterize import RasterizeConfig, hash_split, rasterize
 
 REPO = Path(__file__).resolve().parents[1]
 SMALL = dict(resolution=64, supersample=4, point_cloud_points=256, point_cloud_views=4, sketch_views=2,

@@ -7,7 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from garmage.config import EncodeConfig, IngestConfig, RasterizeConfig, VAEStageConfig
+from stages.encode import EncodeConfig
+from stages.ingest import IngestConfig
+from stages.rasterize import RasterizeConfig
+from stages.train_vae import VAEStageConfig
 from garmage.io.garmageset import write_garmageset
 
 
@@ -15,8 +18,8 @@ from garmage.io.garmageset import write_garmageset
 def tiny_garmages(tmp_path_factory):
     from conftest import make_grid_panel
     from garmage.garment import Garment, GarmentMeta
-    from garmage.stages.ingest import ingest
-    from garmage.stages.rasterize import rasterize
+    from stages.ingest import ingest
+    from stages.rasterize import rasterize
 
     root = tmp_path_factory.mktemp("vae")
     gs = []
@@ -32,11 +35,13 @@ def tiny_garmages(tmp_path_factory):
 
 
 def test_train_vae_loss_drops_and_metrics_written(tiny_garmages):
-    from garmage.stages.train_vae import encode, load_vae, train_vae
+    from stages.train_vae import encode, load_vae, train_vae
 
     root = tiny_garmages
-    cfg = VAEStageConfig(size="tiny", steps=120, batch_size=8, warmup_steps=10, precision="fp32", max_seconds=0,
-                         threads=1)
+    from models.train import TrainConfig
+
+    cfg = VAEStageConfig(size="tiny", threads=1, train=TrainConfig(steps=120, batch_size=8, warmup_steps=10,
+                                                                   precision="fp32", progress=False))
     rep = train_vae(cfg, root / "garmages", root / "vae")
     f = rep.figures
     assert f["steps"] == 120 and f["loss_drop_ratio"] >= 2.0, f

@@ -1,4 +1,4 @@
-"""The Garmage VAE (models/vae.py) and its registry (models/registry.py), on synthetic geometry images."""
+"""The Garmage VAE (models/vae.py), on synthetic geometry images."""
 
 from __future__ import annotations
 
@@ -166,47 +166,6 @@ def test_metrics_on_known_cases():
     assert chamfer_distance(a, a) == 0.0
     assert chamfer_distance(a, a + [0.0, 0.0, 1e-3]) == pytest.approx(1e-3)
     assert chamfer_distance(a, np.zeros((0, 3))) == math.inf
-
-
-# -- registry ------------------------------------------------------------------------------------------
-
-def test_registry_aliases_and_pyfunc(tmp_path: Path, monkeypatch):
-    pytest.importorskip("mlflow")
-    import mlflow
-
-    from models.registry import CANDIDATE, CHAMPION, REGISTERED_NAME, is_better, log_vae, metric_direction
-
-    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
-    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
-    mlflow.set_experiment(experiment_id=mlflow.create_experiment("vae-test", artifact_location=(tmp_path / "art").as_uri()))
-    assert metric_direction("chamfer_mm") == "min" and metric_direction("val/iou") == "max"
-    assert is_better(1.0, 2.0, "min") and not is_better(2.0, 2.0, "min") and not is_better(float("nan"), None, "min")
-    with pytest.raises(ValueError):
-        metric_direction("speed")
-
-    seed_everything(0)
-    model = GarmageVAE(vae_config("tiny", 16))
-    client = mlflow.MlflowClient()
-    v1 = log_vae(model, {"chamfer_mm": 5.0, "iou": 0.8})
-    assert v1.promoted and v1.champion_version == v1.version
-    v2 = log_vae(model, {"chamfer_mm": 7.0, "iou": 0.9})                           # worse chamfer
-    assert not v2.promoted
-    assert str(client.get_model_version_by_alias(REGISTERED_NAME, CANDIDATE).version) == v2.version
-    assert str(client.get_model_version_by_alias(REGISTERED_NAME, CHAMPION).version) == v1.version
-    v3 = log_vae(model, {"chamfer_mm": 3.0, "iou": 0.7})                           # better chamfer
-    assert v3.promoted
-    assert str(client.get_model_version_by_alias(REGISTERED_NAME, CHAMPION).version) == v3.version
-    assert str(client.get_model_version_by_alias(REGISTERED_NAME, CANDIDATE).version) == v3.version
-
-    loaded = mlflow.pyfunc.load_model(f"models:/{REGISTERED_NAME}@{CHAMPION}")
-    imgs, _ = toy_panel_images(3, 16, seed=1)
-    out = loaded.predict(imgs)
-    assert out.shape == (3, 16, 16, 4) and out.dtype == np.float32
-    ref = model.reconstruct(torch.from_numpy(imgs).permute(0, 3, 1, 2)).permute(0, 2, 3, 1).numpy()
-    assert np.allclose(out, ref, atol=1e-5)
-    sil = loaded.predict(imgs, params={"silhouette_only": True})
-    assert sil.shape == out.shape
-    assert loaded.metadata.signature is not None
 
 
 def test_sigmoid_alpha_decodes_in_unit_range_and_its_loss_is_zero_at_the_target():

@@ -1,15 +1,18 @@
 """The trained VAE in the MLflow Model Registry: a pyfunc model, the ``candidate`` / ``champion`` aliases.
 
-``log_vae`` logs one trained :class:`models.vae.GarmageVAE` as an MLflow pyfunc model (weights + config as
-artifacts, a tensor signature, explicit ``pip_requirements``, this package as ``code_paths``), registers it
-as ``garmage-vae`` and calls :func:`promote`:
+``log_vae`` logs one trained :class:`models.vae.GarmageVAE` as an MLflow models-from-code pyfunc
+(``tasks/pyfunc/vae_model.py``; weights + config as artifacts, a tensor signature, explicit
+``pip_requirements``, ``models/`` and ``garmage/`` as ``code_paths``) inside the stage's own MLflow run,
+registers it as ``garmage-vae`` and calls :func:`promote`:
 
 * every new version gets the alias ``candidate``;
 * ``champion`` moves to the new version only when its validation metric is **strictly better** than the
   current champion's — lower is better for distances and errors (``chamfer``, ``rmse``, ``mse``, ``loss``),
   higher for overlaps (``iou``), see :func:`metric_direction`; a tie or a non-finite candidate keeps the
-  champion; with no champion yet the first finite candidate becomes champion. The compared value is stored
-  on each version as the tags ``selection_metric`` and ``selection_value``, so the rule needs no run lookup.
+  champion; with no champion yet the first finite candidate becomes champion. Like is compared with like:
+  each version is tagged with ``selection_metric``, ``selection_value`` and ``selection_reference`` (the
+  dataset fingerprint, resolution and split the value was measured on); a champion of another reference is
+  never compared against, so it stays (the returned reason says why).
 
 Loading: ``mlflow.pyfunc.load_model("models:/garmage-vae@champion").predict(images)`` with ``images`` a
 ``(N, R, R, 4)`` float32 array (the rasterizer's layout) returns the ``(N, R, R, 4)`` float32 reconstruction
@@ -33,12 +36,15 @@ import torch
 
 from models.vae import GarmageVAE, VAEConfig
 
-__all__ = ["REGISTERED_NAME", "GarmageVAEPyfunc", "RegisteredVersion", "log_vae", "promote", "metric_direction",
+#: the models-from-code pyfunc file of the VAE (MLflow copies it into the model; no pickled object)
+VAE_PYFUNC = Path(__file__).resolve().parent / "pyfunc" / "vae_model.py"
+_REPO = Path(__file__).resolve().parents[1]
+
+__all__ = ["REGISTERED_NAME", "RegisteredVersion", "log_vae", "promote", "metric_direction",
            "is_better", "CANDIDATE", "CHAMPION"]
 
 REGISTERED_NAME = "garmage-vae"
 CANDIDATE, CHAMPION = "candidate", "champion"
-_MODELS_DIR = Path(__file__).resolve().parent
 _LOWER = ("chamfer", "rmse", "mse", "mae", "loss", "error", "dist")
 _HIGHER = ("iou", "acc", "precision", "recall", "f1")
 
@@ -64,30 +70,6 @@ def is_better(candidate: float, champion: float | None, direction: str) -> bool:
     return candidate < champion if direction == "min" else candidate > champion
 
 
-class GarmageVAEPyfunc(mlflow.pyfunc.PythonModel):
-    """pyfunc wrapper: geometry images ``(N, R, R, 4)`` float32 in, reconstructions of the same shape out."""
-
-    def load_context(self, context: Any) -> None:
-        cfg = json.loads(Path(context.artifacts["config"]).read_text())
-        self.model = GarmageVAE(VAEConfig.from_dict(cfg["model"]))
-        self.model.load_state_dict(torch.load(context.artifacts["weights"], map_location="cpu", weights_only=True))
-        self.model.eval()
-
-    def predict(self, context, model_input, params=None):  # no type hints: MLflow would read them as a schema
-        """model_input : (N, R, R, 4) float32 -> (N, R, R, 4) float32; params: {"silhouette_only": bool}."""
-        x = np.asarray(model_input, dtype=np.float32)
-        if x.ndim == 3:
-            x = x[None]
-        R = self.model.config.resolution
-        if x.ndim != 4 or x.shape[1:] != (R, R, 4):
-            raise ValueError(f"garmage-vae: expected (N, {R}, {R}, 4) float32 images, got {x.shape}")
-        sil = bool((params or {}).get("silhouette_only", False))
-        t = torch.from_numpy(np.ascontiguousarray(x)).permute(0, 3, 1, 2)      # (N, 4, R, R)
-        outs = [self.model.reconstruct(t[i:i + 64], silhouette_only=sil) for i in range(0, len(t), 64)]
-        rec = torch.cat(outs) if outs else torch.zeros(0, 4, R, R)
-        return rec.permute(0, 2, 3, 1).contiguous().numpy().astype(np.float32)  # (N, R, R, 4)
-
-
 @dataclass(frozen=True)
 class RegisteredVersion:
     name: str
@@ -98,6 +80,8 @@ class RegisteredVersion:
     value: float
     promoted: bool                     # champion moved to this version
     champion_version: str | None       # the champion after promotion
+    reason: str = ""                   # why champion moved or stayed
+    reference: str = ""                # what the selection value was measured on
 
 
 def _requirements() -> list[str]:
@@ -105,37 +89,54 @@ def _requirements() -> list[str]:
             f"mlflow=={mlflow.__version__}"]
 
 
+def reference_key(reference: Mapping[str, Any], metric: str) -> str:
+    """One string naming what a selection value was measured on: metric + sorted reference items."""
+    items = ",".join(f"{k}={reference[k]}" for k in sorted(reference))
+    return f"metric={metric};{items}"
+
+
 def promote(version: str, value: float, metric: str, *, name: str = REGISTERED_NAME,
-            client: mlflow.MlflowClient | None = None) -> tuple[bool, str | None]:
-    """Tag ``version`` with its selection metric, alias it ``candidate`` and move ``champion`` to it when it is
-    strictly better than the current champion (see the module docstring). Returns ``(promoted, champion)``."""
+            reference: Mapping[str, Any] | None = None,
+            client: mlflow.MlflowClient | None = None) -> tuple[bool, str | None, str]:
+    """Tag ``version`` with its selection metric and reference, alias it ``candidate`` and move ``champion`` to
+    it when it is strictly better than the current champion **measured on the same reference** (dataset
+    fingerprint, resolution, split, metric). A champion of another reference is never compared with: it
+    stays, and the reason says so (re-evaluate it on the new reference, or set the alias by hand).
+    Returns ``(promoted, champion version, reason)``."""
     client = client or mlflow.MlflowClient()
     direction = metric_direction(metric)
+    ref = reference_key(reference or {}, metric)
     client.set_model_version_tag(name, version, "selection_metric", metric)
     client.set_model_version_tag(name, version, "selection_value", repr(float(value)))
     client.set_model_version_tag(name, version, "selection_direction", direction)
+    client.set_model_version_tag(name, version, "selection_reference", ref)
+    for k, v in (reference or {}).items():
+        client.set_model_version_tag(name, version, f"reference.{k}", str(v))
     client.set_registered_model_alias(name, CANDIDATE, version)
     try:
         champ = client.get_model_version_by_alias(name, CHAMPION)
     except MlflowException:
         champ = None
-    champ_value = None
-    if champ is not None:
-        if champ.tags.get("selection_metric") not in (None, metric):
-            raise ValueError(f"promote: champion v{champ.version} was selected on {champ.tags['selection_metric']!r}, "
-                             f"not {metric!r}; compare like with like")
-        v = champ.tags.get("selection_value")
-        champ_value = float(v) if v is not None else None
+    if champ is None:
+        if is_better(float(value), None, direction):
+            client.set_registered_model_alias(name, CHAMPION, version)
+            return True, str(version), "first finite candidate"
+        return False, None, f"non-finite {metric}"
+    if champ.tags.get("selection_reference", "") != ref:
+        return False, str(champ.version), (f"champion v{champ.version} was measured on another reference "
+                                           f"({champ.tags.get('selection_reference', 'none')}); not compared")
+    v = champ.tags.get("selection_value")
+    champ_value = float(v) if v is not None else None
     if is_better(float(value), champ_value, direction):
         client.set_registered_model_alias(name, CHAMPION, version)
-        return True, str(version)
-    return False, None if champ is None else str(champ.version)
+        return True, str(version), f"{metric} {value:.6g} beats v{champ.version}'s {champ_value:.6g}"
+    return False, str(champ.version), f"{metric} {value:.6g} does not beat v{champ.version}'s {champ_value}"
 
 
 def log_vae(model: GarmageVAE, metrics: Mapping[str, float], *, selection_metric: str = "chamfer_mm",
-            name: str = REGISTERED_NAME, params: Mapping[str, Any] | None = None, run_name: str = "train_vae",
+            name: str = REGISTERED_NAME, reference: Mapping[str, Any] | None = None,
             tags: Mapping[str, str] | None = None) -> RegisteredVersion:
-    """Log ``model`` (+ ``metrics``, ``params``) as a pyfunc model in a new MLflow run (nested if a run is
+    """Log ``model`` as a pyfunc model in the active MLflow run (the stage's own; a new run if none is
     active), register it as ``name`` and :func:`promote` it on ``metrics[selection_metric]``."""
     if selection_metric not in metrics:
         raise ValueError(f"log_vae: metrics has no {selection_metric!r} (have {sorted(metrics)})")
@@ -148,29 +149,35 @@ def log_vae(model: GarmageVAE, metrics: Mapping[str, float], *, selection_metric
     from mlflow.models import infer_signature
 
     with torch.no_grad():
-        out = GarmageVAEPyfunc()
-        out.model = model
-        example_out = out.predict(None, example)
+        x = torch.from_numpy(example).permute(0, 3, 1, 2)
+        example_out = model.reconstruct(x).permute(0, 2, 3, 1).contiguous().numpy().astype(np.float32)
     signature = infer_signature(example, example_out, params={"silhouette_only": False})
+    reference = {"resolution": R, **(reference or {})}
+    own_run = mlflow.active_run() is None
     with tempfile.TemporaryDirectory(prefix="garmage-vae-") as tmp:
         wpath, cpath = Path(tmp) / "model.pt", Path(tmp) / "config.json"
         torch.save({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, wpath)
         cpath.write_text(json.dumps({"model": cfg.to_dict(), "model_class": "GarmageVAE"}, indent=2) + "\n")
-        with mlflow.start_run(run_name=run_name, nested=mlflow.active_run() is not None,
-                              tags={"stage": "train_vae", **(tags or {})}) as run:
-            flat = {f"vae.{k}": (str(v) if isinstance(v, (list, tuple)) else v) for k, v in cfg.to_dict().items()}
-            flat.update({k: (v if isinstance(v, (int, float, str, bool)) else str(v)) for k, v in (params or {}).items()})
-            mlflow.log_params(flat)
-            mlflow.log_metrics({k: float(v) for k, v in metrics.items() if math.isfinite(float(v))})
+        run = mlflow.start_run(run_name="train_vae", tags={"stage": "train_vae", **(tags or {})}) if own_run \
+            else mlflow.active_run()
+        try:
+            mlflow.log_params({f"vae.{k}": (str(v) if isinstance(v, (list, tuple)) else v)
+                               for k, v in cfg.to_dict().items()})
+            if own_run:
+                mlflow.log_metrics({k: float(v) for k, v in metrics.items() if math.isfinite(float(v))})
             info = mlflow.pyfunc.log_model(
-                name="model", python_model=GarmageVAEPyfunc(),
+                name="model", python_model=str(VAE_PYFUNC),
                 artifacts={"weights": str(wpath), "config": str(cpath)},
-                code_paths=[str(_MODELS_DIR)], signature=signature, pip_requirements=_requirements(),
-                registered_model_name=name,
+                code_paths=[str(_REPO / "models"), str(_REPO / "garmage")], signature=signature,
+                pip_requirements=_requirements(), registered_model_name=name,
             )
             run_id = run.info.run_id
+        finally:
+            if own_run:
+                mlflow.end_run()
     version = str(info.registered_model_version)
     value = float(metrics[selection_metric])
-    promoted, champ = promote(version, value, selection_metric, name=name)
+    promoted, champ, reason = promote(version, value, selection_metric, name=name, reference=reference)
     return RegisteredVersion(name=name, version=version, run_id=run_id, model_uri=info.model_uri,
-                             metric=selection_metric, value=value, promoted=promoted, champion_version=champ)
+                             metric=selection_metric, value=value, promoted=promoted, champion_version=champ,
+                             reason=reason, reference=reference_key(reference, selection_metric))

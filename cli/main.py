@@ -1,7 +1,10 @@
 """The ``garmage`` command line.
 
-``garmage ingest``   read a source into canonical garments (the ``ingest`` stage; ``dvc repro`` calls it)
+``garmage ingest``   read a source into canonical garments (the ``ingest`` stage)
 ``garmage inspect``  print one JSON summary of a garment file of any supported format
+``garmage stage``    run one DAG stage as ``dvc repro`` does
+``garmage dag``      print the DAG; ``--write`` regenerates ``dvc.yaml``, ``--check`` fails when it differs
+``garmage params``   print a profile merged with the params file it extends
 ``garmage flow``     run the end-to-end Prefect flow once, or serve it on its cron schedule
 
 Exit codes: 0 success; 1 a batch finished but some inputs failed (each reported on one stderr line);
@@ -18,8 +21,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from garmage.config import SOURCES, ConfigError, Params, load_params
-from garmage.stages.common import one_line
+from garmage.config import ConfigError
+from stages.common import one_line
+from stages.ingest import SOURCES
+from stages.params import Params, load_params
 
 
 def _err(msg: str) -> None:
@@ -172,25 +177,26 @@ def cmd_rasterize(args: argparse.Namespace) -> int:
 def cmd_stage(args: argparse.Namespace) -> int:
     """Run one DAG stage as ``dvc repro`` does: params from params.yaml, logged to MLflow."""
     from garmage.io import FormatError
-
-    from tasks.runner import PIPELINE, STAGES, run_stage, with_section
+    from stages import registry
+    from tasks.runner import run_stage, with_section
 
     name = args.name
-    spec = next(s for s in PIPELINE if s.name == name)
+    spec = registry.get(name)
     dst = args.out or spec.out
     try:
         params = _params(args.params)
         if args.device:
-            section = STAGES[name][0]
-            if not hasattr(getattr(params, section), "device"):
-                raise ConfigError(f"stage {name}: --device applies to train_vae and encode only")
-            params = with_section(params, section, device=args.device)
-        _, kw = spec.inputs(params, Path("."))
+            if not hasattr(getattr(params, name), "device"):
+                raise ConfigError(f"stage {name}: --device applies to stages with a device param only")
+            params = with_section(params, name, device=args.device)
+        kw = {k: str(Path(v)) for k, v in spec.resolved_inputs(params, ".").items()}
         if args.input:
             kw[spec.input_key] = args.input
         if args.vae and "vae_dir" in kw:
             kw["vae_dir"] = args.vae
+        before = set(sys.modules)
         report = run_stage(name, params, dst, log=not args.no_log, **kw)
+        _trace_imports(name, before)
     except (ConfigError, FormatError, ValueError, FileNotFoundError) as e:
         _err(one_line(e))
         return 2
@@ -199,8 +205,58 @@ def cmd_stage(args: argparse.Namespace) -> int:
     fig = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in report.figures.items()
            if not k.startswith(("label_", "category_"))}
     extra = {"registered": report.info["registered"]} if "registered" in report.info else {}
-    print(json.dumps({"stage": name, "out": str(dst), **fig, "failures": len(report.failures), **extra}))
+    print(json.dumps({"stage": name, "out": str(dst), **fig, "failures": len(report.failures), **extra}, default=str))
     return 1 if report.failures else 0
+
+
+def _trace_imports(stage: str, before: set[str]) -> None:
+    """With ``$GARMAGE_TRACE_IMPORTS`` set to a folder, write the repository modules the stage run loaded
+    (lazy imports included) to ``<folder>/<stage>.json``; a test compares them with the stage's code deps
+    (what the stage module imports before it runs is in its static import closure by construction)."""
+    import os
+
+    folder = os.environ.get("GARMAGE_TRACE_IMPORTS")
+    if not folder:
+        return
+    from stages.deps import CODE_PACKAGES
+
+    mods = sorted(m for m in set(sys.modules) - before if m.split(".")[0] in CODE_PACKAGES)
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    (Path(folder) / f"{stage}.json").write_text(json.dumps(mods))
+
+
+def cmd_dag(args: argparse.Namespace) -> int:
+    """Print the DAG; write or check ``dvc.yaml`` against the registry."""
+    from stages import registry
+
+    path = Path(args.dvc_yaml)
+    text = registry.dvc_yaml_text()
+    if args.write:
+        from garmage.io.atomic import atomic_write_text
+
+        atomic_write_text(path, text)
+        print(f"wrote {path}")
+        return 0
+    if args.check:
+        current = path.read_text(encoding="utf-8") if path.is_file() else ""
+        if current != text:
+            _err(f"{path} differs from stages/registry.py: run `garmage dag --write`")
+            return 1
+        print(f"{path} matches the registry ({len(registry.STAGES)} stages)")
+        return 0
+    print(registry.describe())
+    return 0
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    from stages.params import merged_yaml
+
+    try:
+        sys.stdout.write(merged_yaml(args.profile))
+    except ConfigError as e:
+        _err(one_line(e))
+        return 2
+    return 0
 
 
 def cmd_ingest(args: argparse.Namespace) -> int:
@@ -245,7 +301,7 @@ def cmd_flow(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from tasks.runner import PIPELINE
+    from stages.registry import STAGES
     ap = argparse.ArgumentParser(prog="garmage", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="command", required=True)
 
@@ -284,7 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_rasterize)
 
     p = sub.add_parser("stage", help="run one pipeline stage as dvc repro does")
-    p.add_argument("name", choices=[spec.name for spec in PIPELINE])
+    p.add_argument("name", choices=[spec.name for spec in STAGES])
     p.add_argument("--input", help="override the stage's input folder")
     p.add_argument("--out", help="override the stage's output folder")
     p.add_argument("--vae", help="encode: the trained VAE folder (default: checkpoints/vae)")
@@ -292,6 +348,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", help="params file (default: ./params.yaml if present)")
     p.add_argument("--no-log", action="store_true", help="do not log the run to MLflow")
     p.set_defaults(func=cmd_stage)
+
+    p = sub.add_parser("dag", help="print the DAG; --write regenerates dvc.yaml, --check compares it")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--write", action="store_true", help="write dvc.yaml from stages/registry.py")
+    g.add_argument("--check", action="store_true", help="exit 1 when dvc.yaml differs from the registry")
+    p.add_argument("--dvc-yaml", default="dvc.yaml", help="path of dvc.yaml (default: ./dvc.yaml)")
+    p.set_defaults(func=cmd_dag)
+
+    p = sub.add_parser("params", help="print a profile merged with the params file it extends")
+    p.add_argument("profile", help="e.g. profiles/paper.yaml (then: garmage params profiles/paper.yaml > params.yaml)")
+    p.set_defaults(func=cmd_params)
 
     p = sub.add_parser("flow", help="run the end-to-end Prefect flow, or serve it on its schedule")
     p.add_argument("action", choices=("run", "serve"))

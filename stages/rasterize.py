@@ -26,13 +26,96 @@ import multiprocessing
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from garmage.config import RasterizeConfig, to_dict
-from garmage.stages.common import StageReport, staged_output, write_manifest
+from garmage.config import ConfigError, to_dict
+from stages.common import StageReport, staged_output, write_manifest
+
+
+@dataclass(frozen=True)
+class RasterizeConfig:
+    """Rasterize canonical garments into sharded Garmages (``data/garmages/``).
+
+    resolution : Garmage image size ``R`` (paper 256).
+    supersample : rasterize at ``R * supersample`` then sparse-pool (paper 4: 1024 -> 256).
+    alpha : ``coverage`` (alpha = covered fraction of each pixel) or ``binary`` (release: touched = 1).
+    boundary_spacing : 3D spacing (m) of the resampled boundary points (the particle distance).
+    boundary_tol_px : max distance (pixels) from a boundary point to a stitched segment to label it sewing.
+    point_cloud_points : points per garment (Poisson-disk).
+    point_cloud_inner_density : density of occluded surface relative to visible surface.
+    point_cloud_views : virtual cameras of the visibility test.
+    sketch_views : line-art views on a circle (the paper renders 24; 0 = no sketches).
+    sketch_size : sketch image size in pixels.
+    sketch_fov : horizontal field of view of the sketch cameras (degrees).
+    shard_size : garments per shard.
+    compress_level : deflate level of shard members (0 = stored: fastest; 1 shrinks 2-4x at ~0.3-0.6 s/garment).
+    image_dtype : ``float32`` (lossless) or ``float16`` (halves the shards; <= 0.3 mm on a 1 m panel).
+    previews : garments (first ids) that get a preview PNG.
+    roundtrip_checks : garments (first ids) whose Chamfer round trip is measured (area and stitch errors
+        are measured for every garment).
+    seed : seed of the point-cloud sampling (per garment: seed + crc of the id).
+    workers : processes (0 = one per core).
+    """
+
+    resolution: int = 256
+    supersample: int = 4
+    alpha: str = "coverage"
+    boundary_spacing: float = 0.01
+    boundary_tol_px: float = 2.0
+    point_cloud_points: int = 2048
+    point_cloud_inner_density: float = 0.25
+    point_cloud_views: int = 10
+    sketch_views: int = 4
+    sketch_size: int = 256
+    sketch_fov: float = 40.0
+    shard_size: int = 32
+    compress_level: int = 0
+    image_dtype: str = "float32"
+    previews: int = 4
+    roundtrip_checks: int = 4
+    seed: int = 0
+    workers: int = 0
+
+    def __post_init__(self) -> None:
+        def bad(key: str, msg: str) -> None:
+            raise ConfigError(f"rasterize.{key}: {msg}, got {getattr(self, key)!r}")
+
+        if not 8 <= self.resolution <= 4096:
+            bad("resolution", "must be in [8, 4096]")
+        if not 1 <= self.supersample <= 16:
+            bad("supersample", "must be in [1, 16]")
+        if self.alpha not in ("coverage", "binary"):
+            bad("alpha", "must be 'coverage' or 'binary'")
+        if not self.boundary_spacing > 0:
+            bad("boundary_spacing", "must be > 0")
+        if not self.boundary_tol_px > 0:
+            bad("boundary_tol_px", "must be > 0")
+        if self.point_cloud_points < 0:
+            bad("point_cloud_points", "must be >= 0")
+        if not 0 <= self.point_cloud_inner_density <= 1:
+            bad("point_cloud_inner_density", "must be in [0, 1]")
+        if self.point_cloud_views < 0:
+            bad("point_cloud_views", "must be >= 0")
+        if self.sketch_views < 0:
+            bad("sketch_views", "must be >= 0")
+        if not 16 <= self.sketch_size <= 4096:
+            bad("sketch_size", "must be in [16, 4096]")
+        if not 5 <= self.sketch_fov <= 120:
+            bad("sketch_fov", "must be in [5, 120] degrees")
+        if self.shard_size < 1:
+            bad("shard_size", "must be >= 1")
+        if not 0 <= self.compress_level <= 9:
+            bad("compress_level", "must be in [0, 9]")
+        if self.image_dtype not in ("float32", "float16"):
+            bad("image_dtype", "must be 'float32' or 'float16'")
+        if self.previews < 0 or self.roundtrip_checks < 0 or self.workers < 0:
+            raise ConfigError("rasterize: previews, roundtrip_checks and workers must be >= 0")
+
+
 
 _ERRORS = (ValueError, OSError, RuntimeError, IndexError, KeyError, ArithmeticError)
 

@@ -1,4 +1,4 @@
-"""The ``train_vae`` and ``encode`` stages: the masked UNet VAE on Garmage panels, then garment tokens.
+"""The ``train_vae`` stage: the masked UNet VAE on Garmage panels (the ``encode`` stage is :mod:`stages.encode`).
 
 ``train_vae`` reads the panels of the ``train`` split of a Garmage dataset (``data/garmages/``), trains
 :class:`models.vae.GarmageVAE` through the shared loop (:func:`models.train.train`), evaluates it on the
@@ -10,15 +10,6 @@
     previews/*.png  input vs output panels, full and silhouette-only
     manifest.json
 
-``encode`` turns every garment into tokens T_i = D_i ⊕ B_i ⊕ Z_i (2 + 6 + 64 = 72 values), zero-padded to
-``max_panels`` with a padding mask, normalised per part with statistics of the training split stored
-beside the tokens (``data/tokens/``)::
-
-    tokens.npz      ids (G,), split (G,), tokens (G, N, 72) float32 normalised, mask (G, N) bool,
-                    labels (G, N) int, raw (G, N, 72) float32 unnormalised
-    stats.json      mean/std per token channel (train split), the layout of the 72 values
-    manifest.json
-
 No tracking here: per-step metrics go to the ``on_metrics`` callback the caller passes.
 """
 
@@ -27,14 +18,56 @@ from __future__ import annotations
 import json
 import os
 import time
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
-from garmage.config import EncodeConfig, VAEStageConfig, to_dict
+from garmage.config import ConfigError, check_device, to_dict
 from garmage.io.atomic import atomic_write_json
-from garmage.stages.common import StageReport, staged_output, write_manifest
+from models.train import TrainConfig
+from stages.common import StageReport, staged_output, write_manifest
+
+
+def _vae_train_default() -> TrainConfig:
+    return TrainConfig(steps=1600, batch_size=32, lr=2e-3, weight_decay=1e-5, grad_clip=5.0, warmup_steps=100,
+                       precision="bf16", seed=0, log_every=10, progress=False, max_seconds=0.0)
+
+
+@dataclass(frozen=True)
+class VAEStageConfig:
+    """Train the masked UNet VAE (``checkpoints/vae/``) through the shared loop.
+
+    size : ``cpu`` (fast CPU blocks, the default) or ``paper`` (the authors' AutoencoderKL layout) or ``tiny``.
+    mask_prob : probability of zeroing a panel's geometry channels (paper 0.25).
+    mirror_prob : probability of training on a panel's sagittal mirror image (augmentation; paper: none).
+    kl_weight : weight of the KL term (paper 1e-6).
+    val_panels : held-out panels evaluated at the end.
+    threads : torch threads (0 = one per core).
+    device : ``cpu``, ``cuda`` (``cuda:N``) or ``auto`` (cuda when torch sees a GPU).
+    train : the training loop's own :class:`models.train.TrainConfig` (steps, epochs, batch size, AdamW,
+        warmup + cosine, precision, EMA, checkpoint/validation intervals, the clock guard ``max_seconds``);
+        paper: AdamW 5e-4, batch 256, 200 epochs; release: wd 1e-5, clip 5.
+    """
+
+    size: str = "cpu"
+    mask_prob: float = 0.25
+    mirror_prob: float = 0.0
+    kl_weight: float = 1e-6
+    val_panels: int = 512
+    threads: int = 0
+    device: str = "cpu"
+    train: TrainConfig = field(default_factory=_vae_train_default)
+
+    def __post_init__(self) -> None:
+        if self.size not in ("cpu", "paper", "tiny"):
+            raise ConfigError(f"train_vae.size: must be cpu, paper or tiny, got {self.size!r}")
+        if not 0 <= self.mask_prob <= 1:
+            raise ConfigError(f"train_vae.mask_prob: must be in [0, 1], got {self.mask_prob}")
+        if not 0 <= self.mirror_prob <= 1:
+            raise ConfigError(f"train_vae.mirror_prob: must be in [0, 1], got {self.mirror_prob}")
+        check_device(self.device, "train_vae")
 
 
 def load_panels(garmages_dir: str | os.PathLike, split: str) -> tuple[np.ndarray, np.ndarray, list[str]]:
@@ -53,7 +86,20 @@ def load_panels(garmages_dir: str | os.PathLike, split: str) -> tuple[np.ndarray
     return np.concatenate(imgs), np.concatenate(half), owner
 
 
-def _threads(n: int) -> None:
+def dataset_fingerprint(garmages_dir: str | os.PathLike) -> str:
+    """16 hex digits naming a Garmage dataset's content: SHA-256 of its manifest's per-file hashes (the
+    params in the manifest, e.g. worker counts, do not enter), or of the folder when it has no manifest."""
+    import hashlib
+
+    from stages.common import fingerprint, read_manifest
+
+    man = read_manifest(garmages_dir)
+    if man is None or "files" not in man:
+        return fingerprint(garmages_dir)[:16]
+    return hashlib.sha256(json.dumps(man["files"], sort_keys=True).encode()).hexdigest()[:16]
+
+
+def set_threads(n: int) -> None:
     import torch
 
     torch.set_num_threads(n or (os.cpu_count() or 1))
@@ -65,11 +111,11 @@ def train_vae(cfg: VAEStageConfig, garmages_dir: str | os.PathLike, out_dir: str
     import torch
 
     from garmage.config import resolve_device
-    from models.train import EpochBatches, TrainConfig, seed_everything, train
+    from models.train import EpochBatches, seed_everything, train
     from models.vae import GarmageVAE, PanelBatch, VAELoss, VAELossConfig, evaluate_reconstruction, vae_config
 
     t0 = time.perf_counter()
-    _threads(cfg.threads)
+    set_threads(cfg.threads)
     device = resolve_device(cfg.device)
     tr_img, tr_half, _ = load_panels(garmages_dir, "train")
     va_img, va_half, _ = load_panels(garmages_dir, "val")
@@ -79,27 +125,24 @@ def train_vae(cfg: VAEStageConfig, garmages_dir: str | os.PathLike, out_dir: str
         k = max(1, len(tr_img) // 10)
         va_img, va_half, tr_img, tr_half = tr_img[-k:], tr_half[-k:], tr_img[:-k], tr_half[:-k]
     if len(va_img) > cfg.val_panels:
-        pick = np.random.default_rng(cfg.seed).choice(len(va_img), cfg.val_panels, replace=False)
+        pick = np.random.default_rng(cfg.train.seed).choice(len(va_img), cfg.val_panels, replace=False)
         pick.sort()
         va_img, va_half = va_img[pick], va_half[pick]
     R = tr_img.shape[-1]
     mcfg = vae_config(cfg.size, R)
-    seed_everything(cfg.seed)
+    seed_everything(cfg.train.seed)
     model = GarmageVAE(mcfg)
     loss = VAELoss(VAELossConfig(mask_prob=cfg.mask_prob, kl_weight=cfg.kl_weight, mirror_prob=cfg.mirror_prob))
     timgs, thalf = torch.from_numpy(tr_img), torch.from_numpy(tr_half.astype(np.float32))
-    bs = min(cfg.batch_size, len(tr_img))
+    tc = cfg.train
+    bs = min(tc.batch_size, len(tr_img))
 
     def make_batch(idx: np.ndarray) -> PanelBatch:
         return PanelBatch(images=timgs[idx], half_extents=thalf[idx])
 
-    data = EpochBatches(len(tr_img), bs, make_batch, seed=cfg.seed)
-    total = cfg.epochs * len(data) if cfg.epochs > 0 else cfg.steps
-    tcfg = TrainConfig(steps=cfg.steps, epochs=cfg.epochs, batch_size=bs, lr=cfg.lr,
-                       weight_decay=cfg.weight_decay, grad_clip=cfg.grad_clip,
-                       warmup_steps=min(cfg.warmup_steps, total // 4), seed=cfg.seed, precision=cfg.precision,
-                       log_every=max(1, total // 200), progress=cfg.progress, max_seconds=cfg.max_seconds,
-                       time_schedule=cfg.time_schedule)
+    data = EpochBatches(len(tr_img), bs, make_batch, seed=tc.seed)
+    total = tc.epochs * len(data) if tc.epochs > 0 else tc.steps
+    tcfg = replace(tc, batch_size=bs, warmup_steps=min(tc.warmup_steps, total // 4))
     with staged_output(out_dir) as tmp:
         res = train(model, loss, data, tcfg, out_dir=tmp, resume=False, on_metrics=on_metrics, device=device,
                     model_config={"model": mcfg.to_dict(), "model_class": "GarmageVAE", "stage": to_dict(cfg)})
@@ -127,6 +170,7 @@ def train_vae(cfg: VAEStageConfig, garmages_dir: str | os.PathLike, out_dir: str
     out = Path(out_dir)
     return StageReport("train_vae", out, figures, [], {
         "history": hist, "model": model, "metrics": metrics,
+        "reference": {"dataset": dataset_fingerprint(garmages_dir), "split": "val", "val_panels": len(va_img)},
         "artifacts": [str(p) for p in sorted((out / "previews").glob("*.png"))],
     })
 
@@ -163,69 +207,3 @@ def load_vae(checkpoint_dir: str | os.PathLike):
     conf = json.loads((d / "config.json").read_text())
     model = GarmageVAE(VAEConfig.from_dict(conf["model"]["model"]))
     return load_weights(model, d).eval()
-
-
-#: Layout of the 72 token values.
-TOKEN_LAYOUT = {"dims": (0, 2), "bbox_center": (2, 5), "bbox_half": (5, 8), "latent": (8, 72)}
-
-
-def encode(cfg: EncodeConfig, vae_dir: str | os.PathLike, garmages_dir: str | os.PathLike,
-           out_dir: str | os.PathLike) -> StageReport:
-    """Encode every garment into padded, normalised 72-d panel tokens; see the module docstring."""
-    import torch
-
-    from garmage.config import resolve_device
-    from garmage.shards import GarmageDataset
-
-    t0 = time.perf_counter()
-    _threads(cfg.threads)
-    device = resolve_device(cfg.device)
-    model = load_vae(vae_dir).to(device)
-    ds = GarmageDataset(garmages_dir)
-    N = cfg.max_panels
-    ids, splits, raws, masks, labels = [], [], [], [], []
-    truncated = 0
-    for split in ("train", "val", "test"):
-        for gid, arr in ds.iter_arrays(split, names=["images", "bbox", "dims", "labels"]):
-            im = torch.from_numpy(np.ascontiguousarray(np.asarray(arr["images"], np.float32).transpose(0, 3, 1, 2)))
-            with torch.no_grad():
-                z = torch.cat([model.latents(im[k:k + 64].to(device)).float().cpu()
-                               for k in range(0, len(im), 64)]).numpy()
-            n = min(len(im), N)
-            truncated += int(len(im) > N)
-            tok = np.zeros((N, 72), np.float32)
-            tok[:n, 0:2] = np.asarray(arr["dims"], np.float32)[:n]
-            tok[:n, 2:8] = np.asarray(arr["bbox"], np.float32)[:n]
-            tok[:n, 8:] = z[:n]
-            m = np.zeros(N, bool)
-            m[:n] = True
-            lab = np.full(N, -1, np.int64)
-            lab[:n] = np.asarray(arr["labels"])[:n]
-            ids.append(gid), splits.append(split), raws.append(tok), masks.append(m), labels.append(lab)
-    if not ids:
-        raise ValueError(f"{garmages_dir}: no garments to encode")
-    raw = np.stack(raws)
-    mask = np.stack(masks)
-    train_rows = raw[np.array(splits) == "train"][mask[np.array(splits) == "train"]]
-    if len(train_rows) == 0:
-        train_rows = raw[mask]
-    mean = train_rows.astype(np.float64).mean(0)
-    std = np.maximum(train_rows.astype(np.float64).std(0), 1e-6)
-    tokens = np.where(mask[..., None], (raw - mean) / std, 0.0).astype(np.float32)
-    with staged_output(out_dir) as tmp:
-        from garmage.io.atomic import atomic_path
-
-        with atomic_path(tmp / "tokens.npz") as p:
-            with open(p, "wb") as f:
-                np.savez(f, ids=np.array(ids), split=np.array(splits), tokens=tokens, mask=mask,
-                         labels=np.stack(labels), raw=raw)
-        atomic_write_json(tmp / "stats.json", {"mean": mean.tolist(), "std": std.tolist(),
-                                               "layout": {k: list(v) for k, v in TOKEN_LAYOUT.items()},
-                                               "max_panels": N, "normalised_on": "train"})
-        figures = {"garments": float(len(ids)), "panels": float(mask.sum()),
-                   "panels_per_garment": float(mask.sum(1).mean()),
-                   "truncated_garments": float(truncated)}
-        write_manifest(tmp, "encode", {"vae": str(vae_dir), "input": str(garmages_dir), **to_dict(cfg)},
-                       figures, [], [])
-    figures["seconds"] = time.perf_counter() - t0
-    return StageReport("encode", Path(out_dir), figures, [], {})

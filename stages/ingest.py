@@ -18,19 +18,68 @@ import os
 import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from garmage.config import IngestConfig, to_dict
+from garmage.config import ConfigError, to_dict
 from garmage.garment import LABELS
 from garmage.io import read_source_file, source_captions, source_files
 from garmage.io.atomic import atomic_write_json
 from garmage.io.garmageset import write_captions
 from garmage.io.obj import FormatError, write_obj
 from garmage.split import stratified_split
-from garmage.stages.common import StageReport, one_line, staged_output, write_manifest
+from stages.common import StageReport, one_line, staged_output, write_manifest
+
+
+SOURCES = ("synthetic", "garmageset", "garmentcode", "glb")
+
+
+@dataclass(frozen=True)
+class IngestConfig:
+    """Read a garment source into canonical garments (``data/garments/``).
+
+    source : one of ``synthetic`` (the procedural corpus, the embedded default), ``garmageset`` (a ``raw/*.obj`` + ``captions.csv`` folder), ``garmentcode`` (a folder or
+        file of GarmentCode JSON specifications), ``glb`` (GarmageSet GLB files).
+    input : path of the source folder or file, relative to the repository root.
+    edge_spacing : metres between points when discretising GarmentCode edges.
+    min_angle : minimum triangle angle (degrees) for constrained Delaunay meshing of GarmentCode panels.
+    max_panels : garments with more panels are rejected (the paper pads to 32).
+    workers : processes used to read files in parallel (0 = one per core).
+    n : garments of the procedural corpus (``source: synthetic``).
+    seed : seed of the procedural corpus and of the stratified train/val/test split.
+    particle_distance : mesh resolution of the procedural corpus in metres (0 = its CPU default).
+    """
+
+    source: str = "synthetic"
+    input: str = "garmage/data/garmentcode"
+    edge_spacing: float = 0.01
+    min_angle: float = 25.0
+    max_panels: int = 32
+    workers: int = 0
+    n: int = 200
+    seed: int = 0
+    particle_distance: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.n < 1:
+            raise ConfigError(f"ingest.n: must be >= 1, got {self.n}")
+        if self.particle_distance < 0:
+            raise ConfigError(f"ingest.particle_distance: must be >= 0, got {self.particle_distance}")
+        if self.source not in SOURCES:
+            raise ConfigError(f"ingest.source: {self.source!r} is not one of {', '.join(SOURCES)}")
+        if not self.edge_spacing > 0:
+            raise ConfigError(f"ingest.edge_spacing: must be > 0, got {self.edge_spacing}")
+        if not 0 < self.min_angle < 34:
+            raise ConfigError(f"ingest.min_angle: must be in (0, 34) degrees, got {self.min_angle}")
+        if not 1 <= self.max_panels <= 256:
+            raise ConfigError(f"ingest.max_panels: must be in [1, 256], got {self.max_panels}")
+        if self.workers < 0:
+            raise ConfigError(f"ingest.workers: must be >= 0, got {self.workers}")
+
+
 
 
 def _process_one(job: dict[str, Any]) -> dict[str, Any]:
@@ -101,9 +150,9 @@ def _jobs(cfg: IngestConfig, src: Path, parts: Path) -> list[dict[str, Any]]:
              "part": str(parts / f"{k:07d}.obj")} for k, f in enumerate(files)]
 
 
-def ingest(cfg: IngestConfig, out: str | os.PathLike, input_path: str | os.PathLike | None = None) -> StageReport:
+def ingest(cfg: IngestConfig, out_dir: str | os.PathLike, input_path: str | os.PathLike | None = None) -> StageReport:
     """Read ``cfg.source`` at ``input_path`` (default ``cfg.input``), or generate the procedural corpus
-    (``source: synthetic``), and write canonical garments plus a stratified ``split.json`` to ``out``.
+    (``source: synthetic``), and write canonical garments plus a stratified ``split.json`` to ``out_dir``.
 
     Returns a :class:`StageReport`; ``report.failures`` lists ``(file, one-line error)`` for every input that
     could not be read. Raises :class:`FormatError` only when the source itself is missing or empty.
@@ -113,6 +162,7 @@ def ingest(cfg: IngestConfig, out: str | os.PathLike, input_path: str | os.PathL
     items: list[dict[str, Any]] = []
     failures: list[tuple[str, str]] = []
     seen: dict[str, str] = {}
+    out = out_dir
     with staged_output(out) as tmp:
         parts = tmp / ".parts"
         parts.mkdir()

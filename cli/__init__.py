@@ -1,0 +1,1 @@
+"""The ``garmage`` command line: the top layer (core <- models <- stages <- tasks <- flows <- CLI)."""
