@@ -54,11 +54,12 @@ def reg_data(n: int = 64, batch: int = 8, seed: int = 0) -> EpochBatches:
 
 
 def quiet(**kw) -> TrainConfig:
+    kw.setdefault("precision", "fp32")       # the same numbers on every machine (auto is bf16 where native)
     return TrainConfig(progress=False, **kw)
 
 
 def test_lr_schedule_known_values():
-    cfg = quiet(lr=1.0, warmup_steps=10, steps=110, schedule="cosine", min_lr_ratio=0.1)
+    cfg = quiet(lr=1.0, warmup_steps=10, warmup_fraction=1.0, steps=110, schedule="cosine", min_lr_ratio=0.1)
     assert lr_at(0, cfg, 110) == pytest.approx(0.1)
     assert lr_at(4, cfg, 110) == pytest.approx(0.5)
     assert lr_at(9, cfg, 110) == pytest.approx(1.0)
@@ -67,13 +68,13 @@ def test_lr_schedule_known_values():
     assert lr_at(int(mid), cfg, 110) == pytest.approx(0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * int(mid - 10) / 99)))
     assert lr_at(109, cfg, 110) == pytest.approx(0.1)                      # floor at the last step
     assert lr_at(500, cfg, 110) == pytest.approx(0.1)
-    const = quiet(lr=2.0, warmup_steps=4, schedule="constant", steps=50)
+    const = quiet(lr=2.0, warmup_steps=4, warmup_fraction=1.0, schedule="constant", steps=50)
     assert [lr_at(s, const, 50) for s in (0, 3, 4, 49)] == pytest.approx([0.5, 2.0, 2.0, 2.0])
     # the loop applies exactly these values
     seen = {}
-    train(Reg(), reg_loss, reg_data(), quiet(lr=1e-2, warmup_steps=3, steps=12, min_lr_ratio=0.2),
+    train(Reg(), reg_loss, reg_data(), quiet(lr=1e-2, warmup_steps=3, warmup_fraction=0.25, steps=12, min_lr_ratio=0.2),
           on_metrics=lambda s, m: seen.__setitem__(s, m["lr"]) if "lr" in m else None)
-    want = quiet(lr=1e-2, warmup_steps=3, steps=12, min_lr_ratio=0.2)
+    want = quiet(lr=1e-2, warmup_steps=3, warmup_fraction=0.25, steps=12, min_lr_ratio=0.2)
     assert [seen[s] for s in range(1, 13)] == pytest.approx([lr_at(s - 1, want, 12) for s in range(1, 13)])
 
 
@@ -113,13 +114,13 @@ def test_resume_reproduces_uninterrupted_run(tmp_path: Path):
     seed_everything(7)
     with pytest.raises(Crash):
         train(Reg(), reg_loss, reg_data(), cfg, out_dir=tmp_path / "b", val_fn=val, on_metrics=crash_at_8)
-    st = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)
+    st = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)      # tensors and plain values only
     assert st["step"] == 6                                                  # last checkpoint before the crash
     torch.manual_seed(123)                                                  # a different fresh init: must not matter
     resumed = train(Reg(), reg_loss, reg_data(), cfg, out_dir=tmp_path / "b", val_fn=val)
-    assert resumed.step == 14
-    assert [h["step"] for h in resumed.history] == [float(s) for s in range(7, 15)]
-    assert [h["loss"] for h in resumed.history] == ref[6:]                  # bit-identical
+    assert resumed.step == 14 and resumed.resumed_from == 6 and full.resumed_from is None
+    assert [h["step"] for h in resumed.history] == [float(s) for s in range(1, 15)]  # the history continues
+    assert [h["loss"] for h in resumed.history] == ref                      # bit-identical
     a = torch.load(tmp_path / "a" / "model.pt", weights_only=True)
     b = torch.load(tmp_path / "b" / "model.pt", weights_only=True)
     assert all(torch.equal(a[k], b[k]) for k in a)
@@ -138,7 +139,8 @@ def test_resume_vae_with_masking_and_bf16(tmp_path: Path):
         train(mk(), VAELoss(), data, cfg, out_dir=tmp_path / "b",
               on_metrics=lambda s, m: (_ for _ in ()).throw(KeyboardInterrupt) if s == 5 else None)
     res = train(mk(), VAELoss(), data, cfg, out_dir=tmp_path / "b")
-    assert [h["loss"] for h in res.history] == [h["loss"] for h in full.history][4:]
+    assert [h["loss"] for h in res.history] == [h["loss"] for h in full.history]
+    assert res.precision == full.precision == "bf16"
     assert all(math.isfinite(h["loss"]) for h in full.history)
 
 
@@ -157,7 +159,7 @@ def test_non_finite_loss_stops_with_one_line(tmp_path: Path):
         train(model, loss, reg_data(), quiet(steps=10, checkpoint_every=1), out_dir=tmp_path)
     msg = str(e.value)
     assert "\n" not in msg and "non-finite loss at step 3" in msg and "mse=nan" in msg and "checkpoint" in msg
-    st = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    st = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
     assert st["step"] == 2                                                  # the bad step was never applied
     assert all(torch.equal(st["model"][k], v) for k, v in model.state_dict().items())
 
@@ -232,7 +234,7 @@ def test_time_schedule_ends_the_cosine_inside_the_budget(tmp_path: Path):
     assert 5 < r.step < 1000 and r.stopped_early
     assert lrs[-1] < 0.05 * 1e-2 and max(lrs) > 0.5 * 1e-2
     assert np.all(np.diff(lrs[2:]) <= 1e-12)                                 # monotone decay after warmup
-    st = torch.load(tmp_path / "t" / "checkpoint.pt", weights_only=False)
+    st = torch.load(tmp_path / "t" / "checkpoint.pt", weights_only=True)
     assert st["elapsed"] >= 1.0                                              # the clock survives a resume
     again = train(Slow(), reg_loss, reg_data(), quiet(lr=1e-2, steps=100_000, warmup_steps=2, max_seconds=1.0,
                                                        time_schedule=True, checkpoint_every=5),
