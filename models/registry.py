@@ -1,7 +1,8 @@
 """The trained VAE in the MLflow Model Registry: a pyfunc model, the ``candidate`` / ``champion`` aliases.
 
 ``log_vae`` logs one trained :class:`models.vae.GarmageVAE` as an MLflow pyfunc model (weights + config as
-artifacts, a tensor signature, explicit ``pip_requirements``, this package as ``code_paths``), registers it
+artifacts, a tensor signature, explicit ``pip_requirements``, this package and the pure core ``garmage``
+(which :mod:`models.train` imports) as ``code_paths``), registers it
 as ``garmage-vae`` and calls :func:`promote`:
 
 * every new version gets the alias ``candidate``;
@@ -165,7 +166,7 @@ def log_vae(model: GarmageVAE, metrics: Mapping[str, float], *, selection_metric
             info = mlflow.pyfunc.log_model(
                 name="model", python_model=GarmageVAEPyfunc(),
                 artifacts={"weights": str(wpath), "config": str(cpath)},
-                code_paths=[str(_MODELS_DIR)], signature=signature, pip_requirements=_requirements(),
+                code_paths=[str(_MODELS_DIR), str(_MODELS_DIR.parent / "garmage")], signature=signature, pip_requirements=_requirements(),
                 registered_model_name=name,
             )
             run_id = run.info.run_id
