@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -253,3 +254,267 @@ def test_ema_weights_are_returned_and_saved(tmp_path: Path):
     assert all(torch.equal(saved[k], v) for k, v in averaged.state_dict().items())   # model == model.pt
     diff = max(float((a - b).abs().max()) for a, b in zip(plain.state_dict().values(), averaged.state_dict().values()))
     assert diff > 1e-4                                                       # and it is the average, not the last
+
+
+#################################################################################
+#            precision, warmup and the clock, resume safety, accumulation, DDP    #
+#################################################################################
+
+def test_precision_auto_is_bf16_only_where_native(monkeypatch):
+    from models.train import native_bf16, resolve_precision
+
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)
+    assert not native_bf16("cpu")
+    assert resolve_precision("auto", "cpu") == "fp32" and resolve_precision("bf16", "cpu") == "bf16"
+    said = []
+    r = train(Reg(), reg_loss, reg_data(), quiet(steps=2, precision="auto"), warn=said.append)
+    assert r.precision == "fp32" and said == []
+    r = train(Reg(), reg_loss, reg_data(), quiet(steps=2, precision="bf16"), warn=said.append)
+    assert r.precision == "bf16" and len(said) == 1 and "emulated" in said[0]          # one line about it
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True)
+    assert resolve_precision("auto", "cpu") == "bf16"
+    assert train(Reg(), reg_loss, reg_data(), quiet(steps=2, precision="auto")).precision == "bf16"
+
+    def broken():
+        raise RuntimeError("no oneDNN")
+
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", broken)
+    assert resolve_precision("auto", "cpu") == "fp32"                                   # guarded
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: False)
+    assert resolve_precision("auto", "cuda") == "fp32"
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: True)
+    assert resolve_precision("auto", "cuda:0") == "bf16"
+    assert TrainConfig().precision == "auto"
+
+
+def test_warmup_is_a_small_fraction_of_the_steps_run(tmp_path: Path):
+    from models.train import warmup_of
+
+    assert warmup_of(quiet(warmup_steps=100, steps=1000), 1000) == 50                  # 5 % cap
+    assert warmup_of(quiet(warmup_steps=20, steps=1000), 1000) == 20
+    assert warmup_of(quiet(warmup_steps=20, steps=10), 10) == 0
+
+    class Slow(Reg):
+        def forward(self, x):
+            import time as _t
+            _t.sleep(0.01)
+            return super().forward(x)
+
+    said = []
+    seed_everything(0)
+    r = train(Slow(), reg_loss, reg_data(), quiet(lr=1e-2, steps=20_000, warmup_steps=5_000, max_seconds=0.8),
+              warn=said.append)
+    assert r.clock_bound and r.planned_steps == 20_000 and 10 < r.step < 200
+    assert r.warmup_steps <= max(4, 0.1 * r.step)                                      # not 5,000 planned
+    lrs = [h["lr"] for h in r.history]
+    assert lrs[r.warmup_steps] == pytest.approx(1e-2, rel=1e-3)                         # the peak is reached
+    assert len(said) == 2 and "warmup cut from 1000" in said[0] and said[1].startswith("UNDERTRAINED")
+    assert all("\n" not in s for s in said) and r.warnings == said
+    # a clock that binds late: one plain line, no alarm
+    said.clear()
+    r = train(Slow(), reg_loss, reg_data(), quiet(steps=60, max_seconds=0.45), warn=said.append)
+    if r.clock_bound and r.step >= 30:
+        assert len(said) == 1 and said[0].startswith("train: the clock bound")
+    # a step-bound run: the clock guard changes nothing, not a bit
+    seed_everything(0)
+    a = train(Reg(), reg_loss, reg_data(), quiet(steps=30, warmup_steps=10, warmup_fraction=0.5, max_seconds=600))
+    seed_everything(0)
+    m = Reg()
+    b = train(m, reg_loss, reg_data(), quiet(steps=30, warmup_steps=10, warmup_fraction=0.5))
+    assert not a.clock_bound and a.warnings == [] and a.warmup_steps == b.warmup_steps == 10
+    assert [h["loss"] for h in a.history] == [h["loss"] for h in b.history]
+
+
+def test_checkpoint_in_state_dir_and_mismatch_refused(tmp_path: Path):
+    from models.train import CheckpointMismatchError, fingerprint
+
+    out, state = tmp_path / "out", tmp_path / "state"
+    fp = fingerprint(vae_config("tiny", 16), "data-v1")
+    cfg = quiet(steps=6, checkpoint_every=3)
+    train(Reg(), reg_loss, reg_data(), cfg, out_dir=out, state_dir=state, fingerprint=fp)
+    assert sorted(p.name for p in out.iterdir()) == ["config.json", "model.pt"]
+    assert sorted(p.name for p in state.iterdir()) == ["checkpoint.pt"]
+    import json
+    assert json.loads((out / "config.json").read_text())["resolved"]["precision"] == "fp32"
+    for bad, word in ((dict(cfg=quiet(steps=6, checkpoint_every=3, lr=1e-3)), "lr: 0.0005 -> 0.001"),
+                      (dict(fp=fingerprint(vae_config("tiny", 16), "data-v2")), "fingerprint"),
+                      (dict(cfg=quiet(steps=8, checkpoint_every=3)), "steps: 6 -> 8")):
+        with pytest.raises(CheckpointMismatchError) as e:
+            train(Reg(), reg_loss, reg_data(), bad.get("cfg", cfg), out_dir=out, state_dir=state,
+                  fingerprint=bad.get("fp", fp))
+        assert "\n" not in str(e.value) and word in str(e.value) and "checkpoint.pt" in str(e.value)
+    # fields that cannot change the weights are exempt: a finished run resumes to no new step
+    r = train(Reg(), reg_loss, reg_data(), quiet(steps=6, checkpoint_every=2, log_every=3, max_seconds=99),
+              out_dir=out, state_dir=state, fingerprint=fp)
+    assert r.step == 6 and r.resumed_from == 6
+    # a checkpoint that needs pickle (an older loop's numpy RNG state) is refused, not unpickled
+    torch.save({"format": 2, "rng": np.random.get_state()}, state / "checkpoint.pt")
+    with pytest.raises(CheckpointMismatchError, match="weights_only"):
+        train(Reg(), reg_loss, reg_data(), cfg, out_dir=out, state_dir=state, fingerprint=fp)
+    assert train(Reg(), reg_loss, reg_data(), cfg, out_dir=out, state_dir=state, resume=False).step == 6
+
+
+_CHILD = r'''
+import os, signal, sys
+import torch
+sys.path.insert(0, {tests!r})
+torch.set_num_threads(1)
+from test_train_loop import Reg, quiet, reg_data, reg_loss
+from models.train import seed_everything, train
+
+def kill_at(step, m):
+    if step == int(sys.argv[2]) and "loss" in m:
+        os.kill(os.getpid(), signal.SIGKILL)             # no cleanup, no flush: a real kill
+
+seed_everything(3)
+train(Reg(), reg_loss, reg_data(), quiet(**{cfg}), out_dir=sys.argv[1] + "/out", state_dir=sys.argv[1] + "/state",
+      on_metrics=kill_at)
+'''
+
+
+def test_sigkilled_subprocess_resumes_to_the_same_bits(tmp_path: Path):
+    import signal
+    import subprocess
+    import sys
+
+    kw = dict(steps=100, lr=3e-3, warmup_steps=10, checkpoint_every=10, ema_decay=0.9, seed=3)
+    script = tmp_path / "child.py"
+    script.write_text(_CHILD.format(tests=str(Path(__file__).parent), cfg=kw))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parents[1]),
+                                                        os.environ.get("PYTHONPATH", "")]), "OMP_NUM_THREADS": "1"}
+    p = subprocess.run([sys.executable, str(script), str(tmp_path), "55"], env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == -signal.SIGKILL, p.stderr[-2000:]
+    st = torch.load(tmp_path / "state" / "checkpoint.pt", weights_only=True)
+    assert st["step"] == 50 and not (tmp_path / "out" / "model.pt").exists()
+    torch.manual_seed(99)                                                    # another init: must not matter
+    resumed = train(Reg(), reg_loss, reg_data(), quiet(**kw), out_dir=tmp_path / "out", state_dir=tmp_path / "state")
+    seed_everything(3)
+    train(Reg(), reg_loss, reg_data(), quiet(**kw), out_dir=tmp_path / "ref")
+    assert resumed.resumed_from == 50 and resumed.step == 100
+    a = torch.load(tmp_path / "out" / "model.pt", weights_only=True)
+    b = torch.load(tmp_path / "ref" / "model.pt", weights_only=True)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_grad_accumulation_equals_a_bigger_batch():
+    g = np.random.default_rng(0)
+    X = torch.from_numpy(g.normal(size=(64, 8)).astype(np.float32))
+    Y = X @ torch.linspace(-1, 1, 8) + 0.1 * torch.from_numpy(g.normal(size=64).astype(np.float32))
+
+    def loss(m, b):
+        x, y = b
+        return {"loss": ((m(x)[:, 0] - y) ** 2).mean()}
+
+    def run(bs, k):
+        torch.manual_seed(0)
+        m = nn.Linear(8, 1)
+        data = EpochBatches(64, bs, lambda i: (X[i], Y[i]), seed=5)
+        r = train(m, loss, data, quiet(steps=12, lr=5e-2, grad_accum_steps=k, warmup_steps=2, warmup_fraction=0.2))
+        return m, r
+
+    big, rb = run(32, 1)
+    acc, ra = run(8, 4)
+    assert rb.step == ra.step == 12
+    for p, q in zip(big.parameters(), acc.parameters()):
+        assert float((p - q).detach().abs().max()) < 1e-6
+    assert [h["loss"] for h in ra.history] == pytest.approx([h["loss"] for h in rb.history], abs=1e-6)
+    assert ra.history[0]["loss"] > 2 * ra.history[-1]["loss"]                            # it learns
+    # epochs count optimizer steps: 64 / 8 = 8 batches per epoch, 4 per step -> 2 steps per epoch
+    assert train(nn.Linear(8, 1), loss, EpochBatches(64, 8, lambda i: (X[i], Y[i])),
+                 quiet(epochs=3, grad_accum_steps=4)).step == 6
+
+
+def test_move_batch_nested_and_rank_split():
+    @dataclass
+    class Inner:
+        a: torch.Tensor
+        tag: str
+
+    @dataclass
+    class Outer:
+        img: torch.Tensor
+        inner: Inner
+        extra: dict
+        seq: tuple
+
+    b = Outer(torch.zeros(3, 4, 8, 8), Inner(torch.ones(3, 2), "x"), {"m": [torch.zeros(3)], "n": 5},
+              (torch.zeros(3, 4, 8, 8), None))
+    m = move_batch(b, "cpu", channels_last=True)
+    assert isinstance(m.inner, Inner) and m.inner.tag == "x" and m.extra["n"] == 5
+    assert m.img.is_contiguous(memory_format=torch.channels_last)
+    assert m.seq[0].is_contiguous(memory_format=torch.channels_last) and m.seq[1] is None
+    assert batch_size_of(b) == 3 and batch_size_of((torch.zeros(5, 2), 1)) == 5 and batch_size_of({"x": torch.zeros(7)}) == 7
+    # EpochBatches(rank, world_size): same permutation, disjoint batches, equal counts
+    parts = [list(EpochBatches(50, 4, lambda i: i.tolist(), seed=2, rank=r, world_size=3)(1)) for r in range(3)]
+    assert [len(p) for p in parts] == [4, 4, 4]
+    flat = [x for p in parts for bb in p for x in bb]
+    assert len(set(flat)) == len(flat) == 48
+    whole = list(EpochBatches(50, 4, lambda i: i.tolist(), seed=2)(1))
+    assert parts[1][0] == whole[1] and parts[0][1] == whole[3]
+    assert list(EpochBatches(50, 4, lambda i: i.tolist(), seed=2).iter_from(1, 5)) == whole[5:]
+
+
+_DDP_CHILD = r'''
+import os, sys
+import torch
+import torch.distributed as dist
+sys.path.insert(0, {tests!r})
+torch.set_num_threads(1)
+from test_train_loop import Reg, quiet, reg_loss, XYBatch
+from models.train import EpochBatches, seed_everything, train
+import numpy as np
+
+dist.init_process_group("gloo")
+rank, world = dist.get_rank(), dist.get_world_size()
+g = np.random.default_rng(0)
+X = torch.from_numpy(g.normal(size=(64, 8)).astype(np.float32))
+Y = X @ torch.arange(8, dtype=torch.float32) / 8
+data = EpochBatches(64, 4, lambda i: XYBatch(X[i], Y[i], torch.ones(len(i), dtype=torch.bool)), seed=0,
+                    rank=rank, world_size=world)
+seed_everything(100 + rank)                              # different inits: DDP starts every rank from rank 0's
+root = sys.argv[1]
+m = Reg()
+r = train(m, reg_loss, data, quiet(steps=8, lr=1e-2, grad_accum_steps=2, checkpoint_every=4),
+          out_dir=f"{{root}}/out{{rank}}", state_dir=f"{{root}}/state{{rank}}", on_metrics=lambda s, m: open(
+              f"{{root}}/metrics{{rank}}.txt", "a").write(f"{{s}}\n"))
+torch.save({{"step": r.step, "world": r.world_size, "weights": m.state_dict()}},
+           f"{{root}}/result{{rank}}.pt")
+dist.destroy_process_group()
+'''
+
+
+@pytest.mark.timeout(180)                                 # 2 processes + torchrun: ~10 s on 2 cores
+def test_ddp_two_gloo_ranks_agree_and_rank0_alone_writes(tmp_path: Path):
+    import shutil
+    import subprocess
+    import sys
+
+    torchrun = shutil.which("torchrun", path=str(Path(sys.executable).parent)) or shutil.which("torchrun")
+    if torchrun is None:
+        pytest.skip("torchrun is not installed")
+    script = tmp_path / "ddp.py"
+    script.write_text(_DDP_CHILD.format(tests=str(Path(__file__).parent)))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parents[1]),
+                                                        os.environ.get("PYTHONPATH", "")]), "OMP_NUM_THREADS": "1"}
+    p = subprocess.run([torchrun, "--standalone", "--nproc_per_node", "2", str(script), str(tmp_path)], env=env,
+                       capture_output=True, text=True, timeout=180)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert sorted(x.name for x in (tmp_path / "out0").iterdir()) == ["config.json", "model.pt"]
+    assert (tmp_path / "state0" / "checkpoint.pt").is_file()
+    assert not (tmp_path / "out1").exists() and not (tmp_path / "state1").exists()         # rank 1 wrote nothing
+    assert (tmp_path / "metrics0.txt").read_text().split() == [str(s) for s in range(1, 9)]
+    assert not (tmp_path / "metrics1.txt").exists()
+    r0, r1 = (torch.load(tmp_path / f"result{r}.pt", weights_only=True) for r in (0, 1))
+    assert r0["step"] == r1["step"] == 8 and r0["world"] == 2
+    assert all(torch.equal(r0["weights"][k], r1["weights"][k]) for k in r0["weights"])    # the ranks agree
+    st = torch.load(tmp_path / "state0" / "checkpoint.pt", weights_only=True)
+    assert len(st["rng"]) == 2 and st["world_size"] == 2
+    w = torch.load(tmp_path / "out0" / "model.pt", weights_only=True)
+    assert all(torch.equal(w[k], v) for k, v in st["model"].items())
+    assert all(torch.equal(w[k], v) for k, v in r0["weights"].items())
+    init = Reg()
+    seed_everything(100)
+    init = Reg()
+    assert max(float((init.state_dict()[k] - w[k]).abs().max()) for k in w) > 1e-4          # it trained
