@@ -13,9 +13,10 @@ member, read without decompressing the images):
    (``drop_last``) or ends with a short batch.
 
 So a batch is a function of ``(seed, epoch, position)`` only: a resumed run sees the same batches, and
-:meth:`ShardPanels.iter_from` starts mid-epoch by skipping whole windows unread. Only the current window
-(and, with ``prefetch``, the next one, loaded by a background thread) is in memory: ``2 * window``
-panels.
+:meth:`ShardPanels.iter_from` starts mid-epoch by skipping whole windows unread. Memory is bounded by the
+window, not the split: the current window, the previous one while a batch (a view into it) is still
+held, the next one with ``prefetch`` (loaded by a background thread), and one garment's arrays — about
+``3 * window`` panels (measured: ``benchmarks/bench_data.py``).
 
 DDP: ``rank`` / ``world_size`` give rank ``r`` the windows ``r, r + world_size, ...`` (each rank reads
 only its own windows), truncated so every rank yields ``len()`` batches; the plan is the same on every
@@ -81,7 +82,8 @@ class ShardPanels:
     seed : the seed of the shard, slot and window permutations.
     shuffle : False: shard order, slot order and panel order as stored.
     window : panels held (and shuffled) together, rounded down to a multiple of ``batch_size`` (at least
-        one batch). The memory bound: ``window`` panels (``2 * window`` with ``prefetch``).
+        one batch). The memory bound: about ``2 * window`` panels (``3 * window`` with ``prefetch``). The
+        batches' arrays are views into the window: ``make_batch`` copies what it keeps.
     drop_last : drop the remainder of the last window that does not fill a batch.
     rank, world_size : the DDP split (module docstring).
     prefetch : load the next window in a background thread while the current one is consumed.
