@@ -693,7 +693,7 @@ def train(model: nn.Module, loss_fn: Callable[[nn.Module, Any], Mapping[str, Ten
         prior_seconds = float(st.get("elapsed", 0.0))
         warmup, probe_done = int(st["warmup"]), bool(st["probe_done"])
         history = list(st.get("history", []))
-        said.extend(st.get("warnings", []))
+        said[:0] = [w for w in st.get("warnings", []) if w not in said]
         rng_state = st["rng"][dd.rank]
         resumed_from = step
     else:

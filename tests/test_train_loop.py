@@ -288,34 +288,46 @@ def test_precision_auto_is_bf16_only_where_native(monkeypatch):
     assert TrainConfig().precision == "auto"
 
 
-def test_warmup_is_a_small_fraction_of_the_steps_run(tmp_path: Path):
+def test_warmup_is_a_small_fraction_of_the_steps_run(monkeypatch):
     from models.train import warmup_of
 
     assert warmup_of(quiet(warmup_steps=100, steps=1000), 1000) == 50                  # 5 % cap
     assert warmup_of(quiet(warmup_steps=20, steps=1000), 1000) == 20
     assert warmup_of(quiet(warmup_steps=20, steps=10), 10) == 0
 
-    class Slow(Reg):
+    import importlib
+    import types
+
+    mt = importlib.import_module("models.train")        # the module (models.train is also the function)
+
+    clock = [0.0]                                       # a fake clock: each forward takes 1/64 s
+    monkeypatch.setattr(mt, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))
+
+    class Ticking(Reg):
         def forward(self, x):
-            import time as _t
-            _t.sleep(0.01)
+            clock[0] += 1 / 64
             return super().forward(x)
 
     said = []
     seed_everything(0)
-    r = train(Slow(), reg_loss, reg_data(), quiet(lr=1e-2, steps=20_000, warmup_steps=5_000, max_seconds=0.8),
+    r = train(Ticking(), reg_loss, reg_data(), quiet(lr=1e-2, steps=20_000, warmup_steps=5_000, max_seconds=1.25),
               warn=said.append)
-    assert r.clock_bound and r.planned_steps == 20_000 and 10 < r.step < 200
-    assert r.warmup_steps <= max(4, 0.1 * r.step)                                      # not 5,000 planned
+    # 80 steps fit the clock; after 1 + 3 timed steps the loop sees it and cuts the warmup to 5 % of 80
+    assert r.clock_bound and r.stopped_early and r.planned_steps == 20_000 and r.step == 80
+    assert r.warmup_steps == 4                                                          # not 1,000 (5 % of plan)
     lrs = [h["lr"] for h in r.history]
-    assert lrs[r.warmup_steps] == pytest.approx(1e-2, rel=1e-3)                         # the peak is reached
-    assert len(said) == 2 and "warmup cut from 1000" in said[0] and said[1].startswith("UNDERTRAINED")
-    assert all("\n" not in s for s in said) and r.warnings == said
-    # a clock that binds late: one plain line, no alarm
+    assert lrs[:4] == pytest.approx([1e-5, 2e-5, 3e-5, 4e-5])                      # the probe's steps: 1/1000 ...
+    assert lrs[4] == pytest.approx(1e-2, rel=1e-6) and lrs[-1] < lrs[5]             # ... then the peak, cosine
+    assert len(said) == 2 and "~80 of 20000 planned steps; warmup cut from 1000 to 4" in said[0]
+    assert said[1].startswith("UNDERTRAINED: train: only 80 of 20000 planned steps ran (0 %)")
+    assert all("\n" not in x for x in said) and r.warnings == said
+    # a clock that binds past half the plan: one plain line, no alarm
     said.clear()
-    r = train(Slow(), reg_loss, reg_data(), quiet(steps=60, max_seconds=0.45), warn=said.append)
-    if r.clock_bound and r.step >= 30:
-        assert len(said) == 1 and said[0].startswith("train: the clock bound")
+    r = train(Ticking(), reg_loss, reg_data(), quiet(steps=100, max_seconds=60 / 64), warn=said.append)
+    assert r.clock_bound and r.step == 60
+    assert said == ["train: the clock bound: max_seconds=0.9375 stopped the run after 60 of 100 planned steps "
+                    "(60 %); the weights depend on this machine's speed"]
+    monkeypatch.undo()
     # a step-bound run: the clock guard changes nothing, not a bit
     seed_everything(0)
     a = train(Reg(), reg_loss, reg_data(), quiet(steps=30, warmup_steps=10, warmup_fraction=0.5, max_seconds=600))
@@ -445,7 +457,8 @@ def test_move_batch_nested_and_rank_split():
     assert isinstance(m.inner, Inner) and m.inner.tag == "x" and m.extra["n"] == 5
     assert m.img.is_contiguous(memory_format=torch.channels_last)
     assert m.seq[0].is_contiguous(memory_format=torch.channels_last) and m.seq[1] is None
-    assert batch_size_of(b) == 3 and batch_size_of((torch.zeros(5, 2), 1)) == 5 and batch_size_of({"x": torch.zeros(7)}) == 7
+    assert batch_size_of(b) == 3 and batch_size_of((torch.zeros(5, 2), 1)) == 5
+    assert batch_size_of({"x": torch.zeros(7)}) == 7
     # EpochBatches(rank, world_size): same permutation, disjoint batches, equal counts
     parts = [list(EpochBatches(50, 4, lambda i: i.tolist(), seed=2, rank=r, world_size=3)(1)) for r in range(3)]
     assert [len(p) for p in parts] == [4, 4, 4]
@@ -514,7 +527,6 @@ def test_ddp_two_gloo_ranks_agree_and_rank0_alone_writes(tmp_path: Path):
     w = torch.load(tmp_path / "out0" / "model.pt", weights_only=True)
     assert all(torch.equal(w[k], v) for k, v in st["model"].items())
     assert all(torch.equal(w[k], v) for k, v in r0["weights"].items())
-    init = Reg()
-    seed_everything(100)
+    seed_everything(100)                                                       # rank 0's init
     init = Reg()
     assert max(float((init.state_dict()[k] - w[k]).abs().max()) for k in w) > 1e-4          # it trained
