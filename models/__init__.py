@@ -4,11 +4,11 @@ No tracking/orchestration imports here: :mod:`models.registry` (MLflow) is impor
 callers that need it.
 """
 
-from models.train import NonFiniteLossError, TrainConfig, TrainResult, train
+from models.train import CheckpointMismatchError, NonFiniteLossError, TrainConfig, TrainResult, train
 from models.vae import (VAE_SIZES, GarmageVAE, PanelBatch, VAEConfig, VAELoss, VAELossConfig,
                         evaluate_reconstruction, vae_config)
 
 __all__ = [
     "GarmageVAE", "VAEConfig", "VAE_SIZES", "vae_config", "VAELoss", "VAELossConfig", "PanelBatch",
-    "evaluate_reconstruction", "train", "TrainConfig", "TrainResult", "NonFiniteLossError",
+    "evaluate_reconstruction", "train", "TrainConfig", "TrainResult", "NonFiniteLossError", "CheckpointMismatchError",
 ]

@@ -35,7 +35,7 @@ import os
 import zipfile
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Callable, Collection, Iterator, Sequence
 
 import numpy as np
 
@@ -87,13 +87,14 @@ class ShardPanels:
     drop_last : drop the remainder of the last window that does not fill a batch.
     rank, world_size : the DDP split (module docstring).
     prefetch : load the next window in a background thread while the current one is consumed.
+    ids : only these garments of the split (e.g. a held-out part of a tiny corpus); None = all.
     """
 
     def __init__(self, root: str | os.PathLike, split: str | None = "train", batch_size: int = 32,
                  make_batch: Callable[[dict[str, np.ndarray]], Any] | None = None, *,
                  names: Sequence[str] = ("images", "bbox"), seed: int = 0, shuffle: bool = True,
                  window: int = 2048, drop_last: bool = True, rank: int = 0, world_size: int = 1,
-                 prefetch: bool = True) -> None:
+                 prefetch: bool = True, ids: Collection[str] | None = None) -> None:
         if batch_size < 1:
             raise ValueError(f"ShardPanels: batch_size must be >= 1, got {batch_size}")
         if world_size < 1 or not 0 <= rank < world_size:
@@ -111,6 +112,9 @@ class ShardPanels:
         # panels per garment, per shard: from the index when it lists them, else from the .npy headers
         self.counts = [np.asarray(s["panels"], np.int64) if "panels" in s
                        else panel_counts(self.root / s["file"], len(s["ids"]), self.names[0]) for s in self.shards]
+        if ids is not None:                                                # other garments: no panels
+            keep = set(ids)
+            self.counts = [np.where([g in keep for g in s["ids"]], c, 0) for s, c in zip(self.shards, self.counts)]
         self.n_panels = int(sum(int(c.sum()) for c in self.counts))
         if self.n_panels == 0:
             raise ValueError(f"{self.root}: split {split!r} holds no panels")

@@ -131,8 +131,8 @@ class TrainConfig:
     log_every : steps between ``on_metrics`` reports of the training losses.
     progress : show a tqdm bar (stderr).
     max_seconds : wall-clock guard (0 = none); the loop stops after the step that crosses it and reports
-        it (:attr:`TrainResult.clock_bound`; a clock-cut run is not reproducible). Counted per call, or over
-        the whole run with ``time_schedule``.
+        it (:attr:`TrainResult.clock_bound`; a clock-cut run is not reproducible). Counted from the start of
+        the first step of a call (the setup is not), per call, or over the whole run with ``time_schedule``.
     time_schedule : the LR schedule runs on whichever budget binds first: its progress after warmup is
         the larger of the step fraction and ``elapsed / max_seconds`` (elapsed over the whole run, kept in
         the checkpoint), so a run cut by the clock still ends its cosine at ``min_lr_ratio * lr`` instead
@@ -719,11 +719,15 @@ def train(model: nn.Module, loss_fn: Callable[[nn.Module, Any], Mapping[str, Ten
 
     write_config()
 
+    # the clock of max_seconds / time_schedule runs from here: the setup above (the optimizer's first
+    # construction imports torch._dynamo: seconds on a busy CPU, the checkpoint load) is not training
+    t_train = time.perf_counter()
+
     def elapsed() -> float:
-        return prior_seconds + time.perf_counter() - t_start
+        return prior_seconds + time.perf_counter() - t_train
 
     def clock() -> float:                          # the seconds max_seconds is compared with
-        return elapsed() if cfg.time_schedule else time.perf_counter() - t_start
+        return elapsed() if cfg.time_schedule else time.perf_counter() - t_train
 
     def save_checkpoint() -> None:
         if ckpt_path is None:

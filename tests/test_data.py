@@ -94,6 +94,8 @@ def test_panel_counts_from_headers_and_bad_input(tmp_path: Path):
     assert n.tolist() == [sum(1 for (g, _) in codes if g == f"g{k}") for k in range(5)]
     with pytest.raises(ValueError, match="holds no panels"):
         ShardPanels(tmp_path, "val")
+    sub = ShardPanels(tmp_path, "train", 1, ids=["g1", "g3"], shuffle=False)        # a subset of garments
+    assert [b["id"][0] for b in sub(0)] == ["g1"] * int(n[1]) + ["g3"] * int(n[3])
     with pytest.raises(ValueError, match="has no 'sketch' array"):
         panel_counts(tmp_path / "shards" / "train-00000.npz", 5, member="sketch")
 

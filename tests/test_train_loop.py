@@ -12,8 +12,8 @@ import pytest
 import torch
 from torch import nn
 
-from models.train import (EpochBatches, NonFiniteLossError, TrainConfig, atomic_save, batch_size_of, load_weights,
-                          lr_at, move_batch, seed_everything, train)
+from models.train import (EpochBatches, NonFiniteLossError, TrainConfig, TrainWarning, atomic_save, batch_size_of,
+                          load_weights, lr_at, move_batch, seed_everything, train)
 from models.vae import GarmageVAE, PanelBatch, VAELoss, vae_config
 
 torch.set_num_threads(1)
@@ -228,9 +228,11 @@ def test_time_schedule_ends_the_cosine_inside_the_budget(tmp_path: Path):
 
     # a step budget far beyond the clock: the run stops on time with the LR at the cosine's floor
     seed_everything(0)
-    r = train(Slow(), reg_loss, reg_data(), quiet(lr=1e-2, steps=100_000, warmup_steps=2, max_seconds=1.0,
-                                                   time_schedule=True, checkpoint_every=5),
-              out_dir=tmp_path / "t")
+    with pytest.warns(TrainWarning, match="UNDERTRAINED"):
+        r = train(Slow(), reg_loss, reg_data(), quiet(lr=1e-2, steps=100_000, warmup_steps=2, max_seconds=1.0,
+                                                       time_schedule=True, checkpoint_every=5),
+                  out_dir=tmp_path / "t")
+    assert r.clock_bound and r.warnings[-1].startswith("UNDERTRAINED")    # warned (TrainWarning by default)
     lrs = [h["lr"] for h in r.history]
     assert 5 < r.step < 1000 and r.stopped_early
     assert lrs[-1] < 0.05 * 1e-2 and max(lrs) > 0.5 * 1e-2
@@ -239,7 +241,7 @@ def test_time_schedule_ends_the_cosine_inside_the_budget(tmp_path: Path):
     assert st["elapsed"] >= 1.0                                              # the clock survives a resume
     again = train(Slow(), reg_loss, reg_data(), quiet(lr=1e-2, steps=100_000, warmup_steps=2, max_seconds=1.0,
                                                        time_schedule=True, checkpoint_every=5),
-                  out_dir=tmp_path / "t")
+                  out_dir=tmp_path / "t", warn=lambda line: None)
     assert again.step <= r.step + 1                                          # budget already spent: no new run
 
 
