@@ -111,6 +111,7 @@ stages:
     - garmage/modalities/sketch.py
     - garmage/shards.py
     - models/__init__.py
+    - models/data.py
     - models/train.py
     - models/vae.py
     - stages/__init__.py
@@ -158,6 +159,7 @@ stages:
     - garmage/modalities/sketch.py
     - garmage/shards.py
     - models/__init__.py
+    - models/data.py
     - models/train.py
     - models/vae.py
     - stages/__init__.py

@@ -56,10 +56,10 @@ train_vae:
     weight_decay: 0.00001
     grad_clip: 5.0
     warmup_steps: 100
-    precision: bf16
+    precision: auto               # bf16 only where native (CUDA bf16, AVX-512-BF16/AMX CPUs), else fp32
     seed: 0
     log_every: 10
-    max_seconds: 0.0             # clock guard (0 = none)
+    max_seconds: 600.0           # clock guard only: a run it stops says so in one line (steps bind on 2 cores)
     progress: false
 
 encode:

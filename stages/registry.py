@@ -48,6 +48,8 @@ class StageDef:
     metrics : repository-relative JSON files (outside ``out``) the stage writes as DVC metrics
         (``dvc metrics show``; not cached).
     volatile : param names that do not change results (see :data:`VOLATILE`).
+    stateful : the function takes ``state_dir``, a persistent per-stage folder (resumable training) that
+        the runner provides (``<state>/train/<name>``), outside the DVC-tracked output.
     """
 
     name: str
@@ -59,6 +61,7 @@ class StageDef:
     data: tuple[str, ...] = ()
     metrics: tuple[str, ...] = ()
     volatile: tuple[str, ...] = VOLATILE
+    stateful: bool = False
     doc: str = ""
 
     @property
@@ -155,7 +158,7 @@ STAGES: tuple[StageDef, ...] = (
              inputs={"garments_dir": "data/garments"}, input_key="garments_dir",
              doc="Garmages + boundary points, point clouds, sketches, split"),
     StageDef("train_vae", "stages.train_vae:train_vae", "stages.train_vae:VAEStageConfig", "checkpoints/vae",
-             inputs={"garmages_dir": "data/garmages"}, input_key="garmages_dir",
+             inputs={"garmages_dir": "data/garmages"}, input_key="garmages_dir", stateful=True,
              doc="the masked UNet VAE on the train split, evaluated on val"),
     StageDef("encode", "stages.encode:encode", "stages.encode:EncodeConfig", "data/tokens",
              inputs={"vae_dir": "checkpoints/vae", "garmages_dir": "data/garmages"}, input_key="garmages_dir",

@@ -15,8 +15,10 @@ No tracking here: per-step metrics go to the ``on_metrics`` callback the caller 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
+import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -32,7 +34,7 @@ from stages.common import StageReport, staged_output, write_manifest
 
 def _vae_train_default() -> TrainConfig:
     return TrainConfig(steps=1600, batch_size=32, lr=2e-3, weight_decay=1e-5, grad_clip=5.0, warmup_steps=100,
-                       precision="bf16", seed=0, log_every=10, progress=False, max_seconds=0.0)
+                       precision="auto", seed=0, log_every=10, progress=False, max_seconds=0.0)
 
 
 @dataclass(frozen=True)
@@ -70,13 +72,17 @@ class VAEStageConfig:
         check_device(self.device, "train_vae")
 
 
-def load_panels(garmages_dir: str | os.PathLike, split: str) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """All panels of a split: images ``(P, 4, R, R) float32``, half-extents ``(P, 3)``, garment id per panel."""
+def load_panels(garmages_dir: str | os.PathLike, split: str,
+                ids: set[str] | None = None) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """The panels of a split (or of ``ids`` in it) in memory: images ``(P, 4, R, R) float32``, half-extents
+    ``(P, 3)``, garment id per panel. For the held-out panels only: training streams (``ShardPanels``)."""
     from garmage.shards import GarmageDataset
 
     ds = GarmageDataset(garmages_dir)
     imgs, half, owner = [], [], []
     for gid, arr in ds.iter_arrays(split, names=["images", "bbox"]):
+        if ids is not None and gid not in ids:
+            continue
         im = np.asarray(arr["images"], np.float32)
         imgs.append(np.ascontiguousarray(im.transpose(0, 3, 1, 2)))
         half.append(np.asarray(arr["bbox"], np.float64)[:, 3:6])
@@ -106,45 +112,66 @@ def set_threads(n: int) -> None:
 
 
 def train_vae(cfg: VAEStageConfig, garmages_dir: str | os.PathLike, out_dir: str | os.PathLike,
-              on_metrics: Callable[[int, dict[str, float]], None] | None = None) -> StageReport:
-    """Train the VAE on the train split and evaluate it on the val split; see the module docstring."""
+              on_metrics: Callable[[int, dict[str, float]], None] | None = None,
+              state_dir: str | os.PathLike | None = None,
+              warn: Callable[[str], None] | None = None) -> StageReport:
+    """Train the VAE on the train split and evaluate it on the val split; see the module docstring.
+
+    state_dir : persistent folder of the loop's ``checkpoint.pt`` (the runner passes
+        ``<state>/train/train_vae``): a killed run resumes from it and, step-bound, ends with the same weights
+        as an uninterrupted one; it is removed once the outputs are in place. None = no resume.
+    warn : receives the loop's one-line warnings (clock bound, undertrained, warmup cut); default stderr.
+    """
     import torch
 
     from garmage.config import resolve_device
-    from models.train import EpochBatches, seed_everything, train
+    from garmage.shards import GarmageDataset
+    from models.data import ShardPanels
+    from models.train import fingerprint, seed_everything, train
     from models.vae import GarmageVAE, PanelBatch, VAELoss, VAELossConfig, evaluate_reconstruction, vae_config
 
     t0 = time.perf_counter()
     set_threads(cfg.threads)
     device = resolve_device(cfg.device)
-    tr_img, tr_half, _ = load_panels(garmages_dir, "train")
-    va_img, va_half, _ = load_panels(garmages_dir, "val")
-    if len(tr_img) == 0:
-        raise ValueError(f"{garmages_dir}: the train split holds no panels")
-    if len(va_img) == 0:  # tiny corpora: hold out the last 10 % of the training panels
-        k = max(1, len(tr_img) // 10)
-        va_img, va_half, tr_img, tr_half = tr_img[-k:], tr_half[-k:], tr_img[:-k], tr_half[:-k]
+    tc = cfg.train
+    ds = GarmageDataset(garmages_dir)
+    train_ids, val_ids = ds.ids("train"), ds.ids("val")
+    if not train_ids:
+        raise ValueError(f"{garmages_dir}: the train split holds no garments")
+    val_split = "val"
+    if not val_ids:  # tiny corpora: hold out the last 10 % of the training garments
+        k = max(1, len(train_ids) // 10) if len(train_ids) > 1 else 0
+        val_ids, train_ids = (train_ids[-k:], train_ids[:-k]) if k else (train_ids, train_ids)
+        val_split = "train"
+    va_img, va_half, _ = load_panels(garmages_dir, val_split, set(val_ids))
     if len(va_img) > cfg.val_panels:
-        pick = np.random.default_rng(cfg.train.seed).choice(len(va_img), cfg.val_panels, replace=False)
+        pick = np.random.default_rng(tc.seed).choice(len(va_img), cfg.val_panels, replace=False)
         pick.sort()
         va_img, va_half = va_img[pick], va_half[pick]
-    R = tr_img.shape[-1]
+
+    def make_batch(a: dict[str, np.ndarray]) -> PanelBatch:
+        return PanelBatch.from_numpy(a["images"], a["bbox"][:, 3:6])
+
+    probe = ShardPanels(garmages_dir, "train", 1, ids=set(train_ids), prefetch=False)
+    bs = min(tc.batch_size, probe.n_panels)
+    data = ShardPanels(garmages_dir, "train", bs, make_batch, seed=tc.seed, ids=set(train_ids))
+    R = int(va_img.shape[-1]) if len(va_img) else int(next(ds.iter_arrays("train", names=["images"]))[1]["images"].shape[1])
     mcfg = vae_config(cfg.size, R)
-    seed_everything(cfg.train.seed)
+    seed_everything(tc.seed)
     model = GarmageVAE(mcfg)
-    loss = VAELoss(VAELossConfig(mask_prob=cfg.mask_prob, kl_weight=cfg.kl_weight, mirror_prob=cfg.mirror_prob))
-    timgs, thalf = torch.from_numpy(tr_img), torch.from_numpy(tr_half.astype(np.float32))
-    tc = cfg.train
-    bs = min(tc.batch_size, len(tr_img))
+    lcfg = VAELossConfig(mask_prob=cfg.mask_prob, kl_weight=cfg.kl_weight, mirror_prob=cfg.mirror_prob)
+    loss = VAELoss(lcfg)
+    tcfg = replace(tc, batch_size=bs)
+    fp = fingerprint(mcfg.to_dict(), dataclasses.asdict(lcfg), dataset_fingerprint(garmages_dir), sorted(train_ids))
+    said: list[str] = []
 
-    def make_batch(idx: np.ndarray) -> PanelBatch:
-        return PanelBatch(images=timgs[idx], half_extents=thalf[idx])
+    def _warn(msg: str) -> None:
+        said.append(msg)
+        (warn or (lambda m: print(f"train_vae: {m}", file=sys.stderr, flush=True)))(msg)
 
-    data = EpochBatches(len(tr_img), bs, make_batch, seed=tc.seed)
-    total = tc.epochs * len(data) if tc.epochs > 0 else tc.steps
-    tcfg = replace(tc, batch_size=bs, warmup_steps=min(tc.warmup_steps, total // 4))
     with staged_output(out_dir) as tmp:
-        res = train(model, loss, data, tcfg, out_dir=tmp, resume=False, on_metrics=on_metrics, device=device,
+        res = train(model, loss, data, tcfg, out_dir=tmp, state_dir=state_dir, resume=state_dir is not None,
+                    fingerprint=fp, on_metrics=on_metrics, warn=_warn, device=device,
                     model_config={"model": mcfg.to_dict(), "model_class": "GarmageVAE", "stage": to_dict(cfg)})
         (tmp / "checkpoint.pt").unlink(missing_ok=True)
         t_eval = time.perf_counter()
@@ -159,18 +186,26 @@ def train_vae(cfg: VAEStageConfig, garmages_dir: str | os.PathLike, out_dir: str
         _previews(model, va_img[:8], tmp / "previews")
         figures = {
             **{f"val_{k}": float(v) for k, v in metrics.items()},
-            "train_panels": float(len(tr_img)), "val_panels": float(len(va_img)),
-            "steps": float(res.step), "loss_first": first, "loss_last": last,
+            "train_panels": float(data.n_panels), "val_panels": float(len(va_img)),
+            "steps": float(res.step), "planned_steps": float(res.planned_steps),
+            "warmup_steps": float(res.warmup_steps), "clock_bound": float(res.clock_bound),
+            "precision_bf16": float(res.precision == "bf16"),
+            "loss_first": first, "loss_last": last,
             "loss_drop_ratio": first / last if last > 0 else float("nan"),
         }
-        write_manifest(tmp, "train_vae", {"input": str(garmages_dir), **to_dict(cfg)}, figures, [], [])
+        run = {"precision": res.precision, "clock_bound": res.clock_bound, "warnings": res.warnings + [
+            m for m in said if m not in res.warnings], "resumed_from": res.resumed_from, "device": str(device)}
+        write_manifest(tmp, "train_vae", {"input": str(garmages_dir), **to_dict(cfg)}, figures, [], [],
+                       extra={"run": run})
+    if state_dir is not None:                     # the outputs are in place: the resume state has served
+        (Path(state_dir) / "checkpoint.pt").unlink(missing_ok=True)
     dt = time.perf_counter() - t0
     figures.update({"seconds": dt, "train_seconds": res.seconds, "eval_seconds": eval_s,
                     "train_samples_per_second": res.step * bs / res.seconds if res.seconds > 0 else 0.0})
     out = Path(out_dir)
     return StageReport("train_vae", out, figures, [], {
-        "history": hist, "model": model, "metrics": metrics,
-        "reference": {"dataset": dataset_fingerprint(garmages_dir), "split": "val", "val_panels": len(va_img)},
+        "history": hist, "model": model, "metrics": metrics, "tags": {"precision": res.precision},
+        "reference": {"dataset": dataset_fingerprint(garmages_dir), "split": val_split, "val_panels": len(va_img)},
         "artifacts": [str(p) for p in sorted((out / "previews").glob("*.png"))],
     })
 

@@ -36,13 +36,18 @@ def run_stage(name: str, params: Params, out: str | os.PathLike, *, log: bool = 
     :attr:`stages.registry.StageDef.inputs`) and log params + figures to MLflow."""
     spec = registry.get(name)
     cfg = getattr(params, name)
-    report = spec.function()(cfg, out_dir=Path(out), **kw)
+    call = dict(kw)
+    if spec.stateful:
+        from tasks.env import state_dir
+
+        call["state_dir"] = state_dir() / "train" / name
+    report = spec.function()(cfg, out_dir=Path(out), **call)
     if log:
         logged = {**to_dict(cfg), **{k: str(v) for k, v in kw.items() if v is not None}}
         files = [Path(out) / MANIFEST, *map(Path, report.info.get("artifacts", []))]
         hook = POST_HOOKS.get(name)
         run_id, extra = log_stage(name, logged, report.figures, files, params.tracking,
-                                  history=report.info.get("history"),
+                                  history=report.info.get("history"), tags=report.info.get("tags"),
                                   inside=(lambda rid: hook(report, params, rid)) if hook else None)
         report.info["mlflow_run_id"] = run_id
         if extra is not None:

@@ -35,7 +35,8 @@ def tiny_garmages(tmp_path_factory):
 
 
 def test_train_vae_loss_drops_and_metrics_written(tiny_garmages):
-    from stages.train_vae import encode, load_vae, train_vae
+    from stages.encode import encode
+    from stages.train_vae import load_vae, train_vae
 
     root = tiny_garmages
     from models.train import TrainConfig
@@ -67,3 +68,83 @@ def test_train_vae_loss_drops_and_metrics_written(tiny_garmages):
     raw = z["raw"][z["mask"]]
     assert np.allclose(raw[:, 0:2] > 0, True)  # D = (h, w) in metres, positive
 
+
+
+def _tiny_cfg(steps: int = 40, **train):
+    from models.train import TrainConfig
+
+    return VAEStageConfig(size="tiny", threads=1, train=TrainConfig(
+        steps=steps, batch_size=4, warmup_steps=4, precision="fp32", progress=False, checkpoint_every=10, **train))
+
+
+_KILLED_RUN = """
+import os, signal, sys
+sys.path.insert(0, {repo!r})
+from models.train import TrainConfig
+from stages.train_vae import VAEStageConfig, train_vae
+cfg = VAEStageConfig(size="tiny", threads=1, train=TrainConfig(steps=40, batch_size=4, warmup_steps=4,
+                     precision="fp32", progress=False, checkpoint_every=10))
+def die(step, m):
+    if step == 25:
+        os.kill(os.getpid(), signal.SIGKILL)
+train_vae(cfg, {src!r}, {out!r}, on_metrics=die, state_dir={state!r})
+"""
+
+
+def test_killed_stage_resumes_to_the_same_weights(tiny_garmages, tmp_path):
+    """A stage run SIGKILLed mid-training resumes from its state folder (after the step-20 checkpoint) and
+    ends with the weights of an uninterrupted run, bit for bit; then the state checkpoint is gone."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import torch
+
+    from stages.train_vae import train_vae
+
+    root = tiny_garmages
+    repo = str(Path(__file__).resolve().parents[1])
+    ref = train_vae(_tiny_cfg(), root / "garmages", tmp_path / "ref", state_dir=tmp_path / "ref-state")
+    assert ref.figures["steps"] == 40 and not (tmp_path / "ref-state" / "checkpoint.pt").exists()
+    state, out = tmp_path / "state", tmp_path / "vae"
+    code = _KILLED_RUN.format(repo=repo, src=str(root / "garmages"), out=str(out), state=str(state))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == -9, r.stderr[-2000:]
+    assert (state / "checkpoint.pt").is_file() and not out.exists()      # nothing half-written in OUT
+    res = train_vae(_tiny_cfg(), root / "garmages", out, state_dir=state)
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["run"]["resumed_from"] == 20 and res.figures["steps"] == 40
+    a = torch.load(out / "model.pt", weights_only=True)
+    b = torch.load(tmp_path / "ref" / "model.pt", weights_only=True)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert not (state / "checkpoint.pt").exists()
+
+
+def test_checkpoint_of_other_params_is_refused_in_one_line(tiny_garmages, tmp_path):
+    from models.train import CheckpointMismatchError
+    from stages.train_vae import train_vae
+
+    root, state = tiny_garmages, tmp_path / "state"
+
+    def stop(step, m):
+        if step == 12:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train_vae(_tiny_cfg(), root / "garmages", tmp_path / "a", on_metrics=stop, state_dir=state)
+    assert (state / "checkpoint.pt").is_file()
+    with pytest.raises(CheckpointMismatchError) as ei:
+        train_vae(_tiny_cfg(lr=1e-2), root / "garmages", tmp_path / "b", state_dir=state)
+    assert "\n" not in str(ei.value) and "lr" in str(ei.value)
+
+
+def test_clock_guard_is_recorded(tiny_garmages, tmp_path):
+    from stages.train_vae import train_vae
+
+    said = []
+    rep = train_vae(_tiny_cfg(steps=100000, max_seconds=1.0), tiny_garmages / "garmages", tmp_path / "v",
+                    warn=said.append)
+    man = json.loads((tmp_path / "v" / "manifest.json").read_text())
+    assert rep.figures["clock_bound"] == 1.0 and man["run"]["clock_bound"] is True
+    assert rep.figures["steps"] < 100000 and any("UNDERTRAINED" in m for m in said)
+    assert man["run"]["precision"] in ("fp32", "bf16") and rep.figures["precision_bf16"] == 0.0
