@@ -21,6 +21,7 @@ train_vae:
     batch_size: 256              # paper
     lr: 0.0005                   # paper
     warmup_steps: 500
+    max_seconds: 0.0             # no clock guard on a GPU run of 200 epochs
     progress: true
 
 encode:
