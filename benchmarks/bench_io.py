@@ -62,8 +62,14 @@ def best(fn, repeat: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--quick", action="store_true", help="one repeat (well under 2 minutes)")
     args = ap.parse_args()
-    out: dict = {"machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}"}
+    if args.quick:
+        args.repeat = 1
+    from _emit import Report
+
+    out = Report()
+    out["machine"] = f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}"
     g = big_garment()
     out["obj_garment"] = {"panels": len(g.panels), "vertices": g.n_vertices, "faces": g.n_faces,
                           "stitches": int(len(g.stitches))}

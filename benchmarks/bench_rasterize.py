@@ -128,9 +128,15 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=20)
     ap.add_argument("--corpus", type=int, default=16)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--quick", action="store_true", help="3 repetitions, a 4-garment corpus (< 2 minutes)")
     args = ap.parse_args()
+    if args.quick:
+        args.reps, args.corpus = 3, 4
+    from _emit import Report
+
     g = bench_garment()
-    out = {"single_core": single_core(g, args.reps)}
+    out = Report()
+    out["single_core"] = single_core(g, args.reps)
     if args.corpus > 0:
         out["stage"] = stage(g, args.corpus, args.workers)
     out["peak_rss_self_mb"] = rss_mb()

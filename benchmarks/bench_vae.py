@@ -56,7 +56,7 @@ def build(kind: str, R: int):
     from models.vae import DiagonalGaussian, GarmageVAE, VAEOutput, postprocess, vae_config
 
     if kind.startswith("authors"):
-        prec = "bf16" if kind.endswith("bf16") else "fp32"
+        prec = "bf16" if kind.endswith("bf16") else "fp32"       # the release trains in fp32
         cfg = vae_config("paper", R)
         try:
             from diffusers import AutoencoderKL
@@ -99,8 +99,15 @@ def build(kind: str, R: int):
         import diffusers
 
         return DiffusersVAE(), "all", prec, f"diffusers {diffusers.__version__} AutoencoderKL"
-    prec = "fp32" if kind.endswith("fp32") else "bf16"
+    prec = "fp32" if kind.endswith("fp32") else "bf16" if kind.endswith("bf16") else _auto()
     return GarmageVAE(vae_config("cpu", R)), "inside", prec, "GarmageVAE vae_config('cpu')"
+
+
+def _auto() -> str:
+    """The precision the training loop's ``precision: auto`` picks on this CPU (bf16 only where native)."""
+    from models.train import resolve_precision
+
+    return resolve_precision("auto", "cpu")
 
 
 def rss_mb() -> float:
@@ -223,7 +230,7 @@ def main() -> None:
                     help="threads per model in the equal-time run; both models train concurrently")
     ap.add_argument("--no-throughput", action="store_true", help="only the equal-time comparison")
     ap.add_argument("--ablations", action="store_true", help="also authors bf16, ours fp32, channels-last")
-    ap.add_argument("--quick", action="store_true", help="1 round, 3 steps, 20 s equal time")
+    ap.add_argument("--quick", action="store_true", help="64² only, 1 round, 3 steps, 20 s equal time (< 2 min)")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.worker:
@@ -233,15 +240,17 @@ def main() -> None:
         return
     if a.quick:
         a.repeats, a.steps, a.equal_time = 1, 3, min(a.equal_time, 20.0)
+    sizes = (64,) if a.quick else (64, 256)
 
     kinds = ["authors", "ours"] + (["authors_bf16", "ours_fp32"] if a.ablations else [])
     variants = [(k, False) for k in kinds] + ([("ours", True)] if a.ablations else [])
     best: dict[tuple, dict] = {}
     for _ in range(0 if a.no_throughput else a.repeats):
-        for R in (64, 256):
+        for R in sizes:
             for kind, cl in variants:
                 steps = a.steps if not (kind.startswith("authors") and R == 256) else max(3, a.steps // 2)
                 r = run_worker(["throughput", kind, R, a.threads, steps, cl])
+                print(json.dumps({"measured": "throughput", **r}), flush=True)      # each figure as measured
                 key = (kind, cl, R)
                 if key not in best:
                     best[key] = r
@@ -254,7 +263,7 @@ def main() -> None:
         return best[(kind, cl, R)]
 
     speed = {}
-    for R in (() if a.no_throughput else (64, 256)):
+    for R in (() if a.no_throughput else sizes):
         au, us = get("authors", R), get("ours", R)
         speed[f"{R}"] = {
             "train_speedup": us["train_samples_per_s"] / au["train_samples_per_s"],
@@ -277,6 +286,8 @@ def main() -> None:
         res = run_concurrently([["equal_time", k, a.equal_threads, a.equal_time, sps[k], a.n_train]
                                 for k in ("authors", "ours")])
         eq = dict(zip(("authors", "ours"), res))
+        for k, r in eq.items():
+            print(json.dumps({"measured": "equal_time_64", **r}), flush=True)
         au, us = eq["authors"], eq["ours"]
         out["equal_time_64"] = eq
         out["reconstruction_at_least_as_good"] = {

@@ -240,7 +240,10 @@ def native_bf16(device: torch.device | str) -> bool:
     """Whether bf16 matmuls/convolutions run natively on ``device``: CUDA with bf16 support
     (``torch.cuda.is_bf16_supported()``), or a CPU where oneDNN has bf16 kernels
     (``torch.ops.mkldnn._is_mkldnn_bf16_supported()``: AVX-512 BF16 / AMX). Elsewhere bf16 is emulated
-    (measured 14x slower than fp32 on an AVX2 EPYC)."""
+    (measured 14x slower than fp32 on an AVX2 EPYC). ``GARMAGE_NATIVE_BF16=0`` in the environment reports
+    bf16 unavailable (to measure the fp32 path on a machine that has bf16)."""
+    if os.environ.get("GARMAGE_NATIVE_BF16", "").strip() == "0":
+        return False
     dev = torch.device(device)
     try:
         if dev.type == "cuda":

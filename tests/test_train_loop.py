@@ -288,6 +288,9 @@ def test_precision_auto_is_bf16_only_where_native(monkeypatch):
     monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: True)
     assert resolve_precision("auto", "cuda:0") == "bf16"
     assert TrainConfig().precision == "auto"
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True)
+    monkeypatch.setenv("GARMAGE_NATIVE_BF16", "0")                                    # reported unavailable
+    assert resolve_precision("auto", "cpu") == "fp32"
 
 
 def test_warmup_is_a_small_fraction_of_the_steps_run(monkeypatch):
