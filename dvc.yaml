@@ -8,6 +8,7 @@ stages:
     - garmage/data/avatar
     - garmage/__init__.py
     - garmage/config.py
+    - garmage/curves.py
     - garmage/garment.py
     - garmage/io/__init__.py
     - garmage/io/atomic.py
@@ -16,6 +17,7 @@ stages:
     - garmage/io/glb.py
     - garmage/io/obj.py
     - garmage/io/sidecar.py
+    - garmage/labels.py
     - garmage/mesh.py
     - garmage/split.py
     - garmage/synthetic/__init__.py
@@ -29,6 +31,7 @@ stages:
     - garmage/synthetic/panels.py
     - garmage/synthetic/shapes.py
     - garmage/synthetic/surfaces.py
+    - garmage/triangulate.py
     - stages/__init__.py
     - stages/common.py
     - stages/ingest.py
@@ -49,6 +52,9 @@ stages:
     - data/garments
     - garmage/__init__.py
     - garmage/config.py
+    - garmage/curves.py
+    - garmage/decode.py
+    - garmage/frames.py
     - garmage/garmage_image.py
     - garmage/garment.py
     - garmage/io/__init__.py
@@ -58,13 +64,19 @@ stages:
     - garmage/io/glb.py
     - garmage/io/obj.py
     - garmage/io/sidecar.py
+    - garmage/labels.py
     - garmage/mesh.py
+    - garmage/metrics.py
     - garmage/modalities/__init__.py
     - garmage/modalities/boundary.py
     - garmage/modalities/pointcloud.py
     - garmage/modalities/preview.py
     - garmage/modalities/sketch.py
+    - garmage/raster_kernels.py
+    - garmage/rasterize.py
     - garmage/shards.py
+    - garmage/stitch_codec.py
+    - garmage/triangulate.py
     - stages/__init__.py
     - stages/common.py
     - stages/rasterize.py
@@ -94,6 +106,9 @@ stages:
     - data/garmages
     - garmage/__init__.py
     - garmage/config.py
+    - garmage/curves.py
+    - garmage/decode.py
+    - garmage/frames.py
     - garmage/garmage_image.py
     - garmage/garment.py
     - garmage/io/__init__.py
@@ -103,13 +118,17 @@ stages:
     - garmage/io/glb.py
     - garmage/io/obj.py
     - garmage/io/sidecar.py
+    - garmage/labels.py
     - garmage/mesh.py
+    - garmage/metrics.py
     - garmage/modalities/__init__.py
     - garmage/modalities/boundary.py
     - garmage/modalities/pointcloud.py
     - garmage/modalities/preview.py
     - garmage/modalities/sketch.py
     - garmage/shards.py
+    - garmage/stitch_codec.py
+    - garmage/triangulate.py
     - models/__init__.py
     - models/train.py
     - models/vae.py
@@ -141,6 +160,9 @@ stages:
     - data/garmages
     - garmage/__init__.py
     - garmage/config.py
+    - garmage/curves.py
+    - garmage/decode.py
+    - garmage/frames.py
     - garmage/garmage_image.py
     - garmage/garment.py
     - garmage/io/__init__.py
@@ -150,13 +172,17 @@ stages:
     - garmage/io/glb.py
     - garmage/io/obj.py
     - garmage/io/sidecar.py
+    - garmage/labels.py
     - garmage/mesh.py
+    - garmage/metrics.py
     - garmage/modalities/__init__.py
     - garmage/modalities/boundary.py
     - garmage/modalities/pointcloud.py
     - garmage/modalities/preview.py
     - garmage/modalities/sketch.py
     - garmage/shards.py
+    - garmage/stitch_codec.py
+    - garmage/triangulate.py
     - models/__init__.py
     - models/train.py
     - models/vae.py

@@ -42,7 +42,7 @@ def rss_mb(who=resource.RUSAGE_SELF) -> float:
 
 
 def single_core(g, reps: int) -> dict:
-    from garmage.garmage_image import rasterize_garment
+    from garmage.rasterize import rasterize_garment
     from garmage.modalities import boundary_points, render_sketches, sample_point_cloud
     from garmage.shards import GarmageRecord, ShardWriter
 

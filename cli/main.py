@@ -140,7 +140,8 @@ def cmd_preview(args: argparse.Namespace) -> int:
 
 def cmd_rasterize(args: argparse.Namespace) -> int:
     """Per-garment export: ``<id>.npz`` (dims, bbox, images, labels, stitches, ...) for each input garment."""
-    from garmage.garmage_image import rasterize_garment, save_garmage
+    from garmage.garmage_image import save_garmage
+    from garmage.rasterize import rasterize_garment
     from garmage.io import FormatError, load_garment
 
     try:

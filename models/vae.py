@@ -24,7 +24,12 @@ masking (p = 0.25 per sample, xyz zeroed in the encoder input only, the target s
 
 Image convention (the rasterizer's): channels 0..2 = xyz normalised to ``[-1, 1]`` by the piece's bbox
 half-extents, channel 3 = alpha in ``[0, 1]`` (0/1, or fractional coverage on the outline); empty pixels are
-``(0, 0, 0, 0)``. A pixel is *inside* when ``alpha >= 0.5``.
+``(0, 0, 0, 0)``. A pixel is *inside* when ``alpha >= 0.5`` — the core's one owner of that threshold,
+:data:`garmage.garmage_image.INSIDE` / :func:`garmage.garmage_image.inside`. The decoded alpha is soft
+(``alpha_activation="sigmoid"`` is nowhere exactly 0), so every metric here thresholds at ``INSIDE``:
+``alpha > 0`` would keep the full ``R x R`` square. Points and the Chamfer distance come from the pure core
+(:func:`garmage.decode.image_points`, :func:`garmage.metrics.chamfer_distance`), shipped with this module in
+the MLflow pyfunc's ``code_paths``.
 """
 
 from __future__ import annotations
@@ -39,13 +44,15 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
+from garmage.decode import image_points
+from garmage.garmage_image import INSIDE, inside
+from garmage.metrics import chamfer_distance
+
 __all__ = [
     "PanelBatch", "VAEConfig", "GarmageVAE", "DiagonalGaussian", "VAEOutput", "VAE_SIZES", "vae_config",
-    "VAELossConfig", "VAELoss", "mask_geometry", "mirror_panels", "mask_iou", "geometry_rmse_mm", "chamfer_distance",
-    "decoded_points", "evaluate_reconstruction", "INSIDE",
+    "VAELossConfig", "VAELoss", "mask_geometry", "mirror_panels", "mask_iou", "geometry_rmse_mm",
+    "evaluate_reconstruction", "INSIDE",
 ]
-
-INSIDE = 0.5  # alpha threshold: a pixel belongs to the panel when alpha >= INSIDE
 ALPHA_ACTIVATIONS = ("none", "sigmoid")
 
 
@@ -450,7 +457,7 @@ def postprocess(recon: Tensor) -> Tensor:
     """Raw decoder output -> a valid Garmage image (alpha in [0, 1], xyz in [-1, 1], xyz = 0 outside)."""
     recon = recon.float()
     alpha = recon[:, 3:].clamp(0.0, 1.0)                               # (B, 1, R, R)
-    xyz = recon[:, :3].clamp(-1.0, 1.0) * (alpha >= INSIDE)            # (B, 3, R, R)
+    xyz = recon[:, :3].clamp(-1.0, 1.0) * inside(alpha, INSIDE)        # (B, 3, R, R)
     return torch.cat([xyz, alpha], dim=1)
 
 
@@ -630,11 +637,11 @@ def _chw(a: np.ndarray) -> np.ndarray:
 
 
 def mask_iou(pred: Tensor | np.ndarray, target: Tensor | np.ndarray, threshold: float = INSIDE) -> np.ndarray:
-    """Per-panel IoU of the masks ``alpha >= threshold``.
+    """Per-panel IoU of the :func:`~garmage.garmage_image.inside` masks at ``threshold``.
 
     pred, target : (B, 4, R, R) or (B, R, R, 4) images. Returns (B,) float64; 1.0 where both are empty.
     """
-    p, t = _chw(_np(pred))[:, 3] >= threshold, _chw(_np(target))[:, 3] >= threshold
+    p, t = inside(_chw(_np(pred))[:, 3], threshold), inside(_chw(_np(target))[:, 3], threshold)
     inter = (p & t).sum(axis=(1, 2)).astype(np.float64)
     union = (p | t).sum(axis=(1, 2)).astype(np.float64)
     return np.where(union > 0, inter / np.maximum(union, 1), 1.0)
@@ -650,53 +657,29 @@ def geometry_rmse_mm(pred: Tensor | np.ndarray, target: Tensor | np.ndarray, hal
     """
     p, t = _chw(_np(pred)), _chw(_np(target))
     s = _np(half_extents).reshape(-1, 3, 1, 1)
-    inside = t[:, 3] >= threshold                                       # (B, R, R)
+    m = inside(t[:, 3], threshold)                                      # (B, R, R)
     d2 = (((p[:, :3] - t[:, :3]) * s) ** 2).sum(axis=1)                # (B, R, R) m²
-    n = inside.sum(axis=(1, 2))
+    n = m.sum(axis=(1, 2))
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.sqrt((d2 * inside).sum(axis=(1, 2)) / n) * 1000.0
+        return np.sqrt((d2 * m).sum(axis=(1, 2)) / n) * 1000.0
 
 
-def decoded_points(image: Tensor | np.ndarray, half_extent: Tensor | np.ndarray,
-                   center: Tensor | np.ndarray | None = None, threshold: float = INSIDE) -> np.ndarray:
-    """The 3D points of one panel image: ``xyz * s + o`` at the pixels with ``alpha >= threshold``.
-
-    image : (4, R, R) or (R, R, 4); half_extent : (3,) metres; center : (3,) metres or None (0).
-    Returns (n, 3) float64 metres.
-    """
-    im = _np(image)
-    im = im if im.shape[0] == 4 else np.moveaxis(im, -1, 0)
-    pts = im[:3, im[3] >= threshold].T.astype(np.float64)              # (n, 3)
-    pts = pts * _np(half_extent).reshape(1, 3)
-    if center is not None:
-        pts = pts + _np(center).reshape(1, 3)
-    return pts
-
-
-def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
-    """Symmetric Chamfer distance ``(mean_a min_b |a-b| + mean_b min_a |b-a|) / 2`` (units of the input).
-
-    a : (n, 3) float; b : (m, 3) float. ``inf`` when exactly one is empty, 0 when both are.
-    """
-    from scipy.spatial import cKDTree
-
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    if len(a) == 0 or len(b) == 0:
-        return 0.0 if len(a) == len(b) else float("inf")
-    da, _ = cKDTree(b).query(a)
-    db, _ = cKDTree(a).query(b)
-    return float(0.5 * (da.mean() + db.mean()))
+def _points(image: np.ndarray, half_extent: np.ndarray, threshold: float) -> np.ndarray:
+    """(4, R, R) image -> its (n, 3) inside points in metres relative to the bbox centre (the core's
+    :func:`garmage.decode.image_points` on the channel-last view)."""
+    return image_points(np.moveaxis(image, 0, -1), np.r_[0.0, 0.0, 0.0, half_extent], threshold=threshold)
 
 
 @torch.no_grad()
 def evaluate_reconstruction(model: GarmageVAE, images: Tensor | np.ndarray, half_extents: Tensor | np.ndarray,
                             source_points: Sequence[np.ndarray] | None = None, batch_size: int = 64,
-                            ) -> dict[str, float]:
+                            threshold: float = INSIDE) -> dict[str, float]:
     """Reconstruction quality of a VAE (posterior mean), from the full input and from the silhouette only.
 
     images : (N, 4, R, R) or (N, R, R, 4) float32; half_extents : (N, 3) metres; source_points : N arrays
-    (n_i, 3) in metres relative to the bbox centre (default: the target image's own inside pixels).
-    Returns means over panels of
+    (n_i, 3) in metres relative to the bbox centre (default: the target image's own inside pixels);
+    threshold : the inside threshold of every mask and point set here (:data:`INSIDE`: the decoded alpha is
+    soft, so ``0`` would keep every pixel). Returns means over panels of
 
     * ``iou`` — :func:`mask_iou` of the post-processed output;
     * ``rmse_mm`` — :func:`geometry_rmse_mm` of the decoded xyz (clamped to [-1, 1], *not* zeroed by the
@@ -714,7 +697,7 @@ def evaluate_reconstruction(model: GarmageVAE, images: Tensor | np.ndarray, half
     dev = next(model.parameters()).device
     tgt = x.numpy()
     srcs = (list(source_points) if source_points is not None
-            else [decoded_points(tgt[i], s[i]) for i in range(len(tgt))])   # once for both inputs
+            else [_points(tgt[i], s[i], threshold) for i in range(len(tgt))])   # once for both inputs
     out: dict[str, float] = {}
     for prefix, sil in (("", False), ("sil_", True)):
         raws = []
@@ -726,9 +709,9 @@ def evaluate_reconstruction(model: GarmageVAE, images: Tensor | np.ndarray, half
         raw = torch.cat(raws)
         rec = postprocess(raw).numpy()
         geo = raw.clamp(-1.0, 1.0).numpy()
-        ch = [chamfer_distance(decoded_points(rec[i], s[i]), srcs[i]) * 1000.0 for i in range(len(tgt))]
-        out[prefix + "iou"] = float(np.mean(mask_iou(rec, tgt)))
-        out[prefix + "rmse_mm"] = float(np.nanmean(geometry_rmse_mm(geo, tgt, s)))
+        ch = [chamfer_distance(_points(rec[i], s[i], threshold), srcs[i]) * 1000.0 for i in range(len(tgt))]
+        out[prefix + "iou"] = float(np.mean(mask_iou(rec, tgt, threshold)))
+        out[prefix + "rmse_mm"] = float(np.nanmean(geometry_rmse_mm(geo, tgt, s, threshold)))
         out[prefix + "chamfer_mm"] = float(np.mean(ch))
         out[prefix + "mse"] = float(((rec - tgt) ** 2).mean())
     model.train(was_training)

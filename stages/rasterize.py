@@ -166,7 +166,8 @@ def _seed(cfg: RasterizeConfig, gid: str) -> int:
 
 def process_garment(g, cfg: RasterizeConfig, timings: dict[str, float] | None = None):
     """Rasterize one :class:`Garment` and build its modalities; returns a :class:`GarmageRecord`."""
-    from garmage.garmage_image import Garmage, rasterize_garment
+    from garmage.garmage_image import Garmage
+    from garmage.rasterize import rasterize_garment
     from garmage.modalities.boundary import boundary_points
     from garmage.modalities.pointcloud import sample_point_cloud
     from garmage.modalities.sketch import render_sketches
@@ -191,7 +192,9 @@ def process_garment(g, cfg: RasterizeConfig, timings: dict[str, float] | None = 
 
 def _checks(g, rec, full: bool) -> dict[str, Any]:
     """Cheap per-garment quality figures (area and stitch round trip); the Chamfer one when ``full``."""
-    from garmage.garmage_image import Garmage, decode_stitches, panel_areas, roundtrip_errors, vertex_pixel_coords
+    from garmage.garmage_image import TOUCHED, Garmage, panel_areas
+    from garmage.metrics import roundtrip_errors
+    from garmage.stitch_codec import decode_stitches, vertex_pixel_coords
     from garmage.modalities.boundary import partner_stats
 
     gm = rec.garmage
@@ -204,7 +207,7 @@ def _checks(g, rec, full: bool) -> dict[str, Any]:
         err = np.abs(panel_areas(gm) - true) / true * 100
         out = {"area_err_pct": float(err.mean()), "area_err_pct_max": float(err.max()), "stitch_px_err_max": 0.0}
         if len(g.stitches):
-            dec = decode_stitches(gm.stitches, gm)
+            dec = decode_stitches(gm.stitches, gm, threshold=TOUCHED)  # ground truth
             src = np.concatenate(vertex_pixel_coords(g, gm))[g.panel_offsets()[g.stitches[..., 0]] + g.stitches[..., 1]]
             out["stitch_px_err_max"] = float(np.abs(dec.q - src).max() * gm.resolution)
     out["finite"] = bool(np.isfinite(gm.images).all())
@@ -216,14 +219,15 @@ def _checks(g, rec, full: bool) -> dict[str, Any]:
 def _preview(g, rec, path: Path) -> None:
     import cv2
 
-    from garmage.garmage_image import Garmage, decode_points
+    from garmage.decode import decode_points
+    from garmage.garmage_image import TOUCHED, Garmage
     from garmage.modalities import preview as pv
 
     gm = rec.garmage
     if gm.images.dtype != np.float32:
         gm = Garmage(**{**gm.__dict__, "images": gm.images.astype(np.float32)})
-    rows = [pv.garmage_tiles(gm.images, gm.labels, cols=8, tile=120)]
-    pts, lab = decode_points(gm)
+    rows = [pv.garmage_tiles(gm.images, gm.labels, cols=8, tile=120, threshold=TOUCHED)]  # ground truth
+    pts, lab = decode_points(gm, threshold=TOUCHED)
     step = max(1, len(pts) // 60000)
     rows.append(pv.project_points(pts[::step], pv.label_colors(lab[::step]), size=300, views=("front", "side", "top")))
     if rec.point_cloud is not None:

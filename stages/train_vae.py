@@ -180,6 +180,7 @@ def _previews(model, images: np.ndarray, folder: Path) -> None:
     import cv2
     import torch
 
+    from garmage.garmage_image import INSIDE
     from garmage.modalities.preview import garmage_tiles, write_png
 
     if len(images) == 0:
@@ -189,8 +190,9 @@ def _previews(model, images: np.ndarray, folder: Path) -> None:
         full = model.reconstruct(x).numpy()
         sil = model.reconstruct(x, silhouette_only=True).numpy()
     for name, out in (("full", full), ("silhouette", sil)):
-        rows = [garmage_tiles(images.transpose(0, 2, 3, 1), cols=8, tile=96),
-                garmage_tiles(out.transpose(0, 2, 3, 1), cols=8, tile=96)]
+        # both rows at the model's inside threshold: the output's alpha is soft (alpha > 0 = the square)
+        rows = [garmage_tiles(images.transpose(0, 2, 3, 1), cols=8, tile=96, threshold=INSIDE),
+                garmage_tiles(out.transpose(0, 2, 3, 1), cols=8, tile=96, threshold=INSIDE)]
         w = max(r.shape[1] for r in rows)
         img = np.concatenate([np.pad(r, ((0, 4), (0, w - r.shape[1]), (0, 0)), constant_values=255) for r in rows])
         cv2.putText(img, f"top: input, bottom: reconstruction ({name} input)", (4, img.shape[0] - 4),

@@ -9,14 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from garmage.garment import CATEGORIES, LABELS, Garment
-from garmage.io.garmentcode import (
-    arc_center,
-    guess_category,
-    guess_panel_label,
-    load_garmentcode,
-    read_garmentcode,
-)
+from garmage.garment import LABELS, Garment
+from garmage.io.garmentcode import load_garmentcode, read_garmentcode
 from garmage.io.obj import FormatError
 from garmage.mesh import signed_areas_2d
 
@@ -319,22 +313,6 @@ def test_circle_edge(tmp_path, sweep, side):
     assert len(pts) - 1 == math.ceil(arc / 0.02)
 
 
-def test_arc_center_svg_conversion():
-    c, r, th1, dth = arc_center((1, 0), (0, 1), 1.0, False, True)
-    np.testing.assert_allclose(c, (0, 0), atol=1e-12)
-    assert (r, th1, dth) == pytest.approx((1.0, 0.0, math.pi / 2))
-    c, r, th1, dth = arc_center((1, 0), (0, 1), 1.0, True, True)
-    np.testing.assert_allclose(c, (1, 1), atol=1e-12)
-    assert dth == pytest.approx(1.5 * math.pi)
-    c, r, th1, dth = arc_center((1, 0), (0, 1), 1.0, False, False)
-    np.testing.assert_allclose(c, (1, 1), atol=1e-12)
-    assert dth == pytest.approx(-math.pi / 2)
-    # A radius too small for the chord is scaled up to a half circle (SVG F.6.6).
-    c, r, th1, dth = arc_center((0, 0), (2, 0), 0.5, False, True)
-    np.testing.assert_allclose(c, (1, 0), atol=1e-12)
-    assert (r, abs(dth)) == pytest.approx((1.0, math.pi))
-
-
 def _dart_panel() -> dict:
     v = [[0, 0], [100, 0], [100, 100], [60, 100], [50, 60], [40, 100], [0, 100]]
     return {"translation": [0, 100, 20], "rotation": [0, 30, 0], "vertices": v,
@@ -392,24 +370,6 @@ def test_panel_order_and_gathered_seam(tmp_path):
     assert len(r.edge_vertices[("a", 1)]) == len(r.edge_vertices[("b", 3)]) == 11
     assert len(r.edge_vertices[("a", 0)]) == 6  # unstitched edges keep their own count
     assert (r.garment.stitches[:, 0, 0] == 1).all() and (r.garment.stitches[:, 1, 0] == 0).all()
-
-
-def test_labels_and_categories():
-    cases = {
-        "left_ftorso": "body_front", "right_btorso": "body_back", "left_sleeve_f": "sleeve",
-        "right_sleeve_b": "sleeve", "left_hood": "hat", "skirt_front": "skirt_pant_front",
-        "skirt_back": "skirt_pant_back", "pant_f_r": "skirt_pant_front", "pant_b_l": "skirt_pant_back",
-        "wb_front": "waist", "waistband": "waist", "left_collar_f": "collar", "right_cuff_b": "cuff",
-        "left_sleeve_cuff_f": "cuff", "pocket_l": "pocket", "skirt_ruffle_0": "ruffles",
-        "left_strap": "stripe", "hem_band": "hem", "mystery": "unknown",
-    }
-    for name, label in cases.items():
-        assert guess_panel_label(name) == label, name
-    assert guess_panel_label("panel_f", "leg") == "skirt_pant_front"
-    assert guess_category("my_skirt") == "skirts" and guess_category("trousers_x") == "pants"
-    assert guess_category("jumpsuit_1") == "other" and guess_category("coat") == "outerwear"
-    assert guess_category("tee") == "tops" and guess_category("abc", ["body_front", "skirt_pant_front"]) == "dresses"
-    assert all(guess_category(n) in CATEGORIES for n in NAMES)
 
 
 # -------------------------------------------------------------------------------------------- errors

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from garmage.garment import Garment, GarmentMeta, Panel
-from garmage.garmage_image import rasterize_garment
+from garmage.rasterize import rasterize_garment
 from garmage.modalities import boundary_points, extract_boundary_points, render_sketches, sample_point_cloud
 from garmage.modalities.boundary import _loops, boundary_mask, partner_stats
 from garmage.modalities.pointcloud import triangle_visibility
@@ -49,14 +49,14 @@ def test_boundary_pixels_are_alpha_minus_ellipse_erosion(tube):
         cross = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
         occ = (a > 0).astype(np.uint8)
         ref = (occ > 0) & (cv2.erode(occ, cross, borderType=cv2.BORDER_CONSTANT, borderValue=0) == 0)
-        np.testing.assert_array_equal(boundary_mask(a), ref)
+        np.testing.assert_array_equal(boundary_mask(a, threshold=0.0), ref)
         traced = {tuple(p) for lp in _loops(a, 0.0) for p in lp}
         assert traced == {tuple(p) for p in np.argwhere(ref)}
 
 
 def test_boundary_resampling_uniform_spacing(tube):
     gm = rasterize_garment(tube)
-    bp = extract_boundary_points(gm, spacing=0.01)
+    bp = extract_boundary_points(gm, spacing=0.01, threshold=0.0)
     # perimeter 2 * (0.4 + 0.5) = 1.8 m per panel -> ~180 points per panel
     for i in range(2):
         sel = bp.panel == i
@@ -173,7 +173,7 @@ def test_sketch_seams_drawn():
 
 def test_preview_images(tmp_path, tube):
     gm = rasterize_garment(tube, resolution=64)
-    img = pv.garmage_tiles(gm.images, gm.labels)
+    img = pv.garmage_tiles(gm.images, gm.labels, threshold=0.0)
     assert img.ndim == 3 and img.dtype == np.uint8
     pv.write_png(tmp_path / "t.png", img)
     assert cv2.imread(str(tmp_path / "t.png")).shape == img.shape

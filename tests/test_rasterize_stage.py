@@ -127,7 +127,7 @@ def test_split_file_is_honoured(garments_dir, tmp_path):
 
 
 def test_shard_writer_atomic(tmp_path):
-    from garmage.garmage_image import rasterize_garment
+    from garmage.rasterize import rasterize_garment
 
     gm = rasterize_garment(_garment(0), resolution=16)
     path = tmp_path / "s.npz"

@@ -11,9 +11,17 @@ import torch
 
 from garmage.synthetic.toy_panels import toy_panel_images
 from models.train import EpochBatches, TrainConfig, seed_everything, train
+from garmage.decode import image_points
+from garmage.metrics import chamfer_distance
 from models.vae import (AttnBlock, GarmageVAE, PanelBatch, VAEConfig, VAELoss, VAELossConfig, VAEOutput,
-                        DiagonalGaussian, chamfer_distance, decoded_points, evaluate_reconstruction,
-                        geometry_rmse_mm, mask_geometry, mask_iou, vae_config)
+                        DiagonalGaussian, evaluate_reconstruction, geometry_rmse_mm, mask_geometry, mask_iou,
+                        vae_config)
+
+
+def decoded_points(image, half_extent, center=None):
+    """(4, R, R) image -> its inside points (the core's image_points at the VAE's threshold, 0.5)."""
+    im = np.moveaxis(np.asarray(image), 0, -1)
+    return image_points(im, np.r_[np.zeros(3) if center is None else center, half_extent], threshold=0.5)
 
 torch.set_num_threads(1)
 

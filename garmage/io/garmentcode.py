@@ -44,13 +44,14 @@ Conventions chosen (and checked against the GarmentCode sources and the sample p
     generator (``svgpath.Arc(..., sweep=right)`` in unflipped coordinates) do.
 
 * **Discretisation.** Every edge is split into ``n = max(1, ceil(L / spacing - 1e-9))`` segments of equal arc
-  length (``L`` in metres; Beziers are sampled densely, arc length is accumulated and inverted, and the
-  points are evaluated exactly on the curve; arcs are split by angle; lines by linspace). All edges joined
+  length (``L`` in metres; :class:`garmage.curves.Curve`: Beziers are sampled densely, arc length is
+  accumulated and inverted, and the points are evaluated exactly on the curve; arcs are split by angle;
+  lines by linspace). All edges joined
   by stitches (transitively) share the largest of their ``n``, so both sides of a seam have the same point
   count. A panel's boundary loop is the concatenation of its edges' points (corners once), in the JSON edge
   order.
-* **Meshing.** Each panel is triangulated with Shewchuk's Triangle (``triangle`` package) as a constrained
-  quality Delaunay mesh, switches ``p q<min_angle> a<max_area> Y`` with
+* **Meshing.** Each panel is triangulated by the shared wrapper :func:`garmage.triangulate.triangulate_loops`
+  (Shewchuk's Triangle) as a constrained quality Delaunay mesh, switches ``p q<min_angle> a<max_area> Y`` with
   ``max_area = 1.5 * sqrt(3) / 4 * spacing**2``; ``Y`` forbids Steiner points on boundary segments, so the
   mesh boundary is exactly the discretised edge points (vertices ``0 .. N-1`` of the panel, in loop order;
   interior vertices follow). Triangles are made counter-clockwise in ``uv`` whatever the loop orientation.
@@ -78,7 +79,8 @@ Conventions chosen (and checked against the GarmentCode sources and the sample p
   by :func:`~garmage.garment.dedupe_stitches`, as are the repeated corner pairs of adjacent seams.
 * **Order, names, labels.** Panels follow ``panel_order`` when present (panels it omits are appended in
   JSON order), else JSON order. Panel ids are the GarmentCode names; labels are guessed from the names
-  (:func:`guess_panel_label`), the category from the file name and panels (:func:`guess_category`). The
+  (:func:`garmage.labels.guess_panel_label`), the category from the file name and panels
+  (:func:`garmage.labels.guess_category`). The
   garment id is the file stem without a trailing ``_specification`` (a file named just
   ``specification.json`` takes its folder's name, as GarmentCode does).
 
@@ -91,34 +93,29 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
-import triangle
 from scipy.spatial.transform import Rotation
 
+from garmage.curves import Curve, arc_center
 from garmage.garment import Garment, GarmentError, GarmentMeta, Panel, dedupe_stitches
 from garmage.io.obj import FormatError
-from garmage.mesh import signed_areas_2d
+from garmage.labels import guess_category, guess_panel_label
+from garmage.triangulate import TriangulationError, first_crossing, polygon_area, triangulate_loops
 
 __all__ = [
     "read_garmentcode",
     "load_garmentcode",
     "GarmentCodeMesh",
-    "guess_panel_label",
-    "guess_category",
-    "arc_center",
     "ORIENTATIONS",
 ]
 
 #: Stitch orientation rules accepted by :func:`read_garmentcode` (see the module docstring).
 ORIENTATIONS = ("garmentcode", "distance")
 
-#: Dense samples per Bezier edge used to measure and invert its arc length.
-_BEZIER_SAMPLES = 2048
 #: ``n = ceil(L / spacing - _CEIL_EPS)`` so that float noise (0.07 / 0.01 = 7.000000000000001) does not add a
 #: segment.
 _CEIL_EPS = 1e-9
@@ -142,146 +139,6 @@ class _Bad(Exception):
 
 def _bad(msg: str) -> _Bad:
     return _Bad(_one_line(msg))
-
-
-# ------------------------------------------------------------------------------------------ geometry
-
-
-def _bezier(ctrl: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Evaluate a Bezier curve. ``ctrl : (d + 1, 2)``, ``t : (m,)`` -> ``(m, 2)``."""
-    d = len(ctrl) - 1
-    i = np.arange(d + 1)
-    coef = np.array([math.comb(d, k) for k in range(d + 1)], dtype=np.float64)
-    tt = t[:, None]
-    basis = coef * tt**i * (1.0 - tt) ** (d - i)
-    return basis @ ctrl
-
-
-def arc_center(p0: Sequence[float], p1: Sequence[float], radius: float, large_arc: bool,
-               sweep: bool) -> tuple[np.ndarray, float, float, float]:
-    """SVG endpoint-to-centre conversion for a circular arc (W3C SVG implementation notes F.6.5).
-
-    Parameters
-    ----------
-    p0, p1 : (2,) float
-        Arc start and end, distinct.
-    radius : float
-        Requested radius (> 0); scaled up to half the chord when too small (F.6.6).
-    large_arc, sweep : bool
-        SVG flags. In a y-up frame ``sweep=True`` means the angle increases (counter-clockwise).
-
-    Returns
-    -------
-    center : (2,) float
-    radius : float
-        The (possibly corrected) radius.
-    theta1 : float
-        Angle of ``p0`` seen from the centre, radians.
-    dtheta : float
-        Signed sweep angle in radians (positive = counter-clockwise), ``|dtheta| <= 2 pi``.
-    """
-    p0 = np.asarray(p0, dtype=np.float64)
-    p1 = np.asarray(p1, dtype=np.float64)
-    r = float(radius)
-    half = (p0 - p1) / 2.0  # (x1', y1') with phi = 0
-    d2 = float(half @ half)
-    if not d2 > 0.0:
-        raise ValueError("arc endpoints coincide")
-    if not (np.isfinite(r) and r > 0.0):
-        raise ValueError(f"arc radius must be positive, got {radius}")
-    lam = d2 / (r * r)
-    if lam > 1.0:
-        r = math.sqrt(lam) * r
-    coef = math.sqrt(max(0.0, (r * r - d2) / d2))
-    if bool(large_arc) == bool(sweep):
-        coef = -coef
-    cprime = coef * np.array([half[1], -half[0]])
-    center = cprime + (p0 + p1) / 2.0
-    u = (half - cprime) / r
-    v = (-half - cprime) / r
-    theta1 = math.atan2(u[1], u[0])
-    dtheta = math.atan2(u[0] * v[1] - u[1] * v[0], u[0] * v[0] + u[1] * v[1])
-    if not sweep and dtheta > 0.0:
-        dtheta -= 2.0 * math.pi
-    elif sweep and dtheta < 0.0:
-        dtheta += 2.0 * math.pi
-    return center, r, theta1, dtheta
-
-
-@dataclass
-class _Curve:
-    """One panel edge as a curve in pattern units."""
-
-    kind: str  # "line" | "bezier" | "arc"
-    p0: np.ndarray
-    p1: np.ndarray
-    ctrl: np.ndarray | None = None  # bezier control polygon incl. endpoints, (d + 1, 2)
-    arc: tuple[np.ndarray, float, float, float] | None = None  # center, r, theta1, dtheta
-    length: float = 0.0
-    _t: np.ndarray | None = None  # dense bezier parameters
-    _s: np.ndarray | None = None  # cumulative arc length at _t
-
-    def __post_init__(self) -> None:
-        if self.kind == "line":
-            self.length = float(np.linalg.norm(self.p1 - self.p0))
-        elif self.kind == "arc":
-            _, r, _, dth = self.arc
-            self.length = abs(r * dth)
-        else:
-            t = np.linspace(0.0, 1.0, _BEZIER_SAMPLES + 1)
-            pts = _bezier(self.ctrl, t)
-            s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
-            self._t, self._s, self.length = t, s, float(s[-1])
-
-    def sample(self, n: int) -> np.ndarray:
-        """``n + 1`` points ``(n + 1, 2)`` at equal arc-length steps, endpoints exact."""
-        f = np.linspace(0.0, 1.0, n + 1)
-        if self.kind == "line":
-            pts = self.p0 + f[:, None] * (self.p1 - self.p0)
-        elif self.kind == "arc":
-            c, r, th1, dth = self.arc
-            th = th1 + f * dth
-            pts = c + r * np.stack([np.cos(th), np.sin(th)], axis=1)
-        else:
-            t = np.interp(f * self.length, self._s, self._t)
-            pts = _bezier(self.ctrl, t)
-        pts[0], pts[-1] = self.p0, self.p1
-        return pts
-
-
-def _shoelace(p: np.ndarray) -> float:
-    """Signed area of the closed polygon ``p (N, 2)`` (positive = counter-clockwise)."""
-    return 0.5 * float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
-
-
-def _first_crossing(pts: np.ndarray) -> tuple[int, int] | None:
-    """First pair of non-adjacent segments of the closed polyline ``pts (N, 2)`` that touch or cross."""
-    n = len(pts)
-    if n < 4:
-        return None
-    a, b = pts, np.roll(pts, -1, axis=0)
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    j_all = np.arange(n)
-    chunk = max(1, 2_000_000 // n)
-
-    def orient(p, q, r):
-        return (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0])
-
-    for start in range(0, n, chunk):
-        i = np.arange(start, min(n, start + chunk))
-        ov = ((lo[i][:, None, :] <= hi[None]) & (lo[None] <= hi[i][:, None, :])).all(axis=2)
-        ov &= j_all[None] > i[:, None] + 1
-        ov[i == 0, n - 1] = False
-        ii, jj = np.nonzero(ov)
-        if len(ii) == 0:
-            continue
-        ii, jj = i[ii], jj
-        p, q, r, s = a[ii], b[ii], a[jj], b[jj]
-        hit = (orient(p, q, r) * orient(p, q, s) <= 0) & (orient(r, s, p) * orient(r, s, q) <= 0)
-        if hit.any():
-            k = int(np.argmax(hit))
-            return int(ii[k]), int(jj[k])
-    return None
 
 
 # ------------------------------------------------------------------------------------------- parsing
@@ -312,7 +169,7 @@ def _index(x: Any, what: str) -> int:
     return int(x)
 
 
-def _build_curve(p0: np.ndarray, p1: np.ndarray, curv: Any, relative: bool) -> _Curve:
+def _build_curve(p0: np.ndarray, p1: np.ndarray, curv: Any, relative: bool) -> Curve:
     """Build the curve of one edge from its curvature entry (raises ``_Bad`` without location)."""
     with np.errstate(over="ignore", invalid="ignore"):  # absurd coordinates are reported below
         c = _build_curve_unchecked(p0, p1, curv, relative)
@@ -322,11 +179,11 @@ def _build_curve(p0: np.ndarray, p1: np.ndarray, curv: Any, relative: bool) -> _
     return c
 
 
-def _build_curve_unchecked(p0: np.ndarray, p1: np.ndarray, curv: Any, relative: bool) -> _Curve:
+def _build_curve_unchecked(p0: np.ndarray, p1: np.ndarray, curv: Any, relative: bool) -> Curve:
     if np.array_equal(p0, p1):
         raise _bad("zero-length edge (both endpoints at the same position)")
     if curv is None:
-        return _Curve("line", p0, p1)
+        return Curve("line", p0, p1)
     if isinstance(curv, list):  # legacy: a bare quadratic control point
         kind, params = "quadratic", [curv]
     elif isinstance(curv, dict):
@@ -346,7 +203,7 @@ def _build_curve_unchecked(p0: np.ndarray, p1: np.ndarray, curv: Any, relative: 
             e = p1 - p0
             perp = np.array([-e[1], e[0]])
             cps = p0 + cps[:, :1] * e + cps[:, 1:] * perp
-        return _Curve("bezier", p0, p1, ctrl=np.vstack([p0, cps, p1]))
+        return Curve("bezier", p0, p1, ctrl=np.vstack([p0, cps, p1]))
     if kind == "circle":
         if not isinstance(params, list) or len(params) != 3:
             raise _bad(f"circle curvature params must be [radius, large_arc, sweep], got {_short(params)}")
@@ -359,7 +216,7 @@ def _build_curve_unchecked(p0: np.ndarray, p1: np.ndarray, curv: Any, relative: 
             if fl not in (0, 1):  # True/False compare equal to 1/0
                 raise _bad(f"circle {name} flag must be 0 or 1, got {_short(fl)}")
             flags.append(bool(fl))
-        return _Curve("arc", p0, p1, arc=arc_center(p0, p1, float(radius), flags[0], flags[1]))
+        return Curve("arc", p0, p1, arc=arc_center(p0, p1, float(radius), flags[0], flags[1]))
     raise _bad(f"unknown curvature type {_short(kind)} (expected quadratic, cubic or circle)")
 
 
@@ -369,7 +226,7 @@ class _PanelSpec:
     gc_label: str | None
     translation: np.ndarray  # (3,) pattern units
     rotation: np.ndarray  # (3,) degrees
-    curves: list[_Curve]
+    curves: list[Curve]
     edge_labels: dict[int, str]
 
 
@@ -390,7 +247,7 @@ def _parse_panel(name: str, p: Any, relative: bool) -> _PanelSpec:
     if not isinstance(edges, list) or len(edges) < 2:
         raise _bad(f"{where}: 'edges' must be a list of at least 2 edges, got {_short(edges)}")
     label = p.get("label")
-    curves: list[_Curve] = []
+    curves: list[Curve] = []
     ends: list[tuple[int, int]] = []
     edge_labels: dict[int, str] = {}
     for k, e in enumerate(edges):
@@ -424,118 +281,6 @@ def _parse_panel(name: str, p: Any, relative: bool) -> _PanelSpec:
         dup = next(s for s in starts if starts.count(s) > 1)
         raise _bad(f"{where}: the edge loop passes vertex {dup} more than once")
     return _PanelSpec(name, label if isinstance(label, str) else None, tr, rot, curves, edge_labels)
-
-
-# -------------------------------------------------------------------------------------------- labels
-
-_TOKEN = re.compile(r"[a-z]+")
-
-
-def guess_panel_label(name: str, gc_label: str | None = None) -> str:
-    """Map a GarmentCode panel name to one of :data:`~garmage.garment.PANEL_CLASSES` (or ``'unknown'``).
-
-    Parameters
-    ----------
-    name : str
-        GarmentCode panel name, e.g. ``left_ftorso``, ``right_sleeve_b``, ``pant_f_l``, ``wb_front``.
-    gc_label : str, optional
-        GarmentCode's own coarse panel label (``body``, ``leg``, ...), used only as a fallback hint.
-
-    Returns
-    -------
-    str
-        The first matching rule wins: cuff, collar/lapel, hood/hat -> hat, pocket, ruffle/frill -> ruffles,
-        wb/waistband/waist/belt -> waist, strap/stripe -> stripe, hem, sleeve, torso/bodice/shirt (front:
-        ``ftorso``, ``front``, ``_f``; back: ``btorso``, ``back``, ``_b``; ``side``), then skirt/pant/leg/
-        trouser/short with the same front/back/side cues; else ``'unknown'``.
-    """
-    low = name.lower()
-    toks = set(_TOKEN.findall(low.replace("ftorso", "f torso").replace("btorso", "b torso")))
-
-    def has(*words: str) -> bool:
-        return any(w in low for w in words)
-
-    front = bool(toks & {"f", "front", "fr"}) or "front" in low
-    back = bool(toks & {"b", "back", "bk"}) or "back" in low
-    side = "side" in toks or "side" in low
-    if has("cuff"):
-        return "cuff"
-    if has("collar", "lapel"):
-        return "collar"
-    if has("hood") or "hat" in toks:
-        return "hat"
-    if has("pocket"):
-        return "pocket"
-    if has("ruffle", "frill"):
-        return "ruffles"
-    if "wb" in toks or has("waistband", "waist", "belt"):
-        return "waist"
-    if has("strap", "stripe"):
-        return "stripe"
-    if "hem" in toks or low.startswith("hem") or low.endswith("hem"):
-        return "hem"
-    if has("sleeve"):
-        return "sleeve"
-    if has("torso", "bodice", "shirt", "corset", "top"):
-        if "ftorso" in low or (front and not back):
-            return "body_front"
-        if "btorso" in low or (back and not front):
-            return "body_back"
-        if side:
-            return "body_side"
-        return "unknown"
-    leg_like = has("skirt", "pant", "trouser", "short", "leg") or (gc_label or "").lower() == "leg"
-    if leg_like:
-        if front and not back:
-            return "skirt_pant_front"
-        if back and not front:
-            return "skirt_pant_back"
-        if side:
-            return "skirt_pant_side"
-    return "unknown"
-
-
-def guess_category(stem: str, labels: Sequence[str] = ()) -> str:
-    """Guess the garment category from the file stem, falling back on the panel labels.
-
-    Parameters
-    ----------
-    stem : str
-        File stem, e.g. ``dress_pencil``, ``hoody_mean``, ``js_mean_all`` (``js`` = jumpsuit).
-    labels : sequence of str
-        Panel labels from :func:`guess_panel_label`.
-
-    Returns
-    -------
-    str
-        One of :data:`~garmage.garment.CATEGORIES`.
-    """
-    low = stem.lower()
-    toks = set(_TOKEN.findall(low))
-    if toks & {"js", "jumpsuit", "overall", "overalls", "romper", "playsuit"} or "jumpsuit" in low:
-        return "other"
-    if "dress" in low or "gown" in low:
-        return "dresses"
-    if any(w in low for w in ("hood", "jacket", "coat", "parka", "blazer", "cardigan")):
-        return "outerwear"
-    if "skirt" in low:
-        return "skirts"
-    if any(w in low for w in ("pant", "trouser", "short", "jean", "legging")):
-        return "pants"
-    if any(w in low for w in ("shirt", "blouse", "tee", "tank")) or "top" in toks:
-        return "tops"
-    lab = set(labels)
-    body = bool(lab & {"body_front", "body_back", "body_side"})
-    legs = bool(lab & {"skirt_pant_front", "skirt_pant_back", "skirt_pant_side"})
-    if "hat" in lab:
-        return "outerwear"
-    if body and legs:
-        return "dresses"
-    if legs:
-        return "skirts"
-    if body:
-        return "tops"
-    return "unknown"
 
 
 # ------------------------------------------------------------------------------------------- reading
@@ -778,12 +523,12 @@ def _load(path: Path, spacing: float, max_panels: int, min_angle: float, orienta
         tiny = seglen <= 1e-12 * max(1.0, float(np.abs(loop).max()))
         if tiny.any():
             raise _bad(f"{where} edge {int(seg_edge[np.argmax(tiny)])}: degenerate (zero-length) segment")
-        hit = _first_crossing(loop)
+        hit = first_crossing(loop)
         if hit is not None:
             ea, eb = int(seg_edge[hit[0]]), int(seg_edge[hit[1]])
             what = f"edge {ea} crosses edge {eb}" if ea != eb else f"edge {ea} crosses itself"
             raise _bad(f"{where}: outline is not a simple polygon ({what})")
-        est = abs(_shoelace(loop)) / (math.sqrt(3.0) / 4.0 * spacing**2)
+        est = abs(polygon_area(loop)) / (math.sqrt(3.0) / 4.0 * spacing**2)
         if est > _MAX_TRIANGLES:
             raise _bad(f"{where}: about {est:.3g} triangles at spacing {spacing} m (limit {_MAX_TRIANGLES:.0e}); "
                        "check the units and coordinates")
@@ -842,49 +587,12 @@ def _load(path: Path, spacing: float, max_panels: int, min_angle: float, orienta
 
 
 def _triangulate(loop: np.ndarray, spacing: float, min_angle: float, where: str) -> tuple[np.ndarray, np.ndarray]:
-    """Quality CDT of a simple polygon without boundary Steiner points.
-
-    Parameters
-    ----------
-    loop : (N, 2) float
-        Boundary loop in metres, either orientation.
-
-    Returns
-    -------
-    uv : (n, 2) float
-        ``uv[:N]`` is ``loop`` exactly; interior Steiner points follow.
-    faces : (f, 3) int
-        Counter-clockwise triangles.
-    """
-    n = len(loop)
-    center = loop.mean(axis=0)
-    seg = np.column_stack([np.arange(n), (np.arange(n) + 1) % n])
-    # Work in units of `spacing` so that the area bound is a plain constant.
-    max_area = 1.5 * math.sqrt(3.0) / 4.0
+    """Quality CDT of a simple polygon ``loop (N, 2)`` (metres) without boundary Steiner points, through the
+    shared wrapper :func:`garmage.triangulate.triangulate_loops`: ``uv (n, 2)`` with ``uv[:N] = loop``
+    exactly, then interior points; ``faces (f, 3)`` counter-clockwise."""
     try:
-        out = triangle.triangulate({"vertices": (loop - center) / spacing, "segments": seg},
-                                   f"pq{min_angle:.6f}a{max_area:.6f}Y")
-    except Exception as e:  # noqa: BLE001 - Triangle reports failures in many ways
-        raise _bad(f"{where}: triangulation failed ({type(e).__name__}: {e})") from None
-    verts = np.asarray(out.get("vertices", np.zeros((0, 2))), dtype=np.float64)
-    faces = np.asarray(out.get("triangles", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
-    if len(verts) < n or len(faces) == 0 or not np.allclose(verts[:n] * spacing + center, loop, rtol=0,
-                                                              atol=1e-9):
-        raise _bad(f"{where}: triangulation failed (boundary vertices were not kept)")
-    uv = np.concatenate([loop, verts[n:] * spacing + center])
-    used = np.zeros(len(uv), bool)
-    used[faces.reshape(-1)] = True
-    # Boundary edges (used by one triangle) as 1D keys, compared with the outline's segments.
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    e.sort(axis=1)
-    key, cnt = np.unique(e[:, 0] * len(uv) + e[:, 1], return_counts=True)
-    seg_sorted = np.sort(seg, axis=1)
-    want = np.sort(seg_sorted[:, 0] * len(uv) + seg_sorted[:, 1])
-    if not used.all() or (cnt > 2).any() or not np.array_equal(key[cnt == 1], want):
-        raise _bad(f"{where}: triangulation failed (mesh boundary differs from the panel outline)")
-    sa = signed_areas_2d(uv, faces)
-    if (sa == 0).any():
-        raise _bad(f"{where}: triangulation produced a zero-area triangle")
-    neg = sa < 0
-    faces[neg] = faces[neg][:, ::-1]
-    return uv, faces
+        tri = triangulate_loops([loop], min_angle=min_angle, max_area=1.5 * math.sqrt(3.0) / 4.0 * spacing ** 2,
+                                scale=spacing, where=where)
+    except TriangulationError as e:
+        raise _bad(str(e)) from None
+    return tri.vertices, tri.faces

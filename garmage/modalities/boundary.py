@@ -2,9 +2,11 @@
 
 Extraction (per panel ``i``, exactly the paper's Eq. 6–7):
 
-1. ``∂I_i = {alpha > t} \\ ({alpha > t} ⊖ Λ)``, ``Λ`` the 3x3 elliptical structuring element (OpenCV's
-   ``MORPH_ELLIPSE`` 3x3, the 4-neighbour cross), the image border counting as empty (``t = 0`` on
-   ground-truth Garmages, 0.5 on generated soft ones);
+1. ``∂I_i = M \\ (M ⊖ Λ)`` with ``M`` the :func:`~garmage.garmage_image.inside` mask at threshold ``t``
+   (``alpha > 0 and alpha >= t``), ``Λ`` the 3x3 elliptical structuring element (OpenCV's
+   ``MORPH_ELLIPSE`` 3x3, the 4-neighbour cross), the image border counting as empty. ``t`` is required
+   of every caller: ``0`` on ground-truth Garmages (every touched pixel), ``INSIDE = 0.5`` on generated
+   soft ones (whose alpha is nowhere exactly 0);
 2. the pixels of ``∂I_i`` are ordered into closed loops by border following (``cv2.findContours``,
    ``CHAIN_APPROX_NONE``, outer contours and holes) — with 8-connected foreground its border pixels are
    exactly the pixels with an empty 4-neighbour, i.e. ``∂I_i``;
@@ -34,7 +36,8 @@ import cv2
 import numpy as np
 
 from garmage.garment import Garment
-from garmage.garmage_image import Garmage, frame_of
+from garmage.frames import frame_of
+from garmage.garmage_image import TOUCHED, Garmage, inside
 
 #: Largest boundary-loop index gap between the partners of a stitched segment's two ends.
 MAX_PARTNER_GAP = 3
@@ -71,15 +74,15 @@ class BoundaryPoints:
         return cls(*(np.asarray(d[f"{prefix}{k}"]) for k in ("xyz", "uv", "panel", "loop", "sewing", "partner")))
 
 
-def boundary_mask(alpha: np.ndarray, threshold: float = 0.0) -> np.ndarray:
-    """``∂I``: ``(R, R) bool`` occupied pixels minus the 3x3-ellipse erosion (border = empty)."""
-    occ = (np.asarray(alpha) > threshold).astype(np.uint8)
+def boundary_mask(alpha: np.ndarray, *, threshold: float) -> np.ndarray:
+    """``∂I``: ``(R, R) bool`` inside pixels (at ``threshold``) minus the 3x3-ellipse erosion (border = empty)."""
+    occ = inside(np.asarray(alpha), threshold).astype(np.uint8)
     ero = cv2.erode(occ, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0)
     return (occ > 0) & (ero == 0)
 
 
 def _loops(alpha: np.ndarray, threshold: float) -> list[np.ndarray]:
-    occ = np.pad((alpha > threshold).astype(np.uint8), 1)
+    occ = np.pad(inside(np.asarray(alpha), threshold).astype(np.uint8), 1)
     contours, _ = cv2.findContours(occ, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
     return [c.reshape(-1, 2)[:, ::-1] - 1 for c in contours if len(c)]  # (L, 2) (row, col)
 
@@ -101,8 +104,11 @@ def _resample_loop(p3: np.ndarray, p2: np.ndarray, spacing: float) -> tuple[np.n
     return p3[k] * (1 - f) + p3[nxt[k]] * f, p2[k] * (1 - f) + p2[nxt[k]] * f
 
 
-def extract_boundary_points(g: Garmage, spacing: float = 0.01, alpha_threshold: float = 0.0) -> BoundaryPoints:
+def extract_boundary_points(g: Garmage, spacing: float = 0.01, *, threshold: float) -> BoundaryPoints:
     """Boundary points of every panel of ``g`` at 3D ``spacing`` (metres), unlabelled (no sewing).
+
+    ``threshold`` (required) is the inside threshold of step 1 (module docstring): ``0`` on ground truth,
+    :data:`~garmage.garmage_image.INSIDE` on generated Garmages.
 
     Returns
     -------
@@ -115,7 +121,7 @@ def extract_boundary_points(g: Garmage, spacing: float = 0.01, alpha_threshold: 
     n_loop = 0
     for i in range(g.n_panels):
         img = g.images[i]
-        for rc in _loops(img[..., 3], alpha_threshold):
+        for rc in _loops(img[..., 3], threshold):
             p3 = img[rc[:, 0], rc[:, 1], :3].astype(np.float64) * g.bbox[i, 3:] + g.bbox[i, :3]
             q = (rc[:, ::-1].astype(np.float64) + 0.5) / R
             a, b = _resample_loop(p3, q, spacing)
@@ -251,10 +257,11 @@ def label_sewing(bp: BoundaryPoints, garment: Garment, g: Garmage, tol_px: float
     return BoundaryPoints(bp.xyz, bp.uv, bp.panel, bp.loop, sewing, partner)
 
 
-def boundary_points(garment: Garment, g: Garmage, spacing: float = 0.01, alpha_threshold: float = 0.0,
+def boundary_points(garment: Garment, g: Garmage, spacing: float = 0.01, threshold: float = TOUCHED,
                     tol_px: float = 2.0) -> BoundaryPoints:
-    """:func:`extract_boundary_points` then :func:`label_sewing`."""
-    return label_sewing(extract_boundary_points(g, spacing, alpha_threshold), garment, g, tol_px)
+    """:func:`extract_boundary_points` then :func:`label_sewing`: ground truth only (it needs the source
+    garment ``g`` was rasterized from), hence the default ``threshold = TOUCHED`` (every touched pixel)."""
+    return label_sewing(extract_boundary_points(g, spacing, threshold=threshold), garment, g, tol_px)
 
 
 def partner_stats(bp: BoundaryPoints) -> dict[str, float]:

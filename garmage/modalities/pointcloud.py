@@ -12,16 +12,27 @@ what a camera can see. Rule:
    ``inner_density * area_g`` for hidden ones — outer panels dense, inner panels sparse;
 3. *sampling*: Open3D Poisson-disk sampling (``sample_points_poisson_disk``, ``init_factor`` 5) of each
    group, seeded (``o3d.utility.random.seed``), so the same garment and seed give the same points.
+
+Threads: Open3D's samplers draw from one process-wide generator that can only be seeded globally
+(``o3d.utility.random.seed``; neither ``sample_points_poisson_disk`` nor ``sample_points_uniformly`` takes
+a seed). So the seeding and every draw of one call happen under :data:`_OPEN3D_RNG_LOCK`: calls in
+several threads (Prefect's thread runner, Dask threads) are serialised for the sampling step only (the
+visibility ray casts run in parallel) and each gets the bytes it would get alone. Processes have their
+own generator and need no lock.
 """
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
 
 from garmage.garment import Garment
 from garmage.mesh import triangle_areas_3d
+
+#: Serialises the use of Open3D's global random generator (seed + draws of one sampling call).
+_OPEN3D_RNG_LOCK = threading.Lock()
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,8 +133,7 @@ def sample_point_cloud(g: Garment, n_points: int = 4096, inner_density: float = 
     keys = np.unique(groups)
     w = np.array([area[groups == k].sum() * (1.0 if k % 2 else inner_density) for k in keys])
     counts = _largest_remainder(w, n_points)
-    o3d.utility.random.seed(int(seed))
-    pts, nrm, pan, vv = [], [], [], []
+    meshes = []
     for k, n in zip(keys.tolist(), counts.tolist()):
         if n <= 0:
             continue
@@ -132,10 +142,18 @@ def sample_point_cloud(g: Garment, n_points: int = 4096, inner_density: float = 
         m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(V[used]),
                                       o3d.utility.Vector3iVector(inv.reshape(-1, 3).astype(np.int32)))
         m.compute_vertex_normals()
-        if n >= 3:
-            pc = m.sample_points_poisson_disk(number_of_points=int(n), init_factor=5)
-        else:
-            pc = m.sample_points_uniformly(number_of_points=int(n))
+        meshes.append((k, n, m))
+    clouds = []
+    with _OPEN3D_RNG_LOCK:  # Open3D's generator is process-wide: seed and draw without interleaving
+        o3d.utility.random.seed(int(seed))
+        for k, n, m in meshes:
+            if n >= 3:
+                pc = m.sample_points_poisson_disk(number_of_points=int(n), init_factor=5)
+            else:
+                pc = m.sample_points_uniformly(number_of_points=int(n))
+            clouds.append((k, pc))
+    pts, nrm, pan, vv = [], [], [], []
+    for k, pc in clouds:
         p = np.asarray(pc.points)
         pts.append(p)
         nrm.append(np.asarray(pc.normals) if pc.has_normals() else np.zeros_like(p))

@@ -11,6 +11,7 @@ import os
 import cv2
 import numpy as np
 
+from garmage.garmage_image import inside
 from garmage.garment import LABELS
 from garmage.io.atomic import atomic_write_bytes
 
@@ -22,8 +23,11 @@ def palette(n: int) -> np.ndarray:
     return cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0]
 
 
-def garmage_tiles(images: np.ndarray, labels: np.ndarray | None = None, cols: int = 6, tile: int = 160) -> np.ndarray:
-    """Grid of panels: xyz mapped to RGB (``(xyz + 1) / 2``) where ``alpha > 0``, white elsewhere."""
+def garmage_tiles(images: np.ndarray, labels: np.ndarray | None = None, cols: int = 6, tile: int = 160, *,
+                  threshold: float) -> np.ndarray:
+    """Grid of panels: xyz mapped to RGB (``(xyz + 1) / 2``) on the :func:`~garmage.garmage_image.inside`
+    pixels at ``threshold`` (required: ``0`` for ground truth, ``INSIDE`` for generated images), white
+    elsewhere. ``images : (n, R, R, 4)``."""
     n = len(images)
     cols = max(1, min(cols, n))
     rows = max(1, -(-n // cols))
@@ -31,8 +35,8 @@ def garmage_tiles(images: np.ndarray, labels: np.ndarray | None = None, cols: in
     for i in range(n):
         img = images[i]
         rgb = np.clip((img[..., :3] + 1) / 2, 0, 1)
-        a = img[..., 3:4]
-        t = (255 * (rgb * (a > 0) + (a <= 0))).astype(np.uint8)[..., ::-1]
+        m = inside(img[..., 3:4], threshold)
+        t = (255 * (rgb * m + ~m)).astype(np.uint8)[..., ::-1]
         t = cv2.resize(np.ascontiguousarray(t), (tile, tile), interpolation=cv2.INTER_AREA)
         r, c = divmod(i, cols)
         y, x = 4 + r * (tile + 4), 4 + c * (tile + 4)

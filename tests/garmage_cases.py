@@ -1,0 +1,45 @@
+"""Small synthetic garments shared by the Garmage tests (imported by ``test_*.py``; not a test module)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from garmage.garment import Garment, GarmentMeta, Panel
+
+
+def curved_panel(pid, label, size=(0.4, 0.55), n=(13, 17), offset=(0.0, 1.0, 0.12), bulge=0.06, warp_deg=90.0,
+                 cut=True, flat=False):
+    """A grid panel (optionally with a curved neckline cut), 3D bent into a cylinder-like arc.
+
+    ``warp_deg`` = direction of the warp in the 2D frame (90 = +v); the 2D pattern is built warp-up and
+    rotated by ``warp_deg - 90`` so the rasterizer has to undo it.
+    """
+    w, h = size
+    xs, ys = np.meshgrid(np.linspace(0, w, n[0]), np.linspace(0, h, n[1]))
+    uv = np.c_[xs.ravel(), ys.ravel()]
+    if cut:  # pull the top row down into a concave curve (a neckline)
+        top = uv[:, 1] > h - 1e-9
+        t = uv[:, 0] / w
+        uv[:, 1] -= (uv[:, 1] / h) ** 4 * 0.12 * h * np.sin(np.pi * t) * 1.0
+        uv[top, 1] = h - 0.12 * h * np.sin(np.pi * t[top])
+    z = 0.0 if flat else bulge * np.sin(np.pi * uv[:, 0] / w)
+    xyz = np.c_[uv[:, 0] + offset[0], uv[:, 1] + offset[1], np.zeros(len(uv)) + z + offset[2]]
+    idx = np.arange(n[0] * n[1]).reshape(n[1], n[0])
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    faces = np.concatenate([np.c_[a, b, c], np.c_[a, c, d]])
+    th = np.deg2rad(warp_deg - 90.0)
+    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    uv2 = uv @ rot.T + np.array([0.3, -0.2])
+    warp = rot @ np.array([0.0, 1.0])
+    return Panel(pid, label, uv2, xyz, faces, warp)
+
+
+def synthetic_garment():
+    """Front (warp rotated 30 degrees in 2D) and back panels stitched along both side edges."""
+    n = (13, 17)
+    f = curved_panel("front", "body_front", warp_deg=120.0, n=n)
+    b = curved_panel("back", "body_back", size=(0.42, 0.6), offset=(0.0, 1.0, -0.12), bulge=-0.05, n=n)
+    left = np.arange(n[1] - 1) * n[0]  # the top row moves with the cut; stitch all but the top vertex
+    right = left + n[0] - 1
+    st = [[[0, int(i)], [1, int(i)]] for i in left] + [[[0, int(i)], [1, int(i)]] for i in right]
+    return Garment("synthetic", (f, b), np.array(st), GarmentMeta("tops", {}, "tops, test", "test"))
