@@ -36,7 +36,7 @@ def test_scheduled_run_executes_on_local_server(tmp_path, two_panel_garment, pre
     (tmp_path / "params.yaml").write_text(yaml.safe_dump({
         "ingest": {"source": "garmageset", "input": str(src), "workers": 1},
         "rasterize": {"resolution": 32, "point_cloud_points": 256, "sketch_views": 1, "workers": 1},
-        "train_vae": {"size": "tiny", "steps": 10, "threads": 1},
+        "train_vae": {"size": "tiny", "threads": 1, "train": {"steps": 10}},
         "schedule": {"name": "ci-nightly", "cron": "0 3 * * *"},
     }))
     d = build_deployment("params.yaml", str(tmp_path))
