@@ -29,10 +29,11 @@ from torch import Tensor
 
 from models.dit import GEOMETRY_DIM, TokenStats
 
-__all__ = ["TokenBatch", "DiffusionConfig", "Diffusion", "DiTLoss", "guided_eps", "pad_tokens", "token_batches",
+__all__ = ["TokenBatch", "DiffusionConfig", "Diffusion", "DiTLoss", "guided_eps", "pad_tokens", "token_batches", "token_range",
            "SAMPLERS"]
 
 SAMPLERS = ("ddim", "ddpm")
+PREDICTIONS = ("epsilon", "sample")
 Model = Callable[..., Tensor]
 
 
@@ -70,6 +71,8 @@ class DiffusionConfig:
     geometry_weight : weight of the (D, B) noise MSE against the latent MSE (release: 7).
     cond_drop : probability per sample of training with the null condition (classifier-free guidance;
         the release has none; 0.1 is the usual choice).
+    prediction : what the network predicts: ``"epsilon"`` (the noise; the release) or ``"sample"`` (x0;
+        diffusers' ``prediction_type="sample"``); the loss compares the prediction to that target.
     """
 
     train_steps: int = 1000
@@ -78,10 +81,13 @@ class DiffusionConfig:
     beta_schedule: str = "linear"
     geometry_weight: float = 7.0
     cond_drop: float = 0.1
+    prediction: str = "epsilon"
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.cond_drop <= 1.0:
             raise ValueError(f"DiffusionConfig.cond_drop must be in [0, 1], got {self.cond_drop}")
+        if self.prediction not in PREDICTIONS:
+            raise ValueError(f"DiffusionConfig.prediction: {self.prediction!r} is not one of {', '.join(PREDICTIONS)}")
         if self.train_steps < 2:
             raise ValueError("DiffusionConfig.train_steps must be >= 2")
 
@@ -114,7 +120,7 @@ class Diffusion:
 
         self.cfg = cfg
         self.kw = dict(num_train_timesteps=cfg.train_steps, beta_start=cfg.beta_start, beta_end=cfg.beta_end,
-                       beta_schedule=cfg.beta_schedule, prediction_type="epsilon", clip_sample=False)
+                       beta_schedule=cfg.beta_schedule, prediction_type=cfg.prediction, clip_sample=False)
         self.train_scheduler = DDPMScheduler(**self.kw)
         self.alphas_cumprod = self.train_scheduler.alphas_cumprod.float()              # (T,)
 
@@ -133,21 +139,27 @@ class Diffusion:
         noise = torch.randn(x0.shape, generator=generator, device="cpu", dtype=torch.float32).to(dev, x0.dtype)
         drop = (torch.rand(B, generator=generator, device="cpu") < self.cfg.cond_drop).to(dev)        # (B,)
         xt = self.q_sample(x0, noise, t)                                               # (B, N, 72)
-        eps = model(xt, t, batch.cond, batch.cond_mask, drop)                          # (B, N, 72)
-        err = (eps.float() - noise.float()).pow(2)                                     # (B, N, 72)
+        pred = model(xt, t, batch.cond, batch.cond_mask, drop)                         # (B, N, 72)
+        target = noise if self.cfg.prediction == "epsilon" else x0
+        err = (pred.float() - target.float()).pow(2)                                   # (B, N, 72)
         latent = err[..., GEOMETRY_DIM:].mean()
         geometry = err[..., :GEOMETRY_DIM].mean()
         return {"loss": latent + self.cfg.geometry_weight * geometry, "latent": latent.detach(),
                 "geometry": geometry.detach(), "cond_dropped": drop.float().mean()}
 
     # -- sampling -----------------------------------------------------------------------------------
-    def _scheduler(self, sampler: str, steps: int):
+    def _scheduler(self, sampler: str, steps: int, clip: float | None = None):
         from diffusers import DDIMScheduler, DDPMScheduler
 
+        kw = dict(self.kw, timestep_spacing="trailing")
+        if clip is not None:
+            if not clip > 0:
+                raise ValueError(f"Diffusion.sample: clip must be > 0 or None, got {clip}")
+            kw.update(clip_sample=True, clip_sample_range=float(clip))
         if sampler == "ddim":
-            s = DDIMScheduler(**self.kw, set_alpha_to_one=True, timestep_spacing="trailing")
+            s = DDIMScheduler(**kw, set_alpha_to_one=True)
         elif sampler == "ddpm":
-            s = DDPMScheduler(**self.kw, timestep_spacing="trailing")
+            s = DDPMScheduler(**kw)
         else:
             raise ValueError(f"Diffusion.sample: sampler {sampler!r} is not one of {', '.join(SAMPLERS)}")
         if not 1 <= steps <= self.cfg.train_steps:
@@ -160,7 +172,7 @@ class Diffusion:
                steps: int = 50, guidance: float = 1.0, sampler: str = "ddim",
                generator: torch.Generator | None = None, n_panels: int = 32, token_dim: int = 72,
                known: Tensor | None = None, known_mask: Tensor | None = None, eta: float = 0.0,
-               device: torch.device | str | None = None) -> Tensor:
+               clip: float | None = None, device: torch.device | str | None = None) -> Tensor:
         """Draw ``n`` garments: (n, n_panels, token_dim) float32 normalised tokens (padding ≈ empty token).
 
         cond : (n, L, C) or (1, L, C) (broadcast) or None; cond_mask : (n or 1, L) bool or None.
@@ -171,6 +183,10 @@ class Diffusion:
         known : (n, N, 72) normalised values to keep; known_mask : bool broadcastable to ``known``
             (e.g. (n, N, 1) whole panels, (1, 1, 72) channels). Known entries are re-noised to each
             step's level, and are exactly ``known`` in the result.
+        clip : clamp each step's predicted x0 to ``[-clip, clip]`` (diffusers' ``clip_sample``; None = off).
+            With ε-prediction the x0 estimate at t ≈ 999 is ``(x_t − 0.99 ε̂) / 0.006``: an undertrained
+            net (ε̂ shrunk towards 0) sends it to ~±100 and the deterministic DDIM path never recovers.
+            Pass the range of the training tokens (padding included), see :func:`token_range`.
         """
         if device is None:
             p = next(iter(model.parameters()), None) if hasattr(model, "parameters") else None
@@ -182,7 +198,7 @@ class Diffusion:
             cond = cond.to(device)
             cond_mask = None if cond_mask is None else cond_mask.to(device)
         shape = (n, n_panels, token_dim)
-        sched = self._scheduler(sampler, steps)
+        sched = self._scheduler(sampler, steps, clip)
 
         def randn() -> Tensor:
             return torch.randn(shape, generator=generator, device="cpu").to(device)
@@ -232,6 +248,11 @@ class DiTLoss:
 #################################################################################
 #                        Training data from tokens.npz                           #
 #################################################################################
+
+def token_range(tokens: np.ndarray, margin: float = 1.2) -> float:
+    """``margin · max |value|`` of padded normalised tokens (G, N, 72): the ``clip`` of :meth:`Diffusion.sample`."""
+    return float(margin * np.abs(np.asarray(tokens, np.float32)).max())
+
 
 def pad_tokens(tokens: np.ndarray, mask: np.ndarray, stats: TokenStats | None) -> np.ndarray:
     """Padding slots set to the empty token: the raw zero token in normalised units (``stats.empty_token()``),
