@@ -38,6 +38,7 @@ from torch import Tensor
 
 __all__ = [
     "DiTConfig", "GarmentDiT", "DiTBlock", "DIT_SIZES", "dit_config", "TokenStats", "keep_mask", "KEEP_RULES",
+    "latent_var_threshold",
     "TOKEN_DIM", "GEOMETRY_DIM", "LATENT_DIM",
 ]
 
@@ -231,6 +232,9 @@ class DiTConfig:
     cond_dim : width of the condition tokens (384 for MiniLM text, 1024 for the paper's CLIP/DINOv2/PTv3;
         0 = unconditional: the context is the null token alone).
     gated_cross : gate the cross-attention by adaLN like self-attention (the release fork's NaN fix).
+    cond_adaln : also add the mean of the attendable context tokens (null token included), through a
+        zero-initialised linear, to the adaLN vector (as SD3/Flux add a pooled text vector); the release
+        has cross-attention only. Global conditions (category, length) then steer every block directly.
     max_panels : N, the panel slots of a garment (32); informational (the network takes any N).
     token_dim, geometry_dim : 72 values, the first 8 are D ⊕ B.
     time_in_tokens : also add the timestep embedding to every token (the paper's "input = PosEmb(D⊕B) +
@@ -244,6 +248,7 @@ class DiTConfig:
     mlp_ratio: float = 4.0
     cond_dim: int = 384
     gated_cross: bool = False
+    cond_adaln: bool = True
     max_panels: int = 32
     token_dim: int = TOKEN_DIM
     geometry_dim: int = GEOMETRY_DIM
@@ -276,6 +281,7 @@ class GarmentDiT(nn.Module):
         self.x_embedder = TokenEmbedder(c.hidden, c.geometry_dim, c.token_dim - c.geometry_dim)
         self.t_embedder = TimestepEmbedder(c.hidden, c.freq_dim)
         self.c_embedder = ConditionEmbedder(c.cond_dim, c.hidden)
+        self.c_pool = nn.Linear(c.hidden, c.hidden) if c.cond_adaln else None
         self.blocks = nn.ModuleList(DiTBlock(c.hidden, c.heads, c.mlp_ratio, cross=True, gated_cross=c.gated_cross)
                                     for _ in range(c.depth))
         self.final_layer = FinalLayer(c.hidden, c.token_dim)
@@ -297,6 +303,9 @@ class GarmentDiT(nn.Module):
         nn.init.normal_(self.t_embedder.mlp[0].weight, std=0.02)
         nn.init.normal_(self.t_embedder.mlp[2].weight, std=0.02)
         nn.init.normal_(self.c_embedder.null, std=0.02)
+        if self.c_pool is not None:                 # zero: a fresh model ignores the pooled condition
+            nn.init.zeros_(self.c_pool.weight)
+            nn.init.zeros_(self.c_pool.bias)
         for b in self.blocks:
             nn.init.zeros_(b.adaLN_modulation[-1].weight)
             nn.init.zeros_(b.adaLN_modulation[-1].bias)
@@ -324,6 +333,9 @@ class GarmentDiT(nn.Module):
         if self.config.time_in_tokens:
             h = h + c.unsqueeze(1)                                                      # (B, N, H)
         ctx, key_mask = self.c_embedder(cond, cond_mask, drop, B)                       # (B, 1+L, H), (B, 1+L)
+        if self.c_pool is not None:
+            w = key_mask.to(ctx.dtype)[..., None]                                       # (B, 1+L, 1)
+            c = c + self.c_pool((ctx * w).sum(1) / w.sum(1))                            # (B, H)
         for block in self.blocks:
             h = block(h, c, ctx, key_mask)                                              # (B, N, H)
         return self.final_layer(h, c)                                                   # (B, N, 72)
@@ -339,8 +351,9 @@ DIT_SIZES: dict[str, dict[str, Any]] = {
     # CPU default, chosen by measurement on 2 cores (benchmarks/bench_dit.py; the report gives the figures):
     # ~ 2.4 M parameters.
     "cpu": dict(hidden=192, depth=6, heads=6),
-    # Smallest: for tests.
-    "tiny": dict(hidden=64, depth=2, heads=4),
+    # Smallest: for tests. Wider than the 72 token values, so the net can carry the noisy input through
+    # (at width 64 the ε-MSE at t = 999 stayed > 0.3 after 300 steps).
+    "tiny": dict(hidden=96, depth=2, heads=4),
 }
 
 
@@ -405,6 +418,16 @@ class TokenStats:
 #: and a flat panel (a bbox half-extent floored near 0 along its normal) has a tiny volume while its latent
 #: is as rich as any other; the latent variance is what the release deploys and does not depend on units.
 KEEP_RULES = ("latent_var", "geometry")
+
+
+def latent_var_threshold(raw: np.ndarray, mask: np.ndarray, quantile: float = 0.01, factor: float = 0.1) -> float:
+    """A ``latent_var`` for :func:`keep_mask` fitted to a VAE's latent scale: ``factor`` x the ``quantile``
+    of the latent variance of the real panels (raw (G, N, 72) de-normalised tokens, mask (G, N) bool).
+    The release's fixed 1e-3 assumes its VAE's latent scale; this keeps the rule meaningful for any VAE."""
+    v = np.asarray(raw, np.float64)[np.asarray(mask, bool)][:, GEOMETRY_DIM:].var(axis=1)
+    if len(v) == 0:
+        raise ValueError("latent_var_threshold: no real panels in the mask")
+    return float(factor * np.quantile(v, quantile))
 
 
 def keep_mask(tokens: Tensor, stats: TokenStats | None = None, rule: str = "latent_var", latent_var: float = 1e-3,

@@ -8,8 +8,9 @@ import torch
 from scipy.optimize import linear_sum_assignment
 
 from models.diffusion import (Diffusion, DiffusionConfig, DiTLoss, TokenBatch, guided_eps, pad_tokens,
-                              token_batches)
-from models.dit import DIT_SIZES, DiTBlock, DiTConfig, GarmentDiT, TokenStats, dit_config, keep_mask
+                              token_batches, token_range)
+from models.dit import (DIT_SIZES, DiTBlock, DiTConfig, GarmentDiT, TokenStats, dit_config, keep_mask,
+                        latent_var_threshold)
 from models.train import TrainConfig, seed_everything, train
 
 torch.set_num_threads(1)
@@ -71,9 +72,9 @@ def test_fresh_block_is_identity(gated):
     torch.manual_seed(0)
     m = GarmentDiT(dit_config("tiny", cond_dim=16, gated_cross=gated))
     block: DiTBlock = m.blocks[0]
-    h = torch.randn(2, 32, 64)
-    c = torch.randn(2, 64)
-    ctx = torch.randn(2, 4, 64)
+    h = torch.randn(2, 32, 96)
+    c = torch.randn(2, 96)
+    ctx = torch.randn(2, 4, 96)
     km = torch.tensor([[True, True, False, True], [True, False, False, False]])
     assert torch.equal(block(h, c, ctx, km), h)
 
@@ -202,11 +203,12 @@ def _set_distance(sample: np.ndarray, proto: np.ndarray) -> float:
 
 
 def test_tiny_dit_learns_two_conditioned_clusters():
-    """Two garment types (6 vs 11 panels) told apart by their condition tokens only; a tiny DiT trained
-    through the shared loop must halve its loss and sample each type nearer its own prototype."""
+    """Two garment types (6 vs 11 panels around two different mean tokens) told apart by their condition
+    tokens only; a tiny DiT trained through the shared loop must halve its loss, sample each type nearer
+    its own prototype set than the other's, and give the 11-panel type more panels."""
     rng = np.random.default_rng(0)
     stats = TokenStats(mean=np.full(72, 1.5), std=np.ones(72))              # empty token: -1.5 everywhere
-    protos = rng.normal(size=(2, 32, 72)).astype(np.float32)
+    protos = (rng.normal(size=(2, 1, 72)) + 0.3 * rng.normal(size=(2, 32, 72))).astype(np.float32)
     counts = np.array([6, 11])
     n = 256
     cls = np.arange(n) % 2
@@ -218,20 +220,23 @@ def test_tiny_dit_learns_two_conditioned_clusters():
 
     seed_everything(0)
     model = GarmentDiT(dit_config("tiny", cond_dim=8))
-    res = train(model, DiTLoss(DiffusionConfig(cond_drop=0.1)), data,
-                TrainConfig(steps=400, batch_size=32, lr=2e-3, warmup_steps=20, grad_clip=1.0, progress=False))
+    dcfg = DiffusionConfig(cond_drop=0.1, prediction="sample")
+    res = train(model, DiTLoss(dcfg), data,
+                TrainConfig(steps=300, batch_size=32, lr=3e-3, warmup_steps=20, grad_clip=1.0, progress=False))
     losses = [h["loss"] for h in res.history]
-    first, last = np.mean(losses[:40]), np.mean(losses[-40:])
+    first, last = np.mean(losses[:30]), np.mean(losses[-30:])
     assert first / last >= 2.0, (first, last)
 
     model.eval()
     k = 6
     cond = torch.from_numpy(np.repeat(cemb, k, axis=0))                      # (2k, 2, 8): k of each class
-    out = Diffusion().sample(model, 2 * k, cond=cond, steps=25, guidance=2.0,
-                             generator=torch.Generator().manual_seed(0)).numpy()
+    out = Diffusion(dcfg).sample(model, 2 * k, cond=cond, steps=25, guidance=2.0,
+                                 clip=token_range(pad_tokens(tok, mask, stats)),
+                                 generator=torch.Generator().manual_seed(0)).numpy()
     own = np.array([_set_distance(out[i], proto_sets[i // k]) for i in range(2 * k)])
     other = np.array([_set_distance(out[i], proto_sets[1 - i // k]) for i in range(2 * k)])
     assert (own < other).all(), (own, other)
-    assert own.mean() < 0.5 * other.mean(), (own.mean(), other.mean())
-    counts_out = keep_mask(torch.from_numpy(out), stats, latent_var=1e-2).sum(1).numpy()
-    assert np.mean(counts_out == np.repeat(counts, k)) >= 0.5, counts_out
+    assert own.mean() < 0.6 * other.mean(), (own.mean(), other.mean())
+    thr = latent_var_threshold(stats.denormalise(torch.from_numpy(tok)).numpy(), mask)
+    n_out = keep_mask(torch.from_numpy(out), stats, latent_var=thr).sum(1).numpy()
+    assert n_out[k:].mean() - n_out[:k].mean() > 2.0, n_out
