@@ -71,10 +71,16 @@ def bench_train(size: str, batch: int, steps: int) -> None:
     loss = DiTLoss()
     warm = 2 if steps > 3 else 1
     train(model, loss, data, TrainConfig(steps=warm, batch_size=batch, progress=False))   # warm-up
+    c0 = time.process_time()
     res = train(model, loss, data, TrainConfig(steps=steps, batch_size=batch, progress=False))
+    cpu = time.process_time() - c0
     emit(kind="train", size=size, params_m=round(sum(p.numel() for p in model.parameters()) / 1e6, 3),
          batch=batch, steps=steps, seconds=round(res.seconds, 3),
-         samples_per_s=round(steps * batch / res.seconds, 2), threads=torch.get_num_threads())
+         samples_per_s=round(steps * batch / res.seconds, 2),
+         # CPU seconds of this process: on a shared machine wall time also counts other processes' turns;
+         # samples per CPU-second x threads is what an otherwise idle machine would give
+         cpu_seconds=round(cpu, 3), samples_per_cpu_s=round(steps * batch / cpu, 2),
+         threads=torch.get_num_threads())
 
 
 def bench_sample(size: str, n: int, steps_list: list[int], guidance_list: list[float]) -> None:
@@ -86,11 +92,12 @@ def bench_sample(size: str, n: int, steps_list: list[int], guidance_list: list[f
     diff.sample(model, n, cond=cond, steps=2, generator=torch.Generator().manual_seed(0))  # warm-up
     for steps in steps_list:
         for gs in guidance_list:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             diff.sample(model, n, cond=cond, steps=steps, guidance=gs, generator=torch.Generator().manual_seed(0))
-            dt = time.perf_counter() - t0
+            dt, cpu = time.perf_counter() - t0, time.process_time() - c0
             emit(kind="sample", size=size, batch=n, ddim_steps=steps, guidance=gs, seconds=round(dt, 3),
                  garments_per_s=round(n / dt, 3), ms_per_garment=round(1000 * dt / n, 2),
+                 cpu_ms_per_garment=round(1000 * cpu / n, 2),
                  threads=torch.get_num_threads())
 
 

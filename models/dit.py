@@ -38,7 +38,7 @@ from torch import Tensor
 
 __all__ = [
     "DiTConfig", "GarmentDiT", "DiTBlock", "DIT_SIZES", "dit_config", "TokenStats", "keep_mask", "KEEP_RULES",
-    "latent_var_threshold",
+    "latent_var_threshold", "split_tokens", "TOKEN_LAYOUT",
     "TOKEN_DIM", "GEOMETRY_DIM", "LATENT_DIM",
 ]
 
@@ -348,9 +348,11 @@ class GarmentDiT(nn.Module):
 DIT_SIZES: dict[str, dict[str, Any]] = {
     # The authors' release: width 768, 12 heads, 12 layers, MLP ratio 4 (~ 0.1 B parameters).
     "release": dict(hidden=768, depth=12, heads=12),
-    # CPU default, chosen by measurement on 2 cores (benchmarks/bench_dit.py; the report gives the figures):
-    # ~ 2.4 M parameters.
-    "cpu": dict(hidden=192, depth=6, heads=6),
+    # CPU default (~1.7 M parameters), chosen by measurement (benchmarks/bench_dit.py --quality): trained
+    # for the same wall time on a clustered token set, held-out loss 1.25 at width 128 / depth 4 against
+    # 2.41 at 192 / 6 and 2.60 at 256 / 6 — in a few-minute CPU budget the optimizer steps matter more than
+    # the width (training on 2 idle cores: ~164 samples/s at 192 / 6, ~6 at the release size).
+    "cpu": dict(hidden=128, depth=4, heads=4),
     # Smallest: for tests. Wider than the 72 token values, so the net can carry the noisy input through
     # (at width 64 the ε-MSE at t = 999 stayed > 0.3 after 300 steps).
     "tiny": dict(hidden=96, depth=2, heads=4),
@@ -407,6 +409,16 @@ class TokenStats:
     def empty_token(self) -> np.ndarray:
         """The normalised empty token: the raw zero token, ``-mean / std`` (72,) float32."""
         return (-self.mean / self.std).astype(np.float32)
+
+
+#: Layout of the 72 token values (the ``encode`` stage's ``TOKEN_LAYOUT``): name -> (start, stop).
+TOKEN_LAYOUT = {"dims": (0, 2), "bbox_center": (2, 5), "bbox_half": (5, 8), "latent": (8, 72)}
+
+
+def split_tokens(raw: Tensor) -> dict[str, Tensor]:
+    """De-normalised tokens (..., 72) -> ``{"dims" (..., 2) m, "bbox_center" (..., 3) m, "bbox_half"
+    (..., 3) m, "latent" (..., 64)}``; ``latent`` is what :meth:`models.vae.GarmageVAE.decode` takes."""
+    return {k: raw[..., a:b] for k, (a, b) in TOKEN_LAYOUT.items()}
 
 
 #: Rules of :func:`keep_mask`. ``"latent_var"`` (default, the release's code): a slot is a panel when the

@@ -183,6 +183,18 @@ def test_keep_mask_known_cases():
         keep_mask(geo, rule="nope")
 
 
+def test_split_tokens_matches_encode_layout():
+    from garmage.stages.train_vae import TOKEN_LAYOUT as STAGE_LAYOUT
+
+    from models.dit import TOKEN_LAYOUT, split_tokens
+
+    assert TOKEN_LAYOUT == STAGE_LAYOUT
+    raw = torch.arange(2 * 72, dtype=torch.float32).reshape(2, 72)
+    parts = split_tokens(raw)
+    assert parts["latent"].shape == (2, 64) and parts["dims"][1].tolist() == [72.0, 73.0]
+    assert parts["bbox_half"][0].tolist() == [5.0, 6.0, 7.0]
+
+
 def test_token_batches_pad_with_empty_token():
     stats = TokenStats(mean=np.full(72, 2.0), std=np.full(72, 4.0))
     tok = np.ones((5, 32, 72), np.float32)
