@@ -1,14 +1,15 @@
 """The noise process of GarmageNet's generator (paper §4.2.2–4.2.3): training loss, guided sampling, inpainting.
 
 Like DiT's ``diffusion/`` this module knows nothing of the network: the model is any callable
-``model(x_t (B, N, 72), t (B,), cond, cond_mask, drop) -> ε̂ (B, N, 72)`` (:class:`models.dit.GarmentDiT`).
-The schedules are diffusers': :class:`diffusers.DDPMScheduler` (1000 steps, linear betas 1e-4…0.02,
-ε-prediction — the release) for training and for ancestral sampling, :class:`diffusers.DDIMScheduler`
+``model(x_t (B, N, 72), t (B,), cond, cond_mask, drop) -> x̂0 or ε̂ (B, N, 72)`` (:class:`models.dit.GarmentDiT`).
+The schedules are diffusers': :class:`diffusers.DDPMScheduler` (1000 steps, linear betas 1e-4…0.02 —
+the release; x0- or ε-prediction) for training and for ancestral sampling, :class:`diffusers.DDIMScheduler`
 (η = 0, "trailing" spacing so the first step starts at t = 999) for fast deterministic sampling at K steps.
 
 * :class:`TokenBatch` — the typed batch: tokens, panel mask, condition tokens and their mask.
 * :class:`DiTLoss` — ``loss_fn(model, batch)`` for :func:`models.train.train`: the release's loss
-  ``latent MSE + 7 · (D, B) MSE`` of the noise over all ``N`` slots (padding included: the model learns
+  ``latent MSE + 7 · (D, B) MSE`` of the prediction (x0 by default, ε as the release: see
+  :class:`DiffusionConfig`) over all ``N`` slots (padding included: the model learns
   the empty token), with condition dropout (10 %) for classifier-free guidance. Returns
   ``{"loss", "latent", "geometry", "cond_dropped"}``.
 * :meth:`Diffusion.sample` — K-step DDIM (or DDPM) with a classifier-free guidance scale, deterministic for
@@ -71,8 +72,13 @@ class DiffusionConfig:
     geometry_weight : weight of the (D, B) noise MSE against the latent MSE (release: 7).
     cond_drop : probability per sample of training with the null condition (classifier-free guidance;
         the release has none; 0.1 is the usual choice).
-    prediction : what the network predicts: ``"epsilon"`` (the noise; the release) or ``"sample"`` (x0;
-        diffusers' ``prediction_type="sample"``); the loss compares the prediction to that target.
+    prediction : what the network predicts: ``"sample"`` (x0, diffusers' ``prediction_type="sample"``;
+        our default) or ``"epsilon"`` (the noise; the paper and the release); the loss compares the
+        prediction to that target. Why x0 by default: with ε the sampler's x0 estimate at t ≈ 999 is
+        ``(x_t − 0.99 ε̂) / 0.006``, so an ε̂ short of the identity by a little (a net trained for minutes)
+        puts it at ~±100 and the deterministic path never recovers; measured on the two-cluster set of
+        ``tests/test_dit.py`` (tiny size, 200-300 steps): ε samples ~12 (no clip: ~450) from either
+        prototype set, x0 samples 0.5-3 from their own and 2-8 from the other.
     """
 
     train_steps: int = 1000
@@ -81,7 +87,7 @@ class DiffusionConfig:
     beta_schedule: str = "linear"
     geometry_weight: float = 7.0
     cond_drop: float = 0.1
-    prediction: str = "epsilon"
+    prediction: str = "sample"
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.cond_drop <= 1.0:

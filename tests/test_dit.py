@@ -104,11 +104,13 @@ def test_loss_dict_and_gradients():
     m = GarmentDiT(dit_config("tiny", cond_dim=16))
     x, _, cond, cm = _inputs(B=4)
     batch = TokenBatch(x, torch.ones(4, 32, dtype=torch.bool), cond, torch.ones(4, 5, dtype=torch.bool))
-    terms = DiTLoss(DiffusionConfig(cond_drop=0.5))(m, batch)
+    terms = DiTLoss(DiffusionConfig(cond_drop=0.5, prediction="epsilon"))(m, batch)
     assert {"loss", "latent", "geometry", "cond_dropped"} <= set(terms)
     torch.testing.assert_close(terms["loss"], terms["latent"] + 7.0 * terms["geometry"])
-    # a fresh model predicts ε̂ = 0, so each term is the mean square of standard normal noise ≈ 1
+    # a fresh model predicts 0, so each term is the mean square of its standard normal target ≈ 1
     assert 0.8 < float(terms["latent"]) < 1.2 and 0.6 < float(terms["geometry"]) < 1.4
+    x0 = DiTLoss(DiffusionConfig(prediction="sample"))(m, batch)
+    torch.testing.assert_close(x0["latent"], (x[..., 8:] ** 2).mean())      # target x0, prediction 0
     terms["loss"].backward()
     assert m.final_layer.linear.weight.grad.abs().sum() > 0
 
@@ -139,6 +141,22 @@ def test_sampling_is_deterministic(sampler):
     assert a.shape == (3, 32, 72) and torch.isfinite(a).all()
     assert a.numpy().tobytes() == b.numpy().tobytes()
     assert not torch.equal(a, c)
+
+
+@pytest.mark.parametrize("prediction", ["sample", "epsilon"])
+@pytest.mark.parametrize("sampler", ["ddim", "ddpm"])
+def test_sampler_with_an_oracle_returns_the_data(prediction, sampler):
+    """A network that knows the single training garment: DDIM and DDPM must land on it exactly."""
+    d = Diffusion(DiffusionConfig(prediction=prediction))
+    x0 = torch.randn(1, 32, 72, generator=torch.Generator().manual_seed(0))
+    ac = d.alphas_cumprod
+
+    def oracle(x, t, cond=None, cond_mask=None, drop=None):
+        a = ac[t].view(-1, 1, 1)
+        return x0.expand_as(x) if prediction == "sample" else (x - a.sqrt() * x0) / (1 - a).sqrt()
+
+    out = d.sample(oracle, 2, steps=10, sampler=sampler, generator=torch.Generator().manual_seed(1))
+    torch.testing.assert_close(out, x0.expand(2, -1, -1), atol=1e-4, rtol=0)
 
 
 def test_inpainting_keeps_known_values():
@@ -232,7 +250,7 @@ def test_tiny_dit_learns_two_conditioned_clusters():
 
     seed_everything(0)
     model = GarmentDiT(dit_config("tiny", cond_dim=8))
-    dcfg = DiffusionConfig(cond_drop=0.1, prediction="sample")
+    dcfg = DiffusionConfig(cond_drop=0.1)                    # x0-prediction, the default
     res = train(model, DiTLoss(dcfg), data,
                 TrainConfig(steps=300, batch_size=32, lr=3e-3, warmup_steps=20, grad_clip=1.0, progress=False))
     losses = [h["loss"] for h in res.history]
