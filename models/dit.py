@@ -429,6 +429,8 @@ def split_tokens(raw: Tensor) -> dict[str, Tensor]:
 #: which it does not define: 0.075 m³ would drop every real panel, which is ~0.3 x 0.4 x 0.05 m at most),
 #: and a flat panel (a bbox half-extent floored near 0 along its normal) has a tiny volume while its latent
 #: is as rich as any other; the latent variance is what the release deploys and does not depend on units.
+#: Its threshold does depend on the VAE's latent scale: pass ``latent_var_threshold(raw_train, mask_train)``
+#: rather than the release's 1e-3 when the VAE is ours.
 KEEP_RULES = ("latent_var", "geometry")
 
 
