@@ -1,0 +1,819 @@
+"""GarmageJigsaw (paper §5): point-to-point stitches from the boundary points of a Garmage.
+
+Reads top to bottom: the batch type and its collation (padding to K, loop neighbours, seeded
+augmentations), the PointNet++ MSG encoder, the loop convolution, the point-transformer blocks, the
+model with its config and size registry, the affinity + Sinkhorn, the loss, and inference
+(:func:`predict_stitches`).
+
+Architecture (paper §5.2, with the release's sizes where the paper is vague):
+
+* two PointNet++ encoders with multi-scale grouping, grouping restricted to one panel — one on the 3D
+  boundary points (metres, centred per garment), one on their 2D panel–pixel positions ``uv`` —
+  ``enc_dim`` each (release 128), concatenated (``d = 2 * enc_dim``, release 256);
+* a per-panel residual 1D convolution along each boundary loop (kernel 5, circular);
+* point-transformer blocks alternating local attention (``k_local = 16`` nearest points of the same
+  panel, in 3D or in feature space, with a relative-position encoding) and global attention over the
+  garment (release 3 + 3 blocks, 8 heads);
+* a point classifier (logit per point, BCE) that picks the sewing points; primal and dual MLP heads
+  whose L2-normalised outputs ``f_p, f_d`` give the affinity ``S = f_p Λ f_dᵀ / τ`` with a learnable
+  ``Λ`` (identity-initialised; ``affinity="full"`` as the release, ``"symmetric"`` uses ``(Λ + Λᵀ) / 2``
+  as the paper); the diagonal is masked (a point is never its own partner, darts within one panel are
+  allowed); log-space Sinkhorn (20 iterations, τ = 0.05, optional dustbin) gives the soft assignment.
+
+Loss (:class:`JigsawLoss`): ``w_cls * BCE(classifier) + w_mat * matching`` where the matching term is the
+BCE of the Sinkhorn matrix over all real points (the full ``n x n`` block, diagonal excluded) against
+``T = GT + GTᵀ`` with zero rows and columns for non-sewing points (so mass put on them is penalised
+and the net cannot win by predicting no stitches), summed over entries and divided by ``n``.
+Sinkhorn runs per garment (a Python loop over the batch), so its memory is linear in the batch:
+``O(iters * n²)`` floats kept for the backward per garment (``O(n²)`` with ``checkpoint_sinkhorn``).
+
+Inference (:func:`predict_stitches`): sewing points are those with ``sigmoid(logit) >= cls_threshold``;
+Sinkhorn over them only; then Hungarian or row-argmax with probability and 3D length filters
+(:func:`models.matching.decode_matches`); stitches come back in the panel–pixel domain ``panel + uv``
+(as :mod:`garmage.garmage_image`'s stitch codec) with a probability each.
+
+This module does not import ``garmage`` (``models/`` ships alone); points are any object with the
+attributes of ``garmage.modalities.boundary.BoundaryPoints`` (``xyz, uv, panel, loop, sewing, partner``)
+or a mapping with those keys.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from torch import Tensor
+from torch.utils.checkpoint import checkpoint
+
+from models.matching import MATCH_METHODS, decode_matches, log_sinkhorn, log_sinkhorn_dustbin
+from models.point_ops import ball_query, farthest_point_sample, gather, interpolate, knn
+
+__all__ = [
+    "JigsawBatch", "AugmentConfig", "make_batch", "ring_neighbours", "subsample_points", "augment_points",
+    "JigsawConfig", "JIGSAW_SIZES", "jigsaw_config", "GarmageJigsaw", "JigsawOutput", "JigsawLoss",
+    "StitchDecodeConfig", "StitchPrediction", "predict_stitches", "stitches_to_panel_pixel",
+]
+
+#: Largest panel–pixel coordinate inside a panel (as garmage.garmage_image's stitch codec clamps).
+_Q_MAX = 1.0 - 2.0 ** -16
+_FIELDS = ("xyz", "uv", "panel", "loop", "sewing", "partner")
+
+
+#################################################################################
+#                          Batch, collation, augmentation                        #
+#################################################################################
+
+@dataclass
+class JigsawBatch:
+    """Boundary points of ``B`` garments padded to ``K`` points (real points first).
+
+    xyz : (B, K, 3) float32 — world positions (metres)
+    uv : (B, K, 2) float32 — normalised pixel coordinates ``(col, row) / R`` in the panel image
+    panel : (B, K) int64 — panel index, -1 at padding
+    ring : (B, K, W) int64 — indices of the loop neighbours at offsets ``-W//2 .. W//2`` (circular)
+    mask : (B, K) bool — real points (a prefix of each row)
+    sewing : (B, K) float32 — ground-truth sewing label (0 at padding)
+    partner : (B, K) int64 — index of the ground-truth partner, -1 if none
+    """
+
+    xyz: Tensor
+    uv: Tensor
+    panel: Tensor
+    ring: Tensor
+    mask: Tensor
+    sewing: Tensor
+    partner: Tensor
+
+    def __len__(self) -> int:
+        return int(self.xyz.shape[0])
+
+    @property
+    def n_points(self) -> Tensor:
+        """(B,) int64 real points per garment."""
+        return self.mask.sum(1)
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Seeded augmentations of one garment's boundary points (paper §5.2), applied before padding.
+
+    translate_3d, scale_3d : per-panel uniform translation (metres, ±) and relative scale (±) in 3D
+    translate_2d, scale_2d : the same on ``uv`` (normalised pixel units)
+    inward_offset : (lo, hi) per-panel offset (metres) of the boundary towards the panel's inside, in 3D
+        and in 2D (converted with the panel's uv-per-metre ratio along its loops); the inward direction
+        is the component, normal to the loop tangent, of the direction to the panel's centroid
+    seam_noise : (along, across) std (metres) of the 3D noise at sewing points, along the loop tangent
+        and across it
+    noise : std (metres) of the isotropic 3D noise at the other points
+    """
+
+    translate_3d: float = 0.01
+    scale_3d: float = 0.03
+    translate_2d: float = 0.01
+    scale_2d: float = 0.03
+    inward_offset: tuple[float, float] = (0.002, 0.008)
+    seam_noise: tuple[float, float] = (0.003, 0.001)
+    noise: float = 0.001
+
+
+def _get(points: Any, name: str) -> np.ndarray:
+    v = points[name] if isinstance(points, Mapping) else getattr(points, name)
+    return np.asarray(v)
+
+
+def _as_arrays(points: Any) -> dict[str, np.ndarray]:
+    try:
+        d = {k: _get(points, k) for k in _FIELDS}
+    except (KeyError, AttributeError) as e:
+        raise ValueError(f"jigsaw points: missing field {e}; need {', '.join(_FIELDS)}") from None
+    n = len(d["xyz"])
+    if d["xyz"].shape != (n, 3) or d["uv"].shape != (n, 2) or any(len(d[k]) != n for k in _FIELDS[2:]):
+        raise ValueError(f"jigsaw points: inconsistent shapes xyz {d['xyz'].shape}, uv {d['uv'].shape}, "
+                         f"panel {d['panel'].shape}, loop {d['loop'].shape}")
+    return {"xyz": d["xyz"].astype(np.float64), "uv": d["uv"].astype(np.float64),
+            "panel": d["panel"].astype(np.int64), "loop": d["loop"].astype(np.int64),
+            "sewing": d["sewing"].astype(bool), "partner": d["partner"].astype(np.int64)}
+
+
+def ring_neighbours(loop: np.ndarray, width: int = 5) -> np.ndarray:
+    """Circular loop neighbours: ``(n, width) int64`` indices at offsets ``-width//2 .. width//2``.
+
+    ``loop (n,)`` ids must be consecutive runs (one run per loop), as the boundary extraction writes them.
+    """
+    loop = np.asarray(loop)
+    n = len(loop)
+    if n == 0:
+        return np.zeros((0, width), np.int64)
+    change = np.r_[True, loop[1:] != loop[:-1]]
+    run = np.cumsum(change) - 1
+    if run[-1] + 1 != len(np.unique(loop)):
+        raise ValueError("ring_neighbours: loop ids are not consecutive runs (points of a loop must be adjacent)")
+    start = np.flatnonzero(change)[run]
+    length = np.bincount(run)[run]
+    pos = np.arange(n) - start
+    off = np.arange(width) - width // 2
+    return (start[:, None] + (pos[:, None] + off[None, :]) % length[:, None]).astype(np.int64)
+
+
+def subsample_points(d: dict[str, np.ndarray], max_points: int) -> dict[str, np.ndarray]:
+    """Keep ``max_points`` evenly spaced points (loop order kept); partners move to the nearest kept point of
+    the partner's loop (-1 when that loop keeps none)."""
+    n = len(d["xyz"])
+    if n <= max_points:
+        return d
+    keep = np.unique(np.linspace(0, n, max_points, endpoint=False).astype(np.int64))
+    new = np.full(n, -1, np.int64)
+    new[keep] = np.arange(len(keep))
+    p = d["partner"][keep]
+    has = p >= 0
+    pos = np.clip(np.searchsorted(keep, np.maximum(p, 0)), 1, len(keep) - 1)
+    lo, hi = keep[pos - 1], keep[pos]
+    q = np.where(np.abs(lo - p) <= np.abs(hi - p), lo, hi)
+    q_alt = np.where(q == lo, hi, lo)
+    loop = d["loop"]
+    ok = loop[q] == loop[np.maximum(p, 0)]
+    ok_alt = loop[q_alt] == loop[np.maximum(p, 0)]
+    q = np.where(ok, q, q_alt)
+    partner = np.where(has & (ok | ok_alt), new[q], -1)
+    out = {k: v[keep] for k, v in d.items()}
+    out["partner"] = partner
+    return out
+
+
+def _panel_sum(values: np.ndarray, panel: np.ndarray, n: int) -> np.ndarray:
+    if values.ndim == 1:
+        return np.bincount(panel, values, n)
+    return np.stack([np.bincount(panel, values[:, c], n) for c in range(values.shape[1])], 1)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def augment_points(d: dict[str, np.ndarray], cfg: AugmentConfig, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Augmented copy of one garment's points (``xyz``, ``uv`` change; labels do not). See :class:`AugmentConfig`."""
+    xyz, uv, panel = d["xyz"].copy(), d["uv"].copy(), d["panel"]
+    n = len(xyz)
+    if n == 0:
+        return d
+    P = int(panel.max()) + 1
+    cnt = np.maximum(np.bincount(panel, minlength=P), 1)[:, None]
+    # per-panel scale about the centroid + translation
+    for pts, sc, tr in ((xyz, cfg.scale_3d, cfg.translate_3d), (uv, cfg.scale_2d, cfg.translate_2d)):
+        c = _panel_sum(pts, panel, P) / cnt
+        s = 1.0 + rng.uniform(-sc, sc, (P, 1))
+        t = rng.uniform(-tr, tr, (P, pts.shape[1]))
+        pts[:] = (pts - c[panel]) * s[panel] + c[panel] + t[panel]
+    ring = ring_neighbours(d["loop"], 3)
+    t3 = _unit(xyz[ring[:, 2]] - xyz[ring[:, 0]])                                  # (n, 3) loop tangent
+    t2 = _unit(uv[ring[:, 2]] - uv[ring[:, 0]])
+    # inward boundary offset, per panel
+    lo, hi = cfg.inward_offset
+    if hi > 0:
+        off = rng.uniform(lo, hi, P)[panel]                                        # (n,) metres
+        seg3 = np.linalg.norm(xyz[ring[:, 2]] - xyz[ring[:, 1]], axis=1)
+        seg2 = np.linalg.norm(uv[ring[:, 2]] - uv[ring[:, 1]], axis=1)
+        ratio = (np.bincount(panel, seg2, P) / np.maximum(np.bincount(panel, seg3, P), 1e-12))[panel]
+        for pts, t, scale in ((xyz, t3, 1.0), (uv, t2, ratio)):
+            w = (_panel_sum(pts, panel, P) / cnt)[panel] - pts
+            inward = _unit(w - (w * t).sum(1, keepdims=True) * t)
+            pts += inward * (off * scale)[:, None]
+    # noise: anisotropic along the seam at sewing points, isotropic elsewhere
+    e = rng.normal(0.0, 1.0, (n, 3))
+    along = (e * t3).sum(1, keepdims=True)
+    across = e - along * t3
+    sew = d["sewing"][:, None]
+    xyz += np.where(sew, along * t3 * cfg.seam_noise[0] + across * cfg.seam_noise[1], e * cfg.noise)
+    out = dict(d)
+    out["xyz"], out["uv"] = xyz, uv
+    return out
+
+
+def make_batch(garments: Sequence[Any], *, max_points: int | None = None, pad_to: int | None = None,
+               augment: AugmentConfig | None = None, seed: int | Sequence[int] = 0,
+               ring_width: int = 5) -> JigsawBatch:
+    """Collate garments' boundary points into a :class:`JigsawBatch`.
+
+    Parameters
+    ----------
+    garments : sequence of points-like
+        Objects (or mappings) with ``xyz (n, 3)``, ``uv (n, 2)``, ``panel (n,)``, ``loop (n,)``,
+        ``sewing (n,)``, ``partner (n,)`` (``garmage.modalities.boundary.BoundaryPoints``).
+    max_points : int, optional
+        Garments with more points are evenly subsampled to this many (:func:`subsample_points`).
+    pad_to : int, optional
+        Pad every garment to this ``K`` (default: the largest garment of the batch).
+    augment : AugmentConfig, optional
+        Apply :func:`augment_points` with ``numpy.random.default_rng(seed)`` (one generator for the batch).
+    seed : int or sequence of int
+        Seed of the augmentation generator (e.g. ``[seed, epoch, batch_index]``).
+    ring_width : int
+        Kernel width of the loop convolution (odd).
+    """
+    if not garments:
+        raise ValueError("make_batch: no garments")
+    rng = np.random.default_rng(seed)
+    ds = []
+    for g in garments:
+        d = _as_arrays(g)
+        if max_points is not None:
+            d = subsample_points(d, max_points)
+        if augment is not None:
+            d = augment_points(d, augment, rng)
+        ds.append(d)
+    K = max(len(d["xyz"]) for d in ds)
+    if pad_to is not None:
+        if pad_to < K:
+            raise ValueError(f"make_batch: pad_to={pad_to} < {K} points of a garment (set max_points)")
+        K = pad_to
+    B = len(ds)
+    xyz = np.zeros((B, K, 3), np.float32)
+    uv = np.zeros((B, K, 2), np.float32)
+    panel = np.full((B, K), -1, np.int64)
+    ring = np.zeros((B, K, ring_width), np.int64)
+    mask = np.zeros((B, K), bool)
+    sewing = np.zeros((B, K), np.float32)
+    partner = np.full((B, K), -1, np.int64)
+    for b, d in enumerate(ds):
+        n = len(d["xyz"])
+        xyz[b, :n], uv[b, :n], panel[b, :n] = d["xyz"], d["uv"], d["panel"]
+        ring[b, :n] = ring_neighbours(d["loop"], ring_width)
+        ring[b, n:] = np.arange(n, K)[:, None]
+        mask[b, :n], sewing[b, :n], partner[b, :n] = True, d["sewing"], d["partner"]
+    t = torch.from_numpy
+    return JigsawBatch(t(xyz), t(uv), t(panel), t(ring), t(mask), t(sewing), t(partner))
+
+
+#################################################################################
+#                               PointNet++ (MSG)                                 #
+#################################################################################
+
+def _mlp(dims: Sequence[int], last_act: bool = True) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(dims) - 1):
+        layers.append(nn.Linear(dims[i], dims[i + 1]))
+        if i < len(dims) - 2 or last_act:
+            layers += [nn.LayerNorm(dims[i + 1]), nn.GELU()]
+    return nn.Sequential(*layers)
+
+
+class SetAbstractionMSG(nn.Module):
+    """FPS centroids, per-scale ball query (same panel) + shared MLP + max-pool, scales concatenated."""
+
+    def __init__(self, n_points: int, radii: Sequence[float], n_samples: Sequence[int], coord_dim: int,
+                 in_dim: int, width: int):
+        super().__init__()
+        self.n_points, self.radii, self.n_samples = n_points, tuple(radii), tuple(n_samples)
+        self.mlps = nn.ModuleList(_mlp([coord_dim + in_dim, width, width]) for _ in self.radii)
+        self.out_dim = width * len(self.radii)
+
+    def forward(self, coords: Tensor, feats: Tensor, group: Tensor, mask: Tensor):
+        idx = farthest_point_sample(coords, self.n_points, mask, group)           # (B, S)
+        c = gather(coords, idx)                                                    # (B, S, c)
+        g = torch.gather(group, 1, idx)                                            # (B, S)
+        m = torch.gather(mask, 1, idx)                                             # (B, S)
+        outs = []
+        for r, k, mlp in zip(self.radii, self.n_samples, self.mlps):
+            nb, valid = ball_query(c, coords, r, k, g, group, mask)               # (B, S, k)
+            rel = (gather(coords, nb) - c.unsqueeze(2)) / r                        # (B, S, k, c)
+            h = mlp(torch.cat([rel, gather(feats, nb)], -1))                       # (B, S, k, w)
+            h = h.masked_fill(~valid.unsqueeze(-1), float("-inf")).amax(2)         # (B, S, w)
+            outs.append(torch.where(torch.isfinite(h), h, torch.zeros_like(h)))
+        return c, torch.cat(outs, -1), g, m
+
+
+class FeaturePropagation(nn.Module):
+    """Interpolate coarse features to fine points (3-NN, same panel), concat the skip features, MLP."""
+
+    def __init__(self, in_dim: int, skip_dim: int, out_dim: int):
+        super().__init__()
+        self.mlp = _mlp([in_dim + skip_dim, out_dim, out_dim])
+
+    def forward(self, fine: Tensor, fine_group: Tensor, skip: Tensor, coarse: Tensor, coarse_group: Tensor,
+                coarse_mask: Tensor, feats: Tensor) -> Tensor:
+        up = interpolate(fine, coarse, feats, 3, fine_group, coarse_group, coarse_mask)   # (B, N, F)
+        return self.mlp(torch.cat([up, skip], -1))
+
+
+class PointNet2MSG(nn.Module):
+    """PointNet++ segmentation encoder (MSG set abstractions + feature propagation) -> ``(B, N, out_dim)``."""
+
+    def __init__(self, coord_dim: int, out_dim: int, n_points: Sequence[int], radii: Sequence[Sequence[float]],
+                 n_samples: Sequence[Sequence[int]], widths: Sequence[int]):
+        super().__init__()
+        self.sa = nn.ModuleList()
+        dims = [coord_dim]
+        for S, r, k, w in zip(n_points, radii, n_samples, widths):
+            sa = SetAbstractionMSG(S, r, k, coord_dim, dims[-1], w)
+            self.sa.append(sa)
+            dims.append(sa.out_dim)
+        self.fp = nn.ModuleList()
+        up = dims[-1]
+        for lvl in range(len(self.sa) - 1, -1, -1):
+            o = out_dim if lvl == 0 else dims[lvl]
+            self.fp.append(FeaturePropagation(up, dims[lvl], o))
+            up = o
+
+    def forward(self, coords: Tensor, group: Tensor, mask: Tensor) -> Tensor:
+        levels = [(coords, coords, group, mask)]                                   # (coords, feats, group, mask)
+        for sa in self.sa:
+            levels.append(sa(*levels[-1]))
+        feats = levels[-1][1]
+        for fp, lvl in zip(self.fp, range(len(self.sa) - 1, -1, -1)):
+            c, f, g, _ = levels[lvl]
+            cc, _, cg, cm = levels[lvl + 1]
+            feats = fp(c, g, f, cc, cg, cm, feats)
+        return feats                                                               # (B, N, out_dim)
+
+
+#################################################################################
+#                       Loop convolution, transformer blocks                     #
+#################################################################################
+
+class LoopConv(nn.Module):
+    """Residual circular 1D convolution along each boundary loop (``ring`` gives the taps)."""
+
+    def __init__(self, dim: int, width: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(dim)
+        self.conv = nn.Linear(width * dim, dim)
+        self.out = nn.Linear(dim, dim)
+
+    def forward(self, x: Tensor, ring: Tensor) -> Tensor:
+        B, N, C = x.shape
+        taps = gather(self.norm(x), ring).reshape(B, N, -1)                        # (B, N, W*C)
+        return x + self.out(F.gelu(self.conv(taps)))                               # (B, N, C)
+
+
+class FeedForward(nn.Module):
+    def __init__(self, dim: int, ratio: int):
+        super().__init__()
+        self.net = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, ratio * dim), nn.GELU(), nn.Linear(ratio * dim, dim))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return x + self.net(x)
+
+
+class LocalAttention(nn.Module):
+    """Multi-head attention over the ``k`` neighbours of each point (same panel), with a learned encoding
+    of the relative 3D position added to keys and values (point transformer)."""
+
+    def __init__(self, dim: int, heads: int, ffn_ratio: int):
+        super().__init__()
+        self.heads = heads
+        self.norm = nn.LayerNorm(dim)
+        self.qkv = nn.Linear(dim, 3 * dim)
+        self.pos = nn.Sequential(nn.Linear(3, dim), nn.GELU(), nn.Linear(dim, dim))
+        self.proj = nn.Linear(dim, dim)
+        self.ffn = FeedForward(dim, ffn_ratio)
+
+    def forward(self, x: Tensor, xyz: Tensor, nbr: Tensor, valid: Tensor) -> Tensor:
+        B, N, C = x.shape
+        H, dh = self.heads, C // self.heads
+        q, k, v = self.qkv(self.norm(x)).chunk(3, -1)                              # (B, N, C) each
+        pe = self.pos(gather(xyz, nbr) - xyz.unsqueeze(2))                         # (B, N, k, C)
+        kg = (gather(k, nbr) + pe).reshape(B, N, -1, H, dh)                        # (B, N, k, H, dh)
+        vg = (gather(v, nbr) + pe).reshape(B, N, -1, H, dh)
+        att = torch.einsum("bnhd,bnkhd->bnhk", q.reshape(B, N, H, dh), kg) / math.sqrt(dh)
+        att = att.masked_fill(~valid.unsqueeze(2), float("-inf")).softmax(-1)      # (B, N, H, k)
+        out = torch.einsum("bnhk,bnkhd->bnhd", att, vg).reshape(B, N, C)
+        return self.ffn(x + self.proj(out))
+
+
+class GlobalAttention(nn.Module):
+    """Multi-head self-attention over all real points of the garment (padding masked as keys)."""
+
+    def __init__(self, dim: int, heads: int, ffn_ratio: int):
+        super().__init__()
+        self.heads = heads
+        self.norm = nn.LayerNorm(dim)
+        self.qkv = nn.Linear(dim, 3 * dim)
+        self.proj = nn.Linear(dim, dim)
+        self.ffn = FeedForward(dim, ffn_ratio)
+
+    def forward(self, x: Tensor, mask: Tensor) -> Tensor:
+        B, N, C = x.shape
+        H = self.heads
+        q, k, v = self.qkv(self.norm(x)).reshape(B, N, 3, H, C // H).permute(2, 0, 3, 1, 4)  # (B, H, N, dh)
+        out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask[:, None, None, :])     # (B, H, N, dh)
+        return self.ffn(x + self.proj(out.transpose(1, 2).reshape(B, N, C)))
+
+
+#################################################################################
+#                                   The model                                    #
+#################################################################################
+
+AFFINITIES = ("full", "symmetric")
+LOCAL_SPACES = ("xyz", "feature")
+
+
+@dataclass(frozen=True)
+class JigsawConfig:
+    """Sizes of :class:`GarmageJigsaw` (see :data:`JIGSAW_SIZES`).
+
+    enc_dim : output width of each PointNet++ encoder (model width ``d = 2 * enc_dim``).
+    sa_points : centroids per set-abstraction level (fixed, so a garment's output does not depend on the
+        padding of its batch).
+    sa_radii_3d, sa_radii_2d : ball radii per level and scale (metres; normalised pixel units).
+    sa_samples : neighbours per level and scale.
+    sa_widths : MLP width per level (each scale outputs this many channels).
+    loop_kernel : taps of the loop convolution (odd).
+    blocks : transformer blocks, alternating local (even index) and global (odd index).
+    heads, k_local, ffn_ratio : attention heads, neighbours of local attention, FFN expansion.
+    local_space : ``"xyz"`` (neighbours in 3D, fixed per garment) or ``"feature"`` (the release: kNN in
+        feature space, recomputed per block); both within one panel.
+    match_dim : width of the primal/dual features (``Λ`` is ``match_dim x match_dim``).
+    affinity : ``"full"`` (release: Λ free) or ``"symmetric"`` (paper: ``(Λ + Λᵀ) / 2``).
+    tau, sinkhorn_iters, dustbin : Sinkhorn temperature, iterations, optional dustbin (learnable score).
+    checkpoint_sinkhorn : recompute the Sinkhorn in the backward (memory ``O(n²)`` instead of ``O(iters n²)``).
+    """
+
+    enc_dim: int = 64
+    sa_points: tuple[int, ...] = (256, 64)
+    sa_radii_3d: tuple[tuple[float, ...], ...] = ((0.03, 0.06), (0.08, 0.16))
+    sa_radii_2d: tuple[tuple[float, ...], ...] = ((0.05, 0.1), (0.15, 0.3))
+    sa_samples: tuple[tuple[int, ...], ...] = ((8, 16), (8, 16))
+    sa_widths: tuple[int, ...] = (32, 64)
+    loop_kernel: int = 5
+    blocks: int = 2
+    heads: int = 4
+    k_local: int = 16
+    ffn_ratio: int = 2
+    local_space: str = "xyz"
+    match_dim: int = 128
+    affinity: str = "full"
+    tau: float = 0.05
+    sinkhorn_iters: int = 20
+    dustbin: bool = False
+    checkpoint_sinkhorn: bool = False
+
+    def __post_init__(self) -> None:
+        def tup(v):
+            return tuple(tup(x) for x in v) if isinstance(v, (list, tuple)) else v
+        for f in fields(self):
+            object.__setattr__(self, f.name, tup(getattr(self, f.name)))
+        L = len(self.sa_points)
+        if not (len(self.sa_radii_3d) == len(self.sa_radii_2d) == len(self.sa_samples) == len(self.sa_widths) == L):
+            raise ValueError("JigsawConfig: sa_points, sa_radii_3d, sa_radii_2d, sa_samples, sa_widths need one entry per level")
+        for lvl in range(L):
+            if not len(self.sa_radii_3d[lvl]) == len(self.sa_radii_2d[lvl]) == len(self.sa_samples[lvl]):
+                raise ValueError(f"JigsawConfig: level {lvl} has different numbers of radii and sample counts")
+        if self.affinity not in AFFINITIES:
+            raise ValueError(f"JigsawConfig.affinity: {self.affinity!r} is not one of {', '.join(AFFINITIES)}")
+        if self.local_space not in LOCAL_SPACES:
+            raise ValueError(f"JigsawConfig.local_space: {self.local_space!r} is not one of {', '.join(LOCAL_SPACES)}")
+        if self.loop_kernel % 2 != 1:
+            raise ValueError(f"JigsawConfig.loop_kernel must be odd, got {self.loop_kernel}")
+        if (2 * self.enc_dim) % self.heads:
+            raise ValueError(f"JigsawConfig: width {2 * self.enc_dim} is not divisible by heads {self.heads}")
+        if not self.tau > 0:
+            raise ValueError(f"JigsawConfig.tau must be > 0, got {self.tau}")
+
+    @property
+    def dim(self) -> int:
+        return 2 * self.enc_dim
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass
+class JigsawOutput:
+    """logit : (B, K) sewing logits; primal, dual : (B, K, D) unit-norm matching features; feat : (B, K, d)."""
+
+    logit: Tensor
+    primal: Tensor
+    dual: Tensor
+    feat: Tensor
+
+
+class GarmageJigsaw(nn.Module):
+    def __init__(self, config: JigsawConfig):
+        super().__init__()
+        c = self.config = config
+        self.enc3d = PointNet2MSG(3, c.enc_dim, c.sa_points, c.sa_radii_3d, c.sa_samples, c.sa_widths)
+        self.enc2d = PointNet2MSG(2, c.enc_dim, c.sa_points, c.sa_radii_2d, c.sa_samples, c.sa_widths)
+        d = c.dim
+        self.loop_conv = LoopConv(d, c.loop_kernel)
+        self.blocks = nn.ModuleList(
+            (LocalAttention if i % 2 == 0 else GlobalAttention)(d, c.heads, c.ffn_ratio) for i in range(c.blocks))
+        self.norm = nn.LayerNorm(d)
+        self.classifier = _mlp([d, d // 2, 1], last_act=False)
+        self.primal = _mlp([d, d, c.match_dim], last_act=False)
+        self.dual = _mlp([d, d, c.match_dim], last_act=False)
+        self.lam = nn.Parameter(torch.eye(c.match_dim))
+        self.bin_score = nn.Parameter(torch.tensor(0.0)) if c.dustbin else None
+        self.initialize_weights()
+
+    def initialize_weights(self) -> None:
+        for m in self.modules():
+            if isinstance(m, nn.Linear):
+                nn.init.xavier_uniform_(m.weight)
+                nn.init.zeros_(m.bias)
+        nn.init.zeros_(self.loop_conv.out.weight)                # the loop conv starts as the identity
+        with torch.no_grad():
+            self.lam.copy_(torch.eye(self.config.match_dim))
+
+    def forward(self, batch: JigsawBatch) -> JigsawOutput:
+        mask, panel = batch.mask, batch.panel
+        m = mask.unsqueeze(-1).to(batch.xyz.dtype)
+        centre = (batch.xyz * m).sum(1, keepdim=True) / m.sum(1, keepdim=True).clamp_min(1.0)
+        xyz = (batch.xyz - centre) * m                                             # (B, K, 3) centred
+        uv = (batch.uv * 2.0 - 1.0) * m                                            # (B, K, 2)
+        x = torch.cat([self.enc3d(xyz, panel, mask), self.enc2d(uv, panel, mask)], -1)   # (B, K, d)
+        x = self.loop_conv(x, batch.ring)                                          # (B, K, d)
+        nbr = valid = None
+        for i, blk in enumerate(self.blocks):
+            if i % 2 == 0:
+                if nbr is None or self.config.local_space == "feature":
+                    space = xyz if self.config.local_space == "xyz" else x.detach().float()
+                    nbr, _, valid = knn(space, space, self.config.k_local, panel, panel, mask)   # (B, K, k)
+                    valid = valid.clone()
+                    valid[..., 0] = True                                           # padding attends to slot 0
+                x = blk(x, xyz, nbr, valid)
+            else:
+                x = blk(x, mask)                                                   # (B, K, d)
+        x = self.norm(x)
+        logit = self.classifier(x).squeeze(-1)                                     # (B, K)
+        fp = F.normalize(self.primal(x).float(), dim=-1)                           # (B, K, D)
+        fd = F.normalize(self.dual(x).float(), dim=-1)
+        return JigsawOutput(logit, fp, fd, x)
+
+    def _lambda(self) -> Tensor:
+        return self.lam if self.config.affinity == "full" else 0.5 * (self.lam + self.lam.T)
+
+    def _log_assign(self, fp: Tensor, fd: Tensor) -> Tensor:
+        n = fp.shape[0]
+        s = (fp @ self._lambda() @ fd.T) / self.config.tau                         # (n, n)
+        eye = torch.eye(n, dtype=torch.bool, device=s.device)
+        s = s.masked_fill(eye, -1e4)                                               # never its own partner
+        if self.bin_score is not None:
+            return log_sinkhorn_dustbin(s, self.bin_score, self.config.sinkhorn_iters)  # (n+1, n+1)
+        return log_sinkhorn(s, self.config.sinkhorn_iters)                          # (n, n)
+
+    def log_assignment(self, primal: Tensor, dual: Tensor) -> Tensor:
+        """``log P`` of one garment's points: ``primal, dual (n, D)`` -> ``(n, n)`` (``(n+1, n+1)`` with the
+        dustbin, its last row/column). Runs in fp32 outside autocast."""
+        with torch.autocast(device_type=primal.device.type, enabled=False):
+            fp, fd = primal.float(), dual.float()
+            if self.config.checkpoint_sinkhorn and torch.is_grad_enabled():
+                return checkpoint(self._log_assign, fp, fd, use_reentrant=False)
+            return self._log_assign(fp, fd)
+
+
+JIGSAW_SIZES: dict[str, dict[str, Any]] = {
+    # tests: a few seconds on one core
+    "tiny": dict(enc_dim=16, sa_points=(32,), sa_radii_3d=((0.05,),), sa_radii_2d=((0.1,),), sa_samples=((8,),),
+                 sa_widths=(16,), blocks=2, heads=2, k_local=8, match_dim=32),
+    # the default run: 2 CPU cores, ~500-1500 points per garment
+    "cpu": dict(enc_dim=64, sa_points=(256, 64), sa_radii_3d=((0.03, 0.06), (0.08, 0.16)),
+                sa_radii_2d=((0.05, 0.1), (0.15, 0.3)), sa_samples=((8, 16), (8, 16)), sa_widths=(32, 64),
+                blocks=2, heads=4, k_local=16, match_dim=128),
+    # the release's sizes, for a GPU: 128-d per encoder, MSG with 3 scales, 3 local + 3 global blocks, 8 heads
+    "release": dict(enc_dim=128, sa_points=(1024, 256), sa_radii_3d=((0.02, 0.04, 0.08), (0.05, 0.1, 0.2)),
+                    sa_radii_2d=((0.03, 0.06, 0.12), (0.1, 0.2, 0.4)), sa_samples=((16, 32, 64), (16, 32, 64)),
+                    sa_widths=(64, 128), blocks=6, heads=8, k_local=16, ffn_ratio=4, match_dim=256),
+}
+
+
+def jigsaw_config(size: str = "cpu", **overrides: Any) -> JigsawConfig:
+    """The :class:`JigsawConfig` of a named size; ``overrides`` replace any field."""
+    if size not in JIGSAW_SIZES:
+        raise ValueError(f"jigsaw_config: unknown size {size!r}; known: {', '.join(JIGSAW_SIZES)}")
+    unknown = set(overrides) - {f.name for f in fields(JigsawConfig)}
+    if unknown:
+        raise ValueError(f"jigsaw_config: unknown fields {', '.join(sorted(unknown))}")
+    return JigsawConfig(**{**JIGSAW_SIZES[size], **overrides})
+
+
+#################################################################################
+#                                     Loss                                       #
+#################################################################################
+
+def match_target(partner: Tensor, n: int, dustbin: bool = False) -> Tensor:
+    """``T = GT + GTᵀ`` (clipped to 1) of ``partner (n,)`` (-1 = none): ``(n, n)`` float, zero rows and
+    columns for points without a partner; with ``dustbin`` ``(n+1, n+1)`` whose last column/row marks the
+    points without a partner."""
+    T = partner.new_zeros((n, n), dtype=torch.float32)
+    i = torch.nonzero(partner[:n] >= 0).squeeze(1)
+    j = partner[i]
+    keep = (j != i) & (j < n)
+    i, j = i[keep], j[keep]
+    T[i, j] = 1.0
+    T[j, i] = 1.0
+    if not dustbin:
+        return T
+    full = T.new_zeros((n + 1, n + 1))
+    full[:n, :n] = T
+    none = 1.0 - T.amax(1)
+    full[:n, n] = none
+    full[n, :n] = none
+    return full
+
+
+def matching_bce(log_p: Tensor, target: Tensor) -> Tensor:
+    """BCE of a Sinkhorn matrix ``exp(log_p)`` against ``target`` (same shape), summed over the entries
+    off the diagonal of the real block and divided by the number of real rows."""
+    n = target.shape[0]
+    log_p = log_p.clamp(max=-1e-7)
+    log_1mp = torch.log(-torch.expm1(log_p))
+    ent = -torch.where(target > 0, target * log_p, torch.zeros_like(log_p)) - (1.0 - target) * log_1mp
+    off = ~torch.eye(n, dtype=torch.bool, device=log_p.device)
+    return ent.masked_fill(~off, 0.0).sum() / n
+
+
+@dataclass(frozen=True)
+class JigsawLoss:
+    """``loss = cls_weight * BCE(sewing) + match_weight * matching`` (release: 1.0, 0.1); see the module doc.
+
+    Returns ``{"loss", "cls", "match", "cls_acc"}`` (``cls_acc``: point-classifier accuracy on real points).
+    """
+
+    cls_weight: float = 1.0
+    match_weight: float = 0.1
+
+    def __call__(self, model: GarmageJigsaw, batch: JigsawBatch) -> dict[str, Tensor]:
+        out = model(batch)
+        mask = batch.mask
+        logit = out.logit.float()[mask]
+        target = batch.sewing[mask]
+        cls = F.binary_cross_entropy_with_logits(logit, target)
+        dustbin = model.config.dustbin
+        terms = []
+        for b, n in enumerate(batch.n_points.tolist()):
+            if n < 2:
+                continue
+            log_p = model.log_assignment(out.primal[b, :n], out.dual[b, :n])
+            terms.append(matching_bce(log_p, match_target(batch.partner[b, :n], n, dustbin)))
+        match = torch.stack(terms).mean() if terms else logit.new_zeros(())
+        acc = ((logit > 0).float() == target).float().mean()
+        return {"loss": self.cls_weight * cls + self.match_weight * match, "cls": cls.detach(),
+                "match": match.detach(), "cls_acc": acc.detach()}
+
+
+#################################################################################
+#                                   Inference                                    #
+#################################################################################
+
+@dataclass(frozen=True)
+class StitchDecodeConfig:
+    """How soft assignments become stitches (choose on val).
+
+    cls_threshold : a point is sewing when ``sigmoid(logit) >= cls_threshold`` (release 0.5).
+    method : ``"hungarian"`` (the authors' evaluation) or ``"argmax"`` (the release's inference).
+    min_prob : keep matches with probability ``>= min_prob`` (evaluation 0.1; inference 0.11).
+    max_length : keep matches shorter than this in 3D (metres; release inference 0.12; None = off).
+    restrict_to_sewing : Sinkhorn over the predicted sewing points only (release) instead of all points.
+    """
+
+    cls_threshold: float = 0.5
+    method: str = "hungarian"
+    min_prob: float = 0.1
+    max_length: float | None = 0.12
+    restrict_to_sewing: bool = True
+
+    def __post_init__(self) -> None:
+        if self.method not in MATCH_METHODS:
+            raise ValueError(f"StitchDecodeConfig.method: {self.method!r} is not one of {', '.join(MATCH_METHODS)}")
+
+    @classmethod
+    def release_inference(cls) -> "StitchDecodeConfig":
+        return cls(method="argmax", min_prob=0.11, max_length=0.12)
+
+    @classmethod
+    def release_evaluation(cls) -> "StitchDecodeConfig":
+        return cls(method="hungarian", min_prob=0.1, max_length=None)
+
+
+@dataclass(frozen=True)
+class StitchPrediction:
+    """Predicted stitches of one garment.
+
+    stitches : (M, 2, 2) float32 — panel–pixel domain, end ``e`` = ``panel + clip(uv, 0, 1 - 2^-16)``
+    stitch_prob : (M,) float32 — assignment probability (the larger of the two directions)
+    pairs : (M, 2) int64 — point indices ``i < j`` of each stitch (unordered, unique)
+    partner : (n,) int64 — per point, its matched point (directed), -1 if none
+    partner_prob : (n,) float32
+    sewing_prob : (n,) float32 — the classifier's probability
+    """
+
+    stitches: np.ndarray
+    stitch_prob: np.ndarray
+    pairs: np.ndarray
+    partner: np.ndarray
+    partner_prob: np.ndarray
+    sewing_prob: np.ndarray
+
+
+def stitches_to_panel_pixel(pairs: np.ndarray, panel: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Point pairs ``(M, 2)`` -> panel–pixel stitches ``(M, 2, 2) float32`` (``panel + uv``, as the codec)."""
+    pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+    q = np.clip(np.asarray(uv, np.float64)[pairs], 0.0, _Q_MAX)                   # (M, 2, 2)
+    return (np.asarray(panel, np.int64)[pairs][..., None] + q).astype(np.float32)
+
+
+def _pairs_from_partner(partner: np.ndarray, prob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    i = np.flatnonzero(partner >= 0)
+    if len(i) == 0:
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.float32)
+    a, b = np.minimum(i, partner[i]), np.maximum(i, partner[i])
+    n = len(partner)
+    key, inv = np.unique(a * n + b, return_inverse=True)
+    p = np.zeros(len(key))
+    np.maximum.at(p, inv, prob[i])
+    return np.stack([key // n, key % n], 1).astype(np.int64), p.astype(np.float32)
+
+
+@torch.no_grad()
+def predict_stitches(model: GarmageJigsaw, garments: Sequence[Any], decode: StitchDecodeConfig = StitchDecodeConfig(),
+                     *, batch_size: int = 4, device: torch.device | str | None = None) -> list[StitchPrediction]:
+    """Stitches of each garment (points-like, as :func:`make_batch`; ``sewing``/``partner`` may be absent).
+
+    Runs the model in eval mode on batches of ``batch_size`` garments (all points, no subsampling), then per
+    garment: sewing points by the classifier, Sinkhorn among them, Hungarian/argmax with filters.
+    """
+    dev = torch.device(device) if device is not None else next(model.parameters()).device
+    was = model.training
+    model.eval()
+    preds: list[StitchPrediction] = []
+    try:
+        for s in range(0, len(garments), batch_size):
+            chunk = []
+            for g in garments[s:s + batch_size]:
+                d = {k: _get(g, k) for k in ("xyz", "uv", "panel", "loop")}
+                n = len(d["xyz"])
+                d["sewing"] = np.zeros(n, bool)
+                d["partner"] = np.full(n, -1, np.int64)
+                chunk.append(d)
+            batch = make_batch(chunk, ring_width=model.config.loop_kernel)
+            batch = JigsawBatch(**{f.name: getattr(batch, f.name).to(dev) for f in fields(batch)})
+            out = model(batch)
+            for b, d in enumerate(chunk):
+                n = len(d["xyz"])
+                sp = torch.sigmoid(out.logit[b, :n].float()).cpu().numpy()
+                sel = (np.flatnonzero(sp >= decode.cls_threshold) if decode.restrict_to_sewing else np.arange(n))
+                partner = np.full(n, -1, np.int64)
+                pprob = np.zeros(n, np.float32)
+                if len(sel) >= 2:
+                    idx = torch.as_tensor(sel, device=dev)
+                    P = model.log_assignment(out.primal[b, idx], out.dual[b, idx])[:len(sel), :len(sel)]
+                    P = P.exp().cpu().numpy()
+                    xyz = np.asarray(d["xyz"], np.float64)[sel]
+                    res = decode_matches(P, xyz, method=decode.method, min_prob=decode.min_prob,
+                                         max_length=decode.max_length)
+                    ok = res.partner >= 0
+                    if not decode.restrict_to_sewing:
+                        ok &= sp[sel] >= decode.cls_threshold
+                    partner[sel[ok]] = sel[res.partner[ok]]
+                    pprob[sel[ok]] = res.prob[ok]
+                pairs, prob = _pairs_from_partner(partner, pprob)
+                preds.append(StitchPrediction(stitches_to_panel_pixel(pairs, d["panel"], d["uv"]), prob, pairs,
+                                              partner, pprob, sp.astype(np.float32)))
+    finally:
+        model.train(was)
+    return preds
