@@ -1,0 +1,105 @@
+"""models/matching.py: Sinkhorn marginals (with and without dustbin), Hungarian/argmax decoding and filters."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from models.matching import decode_matches, log_sinkhorn, log_sinkhorn_dustbin
+
+torch.set_num_threads(1)
+
+
+def test_sinkhorn_rows_and_columns_sum_to_one():
+    g = torch.Generator().manual_seed(0)
+    s = torch.randn(3, 50, 50, generator=g) * 2.0
+    P = log_sinkhorn(s, iters=50).exp()
+    assert torch.allclose(P.sum(-1), torch.ones(3, 50), atol=1e-4)
+    assert torch.allclose(P.sum(-2), torch.ones(3, 50), atol=1e-4)
+    # forbidden entries (the masked diagonal) stay zero
+    eye = torch.eye(50, dtype=torch.bool)
+    P = log_sinkhorn(s[0].masked_fill(eye, float("-inf")), iters=50).exp()
+    assert float(P.diagonal().abs().max()) == 0.0
+    assert torch.allclose(P.sum(0), torch.ones(50), atol=1e-4) and torch.allclose(P.sum(1), torch.ones(50), atol=1e-4)
+
+
+def test_sinkhorn_at_20_iterations_tau_005_is_within_1e4():
+    f = torch.nn.functional.normalize(torch.randn(200, 32, generator=torch.Generator().manual_seed(1)), dim=-1)
+    s = (f @ f.T / 0.05).masked_fill(torch.eye(200, dtype=torch.bool), -1e4)
+    P = log_sinkhorn(s, iters=20).exp()
+    assert torch.allclose(P.sum(0), torch.ones(200), atol=1e-4)
+    assert torch.allclose(P.sum(1), torch.ones(200), atol=1e-4)
+
+
+def test_sinkhorn_with_marginals_and_a_known_case():
+    # a rectangular problem with marginals of equal totals
+    s = torch.randn(4, 6, generator=torch.Generator().manual_seed(2))
+    mu, nu = torch.full((4,), 1.5), torch.ones(6)
+    P = log_sinkhorn(s, 100, mu.log(), nu.log()).exp()
+    assert torch.allclose(P.sum(1), mu, atol=1e-4) and torch.allclose(P.sum(0), nu, atol=1e-4)
+    # uniform scores -> the uniform doubly-stochastic matrix
+    P = log_sinkhorn(torch.zeros(5, 5), 1).exp()
+    assert torch.allclose(P, torch.full((5, 5), 0.2), atol=1e-6)
+
+
+def test_dustbin_structure():
+    n, m = 7, 5
+    s = torch.randn(n, m, generator=torch.Generator().manual_seed(3)) * 3
+    P = log_sinkhorn_dustbin(s, torch.tensor(0.5), iters=200).exp()
+    assert P.shape == (n + 1, m + 1)
+    assert torch.allclose(P[:n].sum(1), torch.ones(n), atol=1e-4)      # every real row: matched or dropped
+    assert torch.allclose(P[:, :m].sum(0), torch.ones(m), atol=1e-4)   # every real column likewise
+    assert float(P[n].sum()) == pytest.approx(m, abs=1e-3)             # marginals [1]*n + [m], [1]*m + [n]
+    assert float(P[:, m].sum()) == pytest.approx(n, abs=1e-3)
+    assert float(P[:n, m].sum()) >= n - m - 1e-3                       # at least n - m rows are dropped
+    # a very low dustbin score: the real block is (nearly) doubly stochastic on a square input
+    P = log_sinkhorn_dustbin(torch.randn(6, 6), torch.tensor(-50.0), iters=100).exp()
+    assert float(P[:6, 6].max()) < 1e-6
+    # a very high dustbin score: everything goes to the dustbin
+    P = log_sinkhorn_dustbin(torch.zeros(6, 6), torch.tensor(50.0), iters=100).exp()
+    assert float(P[:6, 6].min()) > 0.99
+    # gradients flow to the dustbin score
+    a = torch.tensor(0.0, requires_grad=True)
+    log_sinkhorn_dustbin(s, a, 10)[:n, m].sum().backward()
+    assert a.grad is not None and float(a.grad) != 0.0
+
+
+def _perm_prob(n=6, eps=0.05):
+    # partners 0-1, 2-3, 4-5 with probability 1 - eps, the rest spread
+    p = np.full((n, n), eps / (n - 2))
+    for a, b in ((0, 1), (2, 3), (4, 5)):
+        p[a, b] = p[b, a] = 1 - eps
+    np.fill_diagonal(p, 0.9)                                           # a tempting diagonal, never chosen
+    return p
+
+
+def test_hungarian_and_argmax_recover_a_clean_matching():
+    p = _perm_prob()
+    for method in ("hungarian", "argmax"):
+        r = decode_matches(p, method=method, min_prob=0.1)
+        assert r.partner.tolist() == [1, 0, 3, 2, 5, 4]
+        assert np.allclose(r.prob, 0.95)
+
+
+def test_hungarian_is_one_to_one_where_argmax_is_not():
+    p = np.array([[0.0, 0.6, 0.4], [0.6, 0.0, 0.4], [0.55, 0.45, 0.0]])
+    assert decode_matches(p, method="argmax", min_prob=0.0).partner.tolist() == [1, 0, 0]
+    h = decode_matches(p, method="hungarian", min_prob=0.0).partner
+    assert sorted(h.tolist()) == [0, 1, 2] and (h != np.arange(3)).all()
+
+
+def test_probability_and_length_filters():
+    p = _perm_prob()
+    p[4, 5] = p[5, 4] = 0.08                                            # a weak pair
+    xyz = np.zeros((6, 3))
+    xyz[3] = [0.2, 0, 0]                                                # 2-3 is 200 mm long
+    r = decode_matches(p, xyz, method="argmax", min_prob=0.11, max_length=0.12)
+    assert r.partner[:4].tolist() == [1, 0, -1, -1]
+    assert (r.partner[4:] == -1).all() or p[4].max() >= 0.11
+    r = decode_matches(p, xyz, method="hungarian", min_prob=0.1, max_length=None)
+    assert r.partner.tolist()[:4] == [1, 0, 3, 2] and r.partner[4] == -1 and r.prob[4] == 0.0
+    with pytest.raises(ValueError, match="max_length needs xyz"):
+        decode_matches(p, method="hungarian", max_length=0.1)
+    with pytest.raises(ValueError, match="method"):
+        decode_matches(p, method="greedy")
