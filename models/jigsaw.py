@@ -24,8 +24,9 @@ Loss (:class:`JigsawLoss`): ``w_cls * BCE(classifier) + w_mat * matching`` where
 BCE of the Sinkhorn matrix over all real points (the full ``n x n`` block, diagonal excluded) against
 ``T = GT + GTᵀ`` with zero rows and columns for non-sewing points (so mass put on them is penalised
 and the net cannot win by predicting no stitches), summed over entries and divided by ``n``.
-Sinkhorn runs per garment (a Python loop over the batch), so its memory is linear in the batch:
-``O(iters * n²)`` floats kept for the backward per garment (``O(n²)`` with ``checkpoint_sinkhorn``).
+Sinkhorn runs per garment (a Python loop over the batch), so its memory is linear in the batch and
+quadratic in the garment's points ``n``: time ``O(iters * n²)``; autograd keeps a few ``n x n`` float
+matrices per garment with the default kernel Sinkhorn (``O(iters * n²)`` with ``"logsumexp"``).
 
 Inference (:func:`predict_stitches`): sewing points are those with ``sigmoid(logit) >= cls_threshold``;
 Sinkhorn over them only; then Hungarian or row-argmax with probability and 3D length filters
@@ -50,7 +51,7 @@ import torch.nn.functional as F
 from torch import Tensor
 from torch.utils.checkpoint import checkpoint
 
-from models.matching import MATCH_METHODS, decode_matches, log_sinkhorn, log_sinkhorn_dustbin
+from models.matching import MATCH_METHODS, SINKHORN_METHODS, decode_matches, log_sinkhorn, log_sinkhorn_dustbin
 from models.point_ops import ball_query, farthest_point_sample, gather, interpolate, knn
 
 __all__ = [
@@ -470,7 +471,9 @@ class JigsawConfig:
     match_dim : width of the primal/dual features (``Λ`` is ``match_dim x match_dim``).
     affinity : ``"full"`` (release: Λ free) or ``"symmetric"`` (paper: ``(Λ + Λᵀ) / 2``).
     tau, sinkhorn_iters, dustbin : Sinkhorn temperature, iterations, optional dustbin (learnable score).
-    checkpoint_sinkhorn : recompute the Sinkhorn in the backward (memory ``O(n²)`` instead of ``O(iters n²)``).
+    sinkhorn_method : ``"kernel"`` (default: exponentiated once, matrix-vector updates, autograd memory
+        ``O(n²)``) or ``"logsumexp"`` (SuperGlue's, autograd memory ``O(iters n²)``); same values.
+    checkpoint_sinkhorn : recompute the Sinkhorn in the backward (saves the kernels' ``O(n²)`` too).
     """
 
     enc_dim: int = 64
@@ -490,6 +493,7 @@ class JigsawConfig:
     tau: float = 0.05
     sinkhorn_iters: int = 20
     dustbin: bool = False
+    sinkhorn_method: str = "kernel"
     checkpoint_sinkhorn: bool = False
 
     def __post_init__(self) -> None:
@@ -507,6 +511,9 @@ class JigsawConfig:
             raise ValueError(f"JigsawConfig.affinity: {self.affinity!r} is not one of {', '.join(AFFINITIES)}")
         if self.local_space not in LOCAL_SPACES:
             raise ValueError(f"JigsawConfig.local_space: {self.local_space!r} is not one of {', '.join(LOCAL_SPACES)}")
+        if self.sinkhorn_method not in SINKHORN_METHODS:
+            raise ValueError(f"JigsawConfig.sinkhorn_method: {self.sinkhorn_method!r} is not one of "
+                             f"{', '.join(SINKHORN_METHODS)}")
         if self.loop_kernel % 2 != 1:
             raise ValueError(f"JigsawConfig.loop_kernel must be odd, got {self.loop_kernel}")
         if (2 * self.enc_dim) % self.heads:
@@ -593,8 +600,9 @@ class GarmageJigsaw(nn.Module):
         eye = torch.eye(n, dtype=torch.bool, device=s.device)
         s = s.masked_fill(eye, -1e4)                                               # never its own partner
         if self.bin_score is not None:
-            return log_sinkhorn_dustbin(s, self.bin_score, self.config.sinkhorn_iters)  # (n+1, n+1)
-        return log_sinkhorn(s, self.config.sinkhorn_iters)                          # (n, n)
+            return log_sinkhorn_dustbin(s, self.bin_score, self.config.sinkhorn_iters,
+                                        self.config.sinkhorn_method)                # (n+1, n+1)
+        return log_sinkhorn(s, self.config.sinkhorn_iters, method=self.config.sinkhorn_method)   # (n, n)
 
     def log_assignment(self, primal: Tensor, dual: Tensor) -> Tensor:
         """``log P`` of one garment's points: ``primal, dual (n, D)`` -> ``(n, n)`` (``(n+1, n+1)`` with the

@@ -43,6 +43,30 @@ def test_sinkhorn_with_marginals_and_a_known_case():
     assert torch.allclose(P, torch.full((5, 5), 0.2), atol=1e-6)
 
 
+@pytest.mark.parametrize("dustbin", [False, True])
+def test_kernel_and_logsumexp_sinkhorn_agree_values_and_gradients(dustbin):
+    f = torch.nn.functional.normalize(torch.randn(300, 16, generator=torch.Generator().manual_seed(4)), dim=-1)
+    s0 = (f @ f.T / 0.05).masked_fill(torch.eye(300, dtype=torch.bool), -1e4)
+    out, grads = [], []
+    for method in ("kernel", "logsumexp"):
+        s = s0.clone().requires_grad_(True)
+        lp = log_sinkhorn_dustbin(s, 0.3, 20, method) if dustbin else log_sinkhorn(s, 20, method=method)
+        (lp.exp() * torch.arange(lp.numel()).reshape(lp.shape).float().sin()).sum().backward()
+        out.append(lp.exp().detach())
+        grads.append(s.grad)
+    assert torch.allclose(out[0], out[1], atol=1e-5)
+    assert torch.allclose(grads[0], grads[1], atol=1e-4, rtol=1e-3)
+    with pytest.raises(ValueError, match="method"):
+        log_sinkhorn(s0, 1, method="exp")
+
+
+def test_kernel_sinkhorn_falls_back_when_a_sum_underflows():
+    s = torch.tensor([[0.0, -200.0], [-200.0, -400.0]])       # column 1 is ~200 nats below row 0's max
+    a = log_sinkhorn(s, 30).exp()
+    b = log_sinkhorn(s, 30, method="logsumexp").exp()
+    assert torch.isfinite(a).all() and torch.allclose(a, b, atol=1e-5)
+
+
 def test_dustbin_structure():
     n, m = 7, 5
     s = torch.randn(n, m, generator=torch.Generator().manual_seed(3)) * 3
