@@ -52,10 +52,10 @@ from torch import Tensor
 from torch.utils.checkpoint import checkpoint
 
 from models.matching import MATCH_METHODS, SINKHORN_METHODS, decode_matches, log_sinkhorn, log_sinkhorn_dustbin
-from models.point_ops import ball_query, farthest_point_sample, gather, interpolate, knn
+from models.point_ops import ball_query, farthest_point_sample, gather, interpolate, knn, square_distance
 
 __all__ = [
-    "JigsawBatch", "AugmentConfig", "make_batch", "ring_neighbours", "subsample_points", "augment_points",
+    "JigsawBatch", "JigsawBatches", "AugmentConfig", "make_batch", "ring_neighbours", "subsample_points", "augment_points",
     "JigsawConfig", "JIGSAW_SIZES", "jigsaw_config", "GarmageJigsaw", "JigsawOutput", "JigsawLoss",
     "StitchDecodeConfig", "StitchPrediction", "predict_stitches", "stitches_to_panel_pixel",
 ]
@@ -290,6 +290,35 @@ def make_batch(garments: Sequence[Any], *, max_points: int | None = None, pad_to
     return JigsawBatch(t(xyz), t(uv), t(panel), t(ring), t(mask), t(sewing), t(partner))
 
 
+class JigsawBatches:
+    """Training batches for :func:`models.train.train`: ``JigsawBatches(points, batch_size, ...)(epoch)``.
+
+    Each epoch draws a permutation of the garments from ``(seed, epoch)`` and yields :func:`make_batch` of
+    consecutive groups (the short last group dropped), augmented with the seed
+    ``[seed, epoch, batch_index]`` — a function of the epoch alone, so a resumed run sees the same batches.
+    ``len()`` is the number of batches per epoch.
+    """
+
+    def __init__(self, points: Sequence[Any], batch_size: int, *, max_points: int | None = None,
+                 augment: AugmentConfig | None = AugmentConfig(), seed: int = 0, shuffle: bool = True,
+                 ring_width: int = 5):
+        if not points or batch_size < 1 or batch_size > len(points):
+            raise ValueError(f"JigsawBatches: need 1 <= batch_size <= {len(points)} garments, got {batch_size}")
+        self.points, self.batch_size, self.max_points = list(points), batch_size, max_points
+        self.augment, self.seed, self.shuffle, self.ring_width = augment, seed, shuffle, ring_width
+
+    def __len__(self) -> int:
+        return len(self.points) // self.batch_size
+
+    def __call__(self, epoch: int):
+        n = len(self.points)
+        order = np.random.default_rng([self.seed, epoch]).permutation(n) if self.shuffle else np.arange(n)
+        for b in range(len(self)):
+            idx = order[b * self.batch_size:(b + 1) * self.batch_size]
+            yield make_batch([self.points[i] for i in idx], max_points=self.max_points, augment=self.augment,
+                             seed=[self.seed, epoch, b], ring_width=self.ring_width)
+
+
 #################################################################################
 #                               PointNet++ (MSG)                                 #
 #################################################################################
@@ -471,6 +500,10 @@ class JigsawConfig:
     match_dim : width of the primal/dual features (``Λ`` is ``match_dim x match_dim``).
     affinity : ``"full"`` (release: Λ free) or ``"symmetric"`` (paper: ``(Λ + Λᵀ) / 2``).
     tau, sinkhorn_iters, dustbin : Sinkhorn temperature, iterations, optional dustbin (learnable score).
+    geo_affinity, geo_sigma : add ``-w * |x_i - x_j|² / (2 geo_sigma²)`` to the affinity (``w = exp(.)``
+        learnable, starts at 1; not in the paper or the release): the 3D proximity prior of stitched points.
+    cross_k : local blocks also attend to the ``cross_k`` nearest points of the other panels in 3D
+        (0 = off, as the paper and the release).
     sinkhorn_method : ``"kernel"`` (default: exponentiated once, matrix-vector updates, autograd memory
         ``O(n²)``) or ``"logsumexp"`` (SuperGlue's, autograd memory ``O(iters n²)``); same values.
     checkpoint_sinkhorn : recompute the Sinkhorn in the backward (saves the kernels' ``O(n²)`` too).
@@ -493,6 +526,9 @@ class JigsawConfig:
     tau: float = 0.05
     sinkhorn_iters: int = 20
     dustbin: bool = False
+    geo_affinity: bool = True
+    geo_sigma: float = 0.01
+    cross_k: int = 8
     sinkhorn_method: str = "kernel"
     checkpoint_sinkhorn: bool = False
 
@@ -531,12 +567,14 @@ class JigsawConfig:
 
 @dataclass
 class JigsawOutput:
-    """logit : (B, K) sewing logits; primal, dual : (B, K, D) unit-norm matching features; feat : (B, K, d)."""
+    """logit : (B, K) sewing logits; primal, dual : (B, K, D) unit-norm matching features; feat : (B, K, d);
+    xyz : (B, K, 3) the centred 3D positions (for the geometric affinity term)."""
 
     logit: Tensor
     primal: Tensor
     dual: Tensor
     feat: Tensor
+    xyz: Tensor
 
 
 class GarmageJigsaw(nn.Module):
@@ -555,6 +593,7 @@ class GarmageJigsaw(nn.Module):
         self.dual = _mlp([d, d, c.match_dim], last_act=False)
         self.lam = nn.Parameter(torch.eye(c.match_dim))
         self.bin_score = nn.Parameter(torch.tensor(0.0)) if c.dustbin else None
+        self.geo_log_weight = nn.Parameter(torch.tensor(0.0)) if c.geo_affinity else None
         self.initialize_weights()
 
     def initialize_weights(self) -> None:
@@ -574,7 +613,9 @@ class GarmageJigsaw(nn.Module):
         uv = (batch.uv * 2.0 - 1.0) * m                                            # (B, K, 2)
         x = torch.cat([self.enc3d(xyz, panel, mask), self.enc2d(uv, panel, mask)], -1)   # (B, K, d)
         x = self.loop_conv(x, batch.ring)                                          # (B, K, d)
-        nbr = valid = None
+        nbr = valid = cross = None
+        if self.config.cross_k:                                                    # nearest points of other panels
+            cross = knn(xyz, xyz, self.config.cross_k, panel, panel, mask, other_groups=True)
         for i, blk in enumerate(self.blocks):
             if i % 2 == 0:
                 if nbr is None or self.config.local_space == "feature":
@@ -582,6 +623,8 @@ class GarmageJigsaw(nn.Module):
                     nbr, _, valid = knn(space, space, self.config.k_local, panel, panel, mask)   # (B, K, k)
                     valid = valid.clone()
                     valid[..., 0] = True                                           # padding attends to slot 0
+                    if cross is not None:
+                        nbr, valid = torch.cat([nbr, cross[0]], -1), torch.cat([valid, cross[2]], -1)
                 x = blk(x, xyz, nbr, valid)
             else:
                 x = blk(x, mask)                                                   # (B, K, d)
@@ -589,14 +632,17 @@ class GarmageJigsaw(nn.Module):
         logit = self.classifier(x).squeeze(-1)                                     # (B, K)
         fp = F.normalize(self.primal(x).float(), dim=-1)                           # (B, K, D)
         fd = F.normalize(self.dual(x).float(), dim=-1)
-        return JigsawOutput(logit, fp, fd, x)
+        return JigsawOutput(logit, fp, fd, x, xyz.float())
 
     def _lambda(self) -> Tensor:
         return self.lam if self.config.affinity == "full" else 0.5 * (self.lam + self.lam.T)
 
-    def _log_assign(self, fp: Tensor, fd: Tensor) -> Tensor:
+    def _log_assign(self, fp: Tensor, fd: Tensor, xyz: Tensor | None) -> Tensor:
         n = fp.shape[0]
         s = (fp @ self._lambda() @ fd.T) / self.config.tau                         # (n, n)
+        if self.geo_log_weight is not None and xyz is not None:
+            d2 = square_distance(xyz[None], xyz[None])[0] / (2.0 * self.config.geo_sigma ** 2)   # (n, n)
+            s = s - self.geo_log_weight.exp() * d2
         eye = torch.eye(n, dtype=torch.bool, device=s.device)
         s = s.masked_fill(eye, -1e4)                                               # never its own partner
         if self.bin_score is not None:
@@ -604,14 +650,15 @@ class GarmageJigsaw(nn.Module):
                                         self.config.sinkhorn_method)                # (n+1, n+1)
         return log_sinkhorn(s, self.config.sinkhorn_iters, method=self.config.sinkhorn_method)   # (n, n)
 
-    def log_assignment(self, primal: Tensor, dual: Tensor) -> Tensor:
-        """``log P`` of one garment's points: ``primal, dual (n, D)`` -> ``(n, n)`` (``(n+1, n+1)`` with the
-        dustbin, its last row/column). Runs in fp32 outside autocast."""
+    def log_assignment(self, primal: Tensor, dual: Tensor, xyz: Tensor | None = None) -> Tensor:
+        """``log P`` of one garment's points: ``primal, dual (n, D)`` (and ``xyz (n, 3)`` for the geometric
+        term) -> ``(n, n)`` (``(n+1, n+1)`` with the dustbin, its last row/column). fp32 outside autocast."""
         with torch.autocast(device_type=primal.device.type, enabled=False):
             fp, fd = primal.float(), dual.float()
+            x = None if xyz is None else xyz.float()
             if self.config.checkpoint_sinkhorn and torch.is_grad_enabled():
-                return checkpoint(self._log_assign, fp, fd, use_reentrant=False)
-            return self._log_assign(fp, fd)
+                return checkpoint(self._log_assign, fp, fd, x, use_reentrant=False)
+            return self._log_assign(fp, fd, x)
 
 
 JIGSAW_SIZES: dict[str, dict[str, Any]] = {
@@ -619,9 +666,9 @@ JIGSAW_SIZES: dict[str, dict[str, Any]] = {
     "tiny": dict(enc_dim=16, sa_points=(32,), sa_radii_3d=((0.05,),), sa_radii_2d=((0.1,),), sa_samples=((8,),),
                  sa_widths=(16,), blocks=2, heads=2, k_local=8, match_dim=32),
     # the default run: 2 CPU cores, ~500-1500 points per garment
-    "cpu": dict(enc_dim=64, sa_points=(256, 64), sa_radii_3d=((0.03, 0.06), (0.08, 0.16)),
-                sa_radii_2d=((0.05, 0.1), (0.15, 0.3)), sa_samples=((8, 16), (8, 16)), sa_widths=(32, 64),
-                blocks=2, heads=4, k_local=16, match_dim=128),
+    "cpu": dict(enc_dim=32, sa_points=(128, 32), sa_radii_3d=((0.03, 0.06), (0.08, 0.16)),
+                sa_radii_2d=((0.05, 0.1), (0.15, 0.3)), sa_samples=((8, 16), (8, 16)), sa_widths=(16, 32),
+                blocks=2, heads=4, k_local=16, match_dim=64),
     # the release's sizes, for a GPU: 128-d per encoder, MSG with 3 scales, 3 local + 3 global blocks, 8 heads
     "release": dict(enc_dim=128, sa_points=(1024, 256), sa_radii_3d=((0.02, 0.04, 0.08), (0.05, 0.1, 0.2)),
                     sa_radii_2d=((0.03, 0.06, 0.12), (0.1, 0.2, 0.4)), sa_samples=((16, 32, 64), (16, 32, 64)),
@@ -696,7 +743,7 @@ class JigsawLoss:
         for b, n in enumerate(batch.n_points.tolist()):
             if n < 2:
                 continue
-            log_p = model.log_assignment(out.primal[b, :n], out.dual[b, :n])
+            log_p = model.log_assignment(out.primal[b, :n], out.dual[b, :n], out.xyz[b, :n])
             terms.append(matching_bce(log_p, match_target(batch.partner[b, :n], n, dustbin)))
         match = torch.stack(terms).mean() if terms else logit.new_zeros(())
         acc = ((logit > 0).float() == target).float().mean()
@@ -809,7 +856,8 @@ def predict_stitches(model: GarmageJigsaw, garments: Sequence[Any], decode: Stit
                 pprob = np.zeros(n, np.float32)
                 if len(sel) >= 2:
                     idx = torch.as_tensor(sel, device=dev)
-                    P = model.log_assignment(out.primal[b, idx], out.dual[b, idx])[:len(sel), :len(sel)]
+                    P = model.log_assignment(out.primal[b, idx], out.dual[b, idx], out.xyz[b, idx])
+                    P = P[:len(sel), :len(sel)]
                     P = P.exp().cpu().numpy()
                     xyz = np.asarray(d["xyz"], np.float64)[sel]
                     res = decode_matches(P, xyz, method=decode.method, min_prob=decode.min_prob,

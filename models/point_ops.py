@@ -10,7 +10,7 @@ matrices: memory ``O(B S N)``, e.g. 25 MB for B = 1, S = N = 2,500).
   every group once (groups are separated by a large offset), so no panel is left without a centroid
   when ``n_samples >= n_groups``.
 * :func:`ball_query` — up to ``k`` nearest points within ``radius`` of each centre, same group.
-* :func:`knn` — ``k`` nearest points, same group (self included).
+* :func:`knn` — ``k`` nearest points, same group (self included), or of the other groups.
 * :func:`gather` — ``points[b, idx[b, ...]]`` for any index shape.
 """
 
@@ -84,11 +84,12 @@ def farthest_point_sample(xyz: Tensor, n_samples: int, mask: Tensor | None = Non
 
 
 def _masked_distance(query: Tensor, points: Tensor, query_group: Tensor | None, group: Tensor | None,
-                     mask: Tensor | None) -> Tensor:
+                     mask: Tensor | None, other_groups: bool = False) -> Tensor:
     d = square_distance(query.float(), points.float())                         # (B, S, N)
     bad = torch.zeros_like(d, dtype=torch.bool)
     if group is not None and query_group is not None:
-        bad |= query_group.unsqueeze(-1) != group.unsqueeze(1)
+        same = query_group.unsqueeze(-1) == group.unsqueeze(1)
+        bad |= same if other_groups else ~same
     if mask is not None:
         bad |= ~mask.unsqueeze(1)
     return d.masked_fill(bad, float("inf"))
@@ -121,8 +122,9 @@ def ball_query(centers: Tensor, points: Tensor, radius: float, k: int, center_gr
 
 
 def knn(query: Tensor, points: Tensor, k: int, query_group: Tensor | None = None, group: Tensor | None = None,
-        mask: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
-    """``k`` nearest points of each query in its group (a query point of the set finds itself first).
+        mask: Tensor | None = None, other_groups: bool = False) -> tuple[Tensor, Tensor, Tensor]:
+    """``k`` nearest points of each query in its group (a query point of the set finds itself first), or
+    with ``other_groups`` the ``k`` nearest points of the other groups.
 
     query : (B, S, C); points : (B, N, C); groups (B, S) / (B, N) int64; mask (B, N) bool.
 
@@ -132,7 +134,7 @@ def knn(query: Tensor, points: Tensor, k: int, query_group: Tensor | None = None
     dist2 : (B, S, k) float — squared distances (``inf`` for empty slots)
     valid : (B, S, k) bool
     """
-    d = _masked_distance(query, points, query_group, group, mask)
+    d = _masked_distance(query, points, query_group, group, mask, other_groups)
     kk = min(k, d.shape[-1])
     dk, idx = torch.topk(d, kk, dim=-1, largest=False)
     valid = torch.isfinite(dk)

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from models.jigsaw import (AugmentConfig, GarmageJigsaw, JigsawLoss, StitchDecodeConfig, augment_points,
+from models.jigsaw import (AugmentConfig, GarmageJigsaw, JigsawBatches, JigsawLoss, StitchDecodeConfig, augment_points,
                            jigsaw_config, make_batch, match_target, matching_bce, predict_stitches,
                            ring_neighbours, subsample_points, stitches_to_panel_pixel)
-from models.train import EpochBatches, TrainConfig, seed_everything, train
+from models.train import TrainConfig, seed_everything, train
 
 torch.set_num_threads(1)
 FIELDS = ("xyz", "uv", "panel", "loop", "sewing", "partner")
@@ -144,13 +144,16 @@ def test_output_of_a_garment_does_not_depend_on_its_batch_or_padding(garments):
 
 def test_variants_dustbin_symmetric_feature_knn_and_checkpointing(garments):
     b = make_batch(garments[2:], max_points=200)
-    for over in (dict(dustbin=True), dict(affinity="symmetric"), dict(local_space="feature")):
+    for over in (dict(dustbin=True), dict(affinity="symmetric"), dict(local_space="feature"),
+                 dict(geo_affinity=False, cross_k=0)):
         seed_everything(0)
         model = GarmageJigsaw(jigsaw_config("tiny", **over))
         terms = JigsawLoss()(model, b)
         terms["loss"].backward()
         assert set(terms) == {"loss", "cls", "match", "cls_acc"} and torch.isfinite(terms["loss"])
         assert model.lam.grad is not None and float(model.lam.grad.abs().sum()) > 0
+        if model.geo_log_weight is not None:
+            assert float(model.geo_log_weight.grad.abs()) > 0
     grads = []
     for ck in (False, True):
         seed_everything(0)
@@ -182,8 +185,10 @@ def test_matching_target_and_loss_reward_the_true_partners():
 def test_tiny_model_trains_through_the_loop(garments):
     seed_everything(0)
     model = GarmageJigsaw(jigsaw_config("tiny"))
-    data = EpochBatches(len(garments), 3, lambda idx: make_batch([garments[i] for i in idx], max_points=300,
-                        augment=AugmentConfig(), seed=[int(i) for i in idx]), seed=0)
+    data = JigsawBatches(garments, 3, max_points=300, augment=AugmentConfig(), seed=0)
+    assert len(data) == 1
+    b0, b1 = next(iter(data(0))), next(iter(data(1)))
+    assert torch.equal(next(iter(data(0))).xyz, b0.xyz) and not torch.equal(b0.xyz, b1.xyz)   # per-epoch draws
     res = train(model, JigsawLoss(), data, TrainConfig(steps=50, batch_size=3, lr=5e-3, grad_clip=1.0,
                                                        warmup_steps=5, progress=False))
     h = res.history

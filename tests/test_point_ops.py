@@ -89,6 +89,14 @@ def test_knn_equals_brute_force_and_never_crosses_panels():
             assert np.allclose(np.sort(got), ref, atol=1e-5)
             assert idx[b, i, 0] == i                              # itself first
             assert (g[b, idx[b, i][valid[b, i]].numpy()] == g[b, i]).all()
+    # other_groups: the k nearest points of the other panels, brute force
+    idx, d2, valid = knn(xyz, xyz, k, group, group, mask, other_groups=True)
+    for b in range(2):
+        for i in range(int(m[b].sum())):
+            d = ((x[b] - x[b, i]) ** 2).sum(-1)
+            ok = (g[b] != g[b, i]) & m[b]
+            assert np.allclose(d2[b, i].numpy(), np.sort(d[ok])[:k], atol=1e-5)
+            assert (g[b, idx[b, i].numpy()] != g[b, i]).all()
     # a panel with 2 points gets 2 valid neighbours out of k
     g2 = torch.tensor([[0, 0, 1, 1, 1, 1, 1]])
     _, _, v2 = knn(xyz[:1, :7], xyz[:1, :7], 4, g2, g2)
