@@ -60,13 +60,18 @@ def corpus_points(n: int, resolution: int, spacing: float, start: int = 0):
 
 
 class _SavedBytes:
-    """Bytes autograd saves for the backward inside the context (device independent)."""
+    """Bytes of the distinct storages autograd saves for the backward inside the context (device independent;
+    a tensor saved by several ops counts once)."""
 
     def __init__(self):
         self.bytes = 0
+        self._seen: set[int] = set()
 
     def pack(self, t):
-        self.bytes += t.numel() * t.element_size()
+        st = t.untyped_storage()
+        if st.data_ptr() not in self._seen:
+            self._seen.add(st.data_ptr())
+            self.bytes += st.nbytes()
         return t
 
     def __enter__(self):
@@ -124,13 +129,19 @@ def bench_training(garments, size: str, device: str, batch: int, max_points: int
     res = train(model, JigsawLoss(), data, TrainConfig(steps=steps, batch_size=batch, lr=1e-3, grad_clip=1.0,
                                                        progress=False), device=device)
     sps = [h["samples_per_s"] for h in res.history[1:]] or [res.history[-1]["samples_per_s"]]
+    peak = peak_mb(device)
+    from models.train import move_batch
+    b = move_batch(next(iter(data(0))), device)
+    with _SavedBytes() as sb:                                   # what one step keeps for its backward
+        JigsawLoss()(model, b)
     return emit(bench="train", size=size, device=device, batch=min(batch, n), max_points=max_points, steps=steps,
                 params=sum(p.numel() for p in model.parameters()), samples_per_s=float(np.median(sps)),
-                s_per_step=float(min(batch, n) / np.median(sps)), peak_mb=peak_mb(device),
-                peak_kind="cuda_allocated" if device.startswith("cuda") else "process_max_rss")
+                s_per_step=float(min(batch, n) / np.median(sps)), peak_mb=peak,
+                peak_kind="cuda_allocated" if device.startswith("cuda") else "process_max_rss",
+                autograd_saved_mb=sb.bytes / 2 ** 20)
 
 
-def bench_inference(garment, size: str, device: str, repeats: int):
+def bench_inference(garment, size: str, device: str, repeats: int, decodes=("hungarian", "argmax")):
     from models.jigsaw import GarmageJigsaw, StitchDecodeConfig, jigsaw_config, predict_stitches
     from models.train import seed_everything
 
@@ -139,6 +150,8 @@ def bench_inference(garment, size: str, device: str, repeats: int):
     out = {}
     for name, dec in (("hungarian", StitchDecodeConfig(cls_threshold=0.0)),        # every point is matched
                       ("argmax", StitchDecodeConfig.release_inference())):
+        if name not in decodes:
+            continue
         ts = []
         predict_stitches(model, [garment], dec, device=device)                   # warm-up
         reset_peak(device)
@@ -148,7 +161,7 @@ def bench_inference(garment, size: str, device: str, repeats: int):
             predict_stitches(model, [garment], dec, device=device)
             sync(device)
             ts.append(time.perf_counter() - t0)
-        out[name] = emit(bench="inference", size=size, device=device, points=len(garment), decode=name,
+        out[name] = emit(bench="inference", size=size, device=device, points=len(garment["xyz"]), decode=name,
                          s_per_garment=float(np.median(ts)), peak_mb=peak_mb(device))
     return out
 
@@ -167,25 +180,28 @@ def main(argv=None) -> int:
     emit(bench="setup", device=dev, quick=quick, torch=torch.__version__, threads=args.threads)
 
     t0 = time.perf_counter()
-    garments = corpus_points(3 if quick else 8, 64, 0.01, start=100)
+    garments = corpus_points(4 if quick else 8, 64, 0.01, start=100)
     emit(bench="data", garments=len(garments), points=[len(g) for g in garments],
          seconds=time.perf_counter() - t0)
 
     summary: dict = {"device": dev}
-    Ks = (500, 1000, 2000, 2500)
-    summary["sinkhorn"] = bench_sinkhorn(Ks, dev, 1 if quick else 3)
     # training: the release's batch (6 x 2500) on a GPU; on CPU a batch of 2 at the default run's 1000 points
     for size in args.sizes.split(","):
         if size == "release":
             batch, mp = (6, 2500) if gpu else (2, 1000)
         else:
             batch, mp = (2, 1000)
-        steps = (3 if quick else 10) if not gpu else 20
+        steps = 20 if gpu else (2 if size == "release" else 3) if quick else 10
         summary[f"train_{size}"] = bench_training(garments, size, dev, batch, mp, steps)
-    # inference on the garment closest to 1,500 points
-    g = min(garments, key=lambda b: abs(len(b) - 1500))
+    # inference on a garment of 1,500 points (the largest one, evenly subsampled to 1,500 when larger)
+    from models.jigsaw import _as_arrays, subsample_points
+    g = subsample_points(_as_arrays(max(garments, key=len)), 1500)
     for size in args.sizes.split(","):
-        summary[f"inference_{size}"] = bench_inference(g, size, dev, 1 if quick else 3)
+        slow = quick and size == "release" and not gpu
+        summary[f"inference_{size}"] = bench_inference(g, size, dev, 1 if quick else 3,
+                                                       ("hungarian",) if slow else ("hungarian", "argmax"))
+    # last: the process's peak RSS above is not inflated by the K x K matrices
+    summary["sinkhorn"] = bench_sinkhorn((500, 1000, 2000, 2500), dev, 1 if quick else 3)
     summary["seconds"] = time.perf_counter() - t0
     print(json.dumps({"bench": "summary", **summary}), flush=True)
     return 0

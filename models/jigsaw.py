@@ -55,7 +55,7 @@ from models.matching import MATCH_METHODS, SINKHORN_METHODS, decode_matches, log
 from models.point_ops import ball_query, farthest_point_sample, gather, interpolate, knn, square_distance
 
 __all__ = [
-    "JigsawBatch", "JigsawBatches", "AugmentConfig", "make_batch", "ring_neighbours", "subsample_points", "augment_points",
+    "SHARD_NAMES", "JigsawBatch", "JigsawBatches", "AugmentConfig", "make_batch", "ring_neighbours", "subsample_points", "augment_points",
     "JigsawConfig", "JIGSAW_SIZES", "jigsaw_config", "GarmageJigsaw", "JigsawOutput", "JigsawLoss",
     "StitchDecodeConfig", "StitchPrediction", "predict_stitches", "stitches_to_panel_pixel",
 ]
@@ -122,8 +122,15 @@ class AugmentConfig:
     noise: float = 0.001
 
 
+#: Names of the boundary-point arrays in a shard (``GarmageDataset.iter_arrays(split, names=SHARD_NAMES)``).
+SHARD_NAMES = tuple(f"boundary_{k}" for k in _FIELDS)
+
+
 def _get(points: Any, name: str) -> np.ndarray:
-    v = points[name] if isinstance(points, Mapping) else getattr(points, name)
+    if isinstance(points, Mapping):
+        v = points[name] if name in points else points[f"boundary_{name}"]   # shard arrays carry a prefix
+    else:
+        v = getattr(points, name)
     return np.asarray(v)
 
 
@@ -244,7 +251,8 @@ def make_batch(garments: Sequence[Any], *, max_points: int | None = None, pad_to
     ----------
     garments : sequence of points-like
         Objects (or mappings) with ``xyz (n, 3)``, ``uv (n, 2)``, ``panel (n,)``, ``loop (n,)``,
-        ``sewing (n,)``, ``partner (n,)`` (``garmage.modalities.boundary.BoundaryPoints``).
+        ``sewing (n,)``, ``partner (n,)`` (``garmage.modalities.boundary.BoundaryPoints``), or a shard's
+        arrays with the ``boundary_`` prefix (:data:`SHARD_NAMES`).
     max_points : int, optional
         Garments with more points are evenly subsampled to this many (:func:`subsample_points`).
     pad_to : int, optional

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from models.jigsaw import (AugmentConfig, GarmageJigsaw, JigsawBatches, JigsawLoss, StitchDecodeConfig, augment_points,
+from models.jigsaw import (SHARD_NAMES, AugmentConfig, GarmageJigsaw, JigsawBatches, JigsawLoss, StitchDecodeConfig, augment_points,
                            jigsaw_config, make_batch, match_target, matching_bce, predict_stitches,
                            ring_neighbours, subsample_points, stitches_to_panel_pixel)
 from models.train import TrainConfig, seed_everything, train
@@ -59,6 +59,11 @@ def test_make_batch_pads_and_subsamples(garments):
     assert bool((loop[b.ring[0, :n[0]]] == loop[:, None]).all())                  # taps stay on the loop
     with pytest.raises(ValueError, match="pad_to"):
         make_batch(garments[:1], pad_to=10)
+    # a shard's arrays (prefixed names, as GarmageDataset.iter_arrays yields them) collate the same
+    shard = make_batch([garments[0].arrays()])
+    assert torch.equal(shard.xyz, make_batch(garments[:1]).xyz) and len(SHARD_NAMES) == 6
+    with pytest.raises(ValueError, match="missing field"):
+        make_batch([{"xyz": np.zeros((3, 3))}])
     # subsampling keeps loop order and remaps partners onto the partner's loop
     d = _arrays(garments[1])
     s = subsample_points(d, 300)
