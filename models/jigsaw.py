@@ -512,6 +512,8 @@ class JigsawConfig:
         learnable, starts at 1; not in the paper or the release): the 3D proximity prior of stitched points.
     cross_k : local blocks also attend to the ``cross_k`` nearest points of the other panels in 3D
         (0 = off, as the paper and the release).
+    cross_distance_feature : add an embedding of ``log`` of the distance to the nearest point of another
+        panel to the features before the loop convolution (needs ``cross_k > 0``; not in the paper).
     sinkhorn_method : ``"kernel"`` (default: exponentiated once, matrix-vector updates, autograd memory
         ``O(n²)``) or ``"logsumexp"`` (SuperGlue's, autograd memory ``O(iters n²)``); same values.
     checkpoint_sinkhorn : recompute the Sinkhorn in the backward (saves the kernels' ``O(n²)`` too).
@@ -537,6 +539,7 @@ class JigsawConfig:
     geo_affinity: bool = True
     geo_sigma: float = 0.01
     cross_k: int = 8
+    cross_distance_feature: bool = True
     sinkhorn_method: str = "kernel"
     checkpoint_sinkhorn: bool = False
 
@@ -602,6 +605,8 @@ class GarmageJigsaw(nn.Module):
         self.lam = nn.Parameter(torch.eye(c.match_dim))
         self.bin_score = nn.Parameter(torch.tensor(0.0)) if c.dustbin else None
         self.geo_log_weight = nn.Parameter(torch.tensor(0.0)) if c.geo_affinity else None
+        self.cross_embed = (nn.Sequential(nn.Linear(1, d), nn.GELU(), nn.Linear(d, d))
+                            if c.cross_k and c.cross_distance_feature else None)
         self.initialize_weights()
 
     def initialize_weights(self) -> None:
@@ -620,10 +625,13 @@ class GarmageJigsaw(nn.Module):
         xyz = (batch.xyz - centre) * m                                             # (B, K, 3) centred
         uv = (batch.uv * 2.0 - 1.0) * m                                            # (B, K, 2)
         x = torch.cat([self.enc3d(xyz, panel, mask), self.enc2d(uv, panel, mask)], -1)   # (B, K, d)
-        x = self.loop_conv(x, batch.ring)                                          # (B, K, d)
         nbr = valid = cross = None
         if self.config.cross_k:                                                    # nearest points of other panels
             cross = knn(xyz, xyz, self.config.cross_k, panel, panel, mask, other_groups=True)
+            if self.cross_embed is not None:                                       # distance to the nearest one
+                near = cross[1][..., :1].clamp(max=1.0).sqrt()                     # (B, K, 1) metres
+                x = x + self.cross_embed(torch.log(near + 1e-3)).to(x.dtype)
+        x = self.loop_conv(x, batch.ring)                                          # (B, K, d)
         for i, blk in enumerate(self.blocks):
             if i % 2 == 0:
                 if nbr is None or self.config.local_space == "feature":
