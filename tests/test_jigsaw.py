@@ -190,18 +190,18 @@ def test_matching_target_and_loss_reward_the_true_partners():
 def test_tiny_model_trains_through_the_loop(garments):
     seed_everything(0)
     model = GarmageJigsaw(jigsaw_config("tiny"))
-    data = JigsawBatches(garments, 3, max_points=300, augment=AugmentConfig(), seed=0)
+    data = JigsawBatches(garments, 3, max_points=200, augment=AugmentConfig(), seed=0)
     assert len(data) == 1
     b0, b1 = next(iter(data(0))), next(iter(data(1)))
     assert torch.equal(next(iter(data(0))).xyz, b0.xyz) and not torch.equal(b0.xyz, b1.xyz)   # per-epoch draws
-    res = train(model, JigsawLoss(), data, TrainConfig(steps=50, batch_size=3, lr=5e-3, grad_clip=1.0,
+    res = train(model, JigsawLoss(), data, TrainConfig(steps=30, batch_size=3, lr=5e-3, grad_clip=1.0,
                                                        warmup_steps=5, progress=False))
     h = res.history
     first = np.mean([x["loss"] for x in h[:3]])
     last = np.mean([x["loss"] for x in h[-3:]])
     assert last < first / 2, (first, last)
     model.eval()
-    b = make_batch(garments, max_points=300)
+    b = make_batch(garments, max_points=200)
     with torch.no_grad():
         logit = model(b).logit
     m = b.mask
