@@ -20,6 +20,12 @@ Architecture (paper §5.2, with the release's sizes where the paper is vague):
   as the paper); the diagonal is masked (a point is never its own partner, darts within one panel are
   allowed); log-space Sinkhorn (20 iterations, τ = 0.05, optional dustbin) gives the soft assignment.
 
+Ours, beyond the paper and the release (each a config switch; measured on the cpu size, 40 corpus
+garments, 90 steps: classifier accuracy 0.87 -> 0.955 and stitch F1 0.80 -> 0.86 on 8 val garments with
+the first, and matching collapsing without the second): ``cross_k`` local blocks also attend to the 8
+nearest points of other panels and ``cross_distance_feature`` embeds the distance to the nearest one;
+``geo_affinity`` adds ``-w |x_i - x_j|² / (2 σ²)`` (σ = 1 cm, learnable ``w``) to the affinity.
+
 Loss (:class:`JigsawLoss`): ``w_cls * BCE(classifier) + w_mat * matching`` where the matching term is the
 BCE of the Sinkhorn matrix over all real points (the full ``n x n`` block, diagonal excluded) against
 ``T = GT + GTᵀ`` with zero rows and columns for non-sewing points (so mass put on them is penalised
