@@ -43,7 +43,7 @@ def reset_peak(device: str) -> None:
 
 def corpus_points(n: int, resolution: int, spacing: float, start: int = 0):
     """Boundary points of ``n`` procedural garments (index ``start``...)."""
-    from garmage.garmage_image import rasterize_garment
+    from garmage.rasterize import rasterize_garment
     from garmage.modalities.boundary import boundary_points
     from garmage.synthetic import generate_garment
 

@@ -20,7 +20,7 @@ FIELDS = ("xyz", "uv", "panel", "loop", "sewing", "partner")
 @pytest.fixture(scope="module")
 def garments():
     """Three corpus garments (7, 10 and 3 panels) at 32² with boundary points every 2 cm (~500-750 points)."""
-    from garmage.garmage_image import rasterize_garment
+    from garmage.rasterize import rasterize_garment
     from garmage.modalities.boundary import boundary_points
     from garmage.synthetic import generate_garment
 
