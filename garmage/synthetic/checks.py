@@ -166,3 +166,162 @@ def violations(figures: dict[str, float]) -> list[str]:
         if not ok:
             out.append(f"{key} = {v:.4g} (must be {op} {lim})")
     return out
+
+
+# ------------------------------------------------------------------------------------------ quality
+
+#: Quality targets of the corpus (per garment unless stated): every triangle's 2D minimum angle and area,
+#: the 95th percentile and the median of |2D/3D area ratio - 1| over the garment's triangles.
+QUALITY_LIMITS = {
+    "min_angle_deg": (">=", 5.0),
+    "min_area_mm2": (">=", 0.5),
+    "ratio_dev_p95": ("<=", 0.15),
+}
+
+
+def triangle_quality(uv: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum interior angle (degrees) and area (m^2) of each 2D triangle.
+
+    Parameters
+    ----------
+    uv : (n, 2) float
+        Vertex positions.
+    faces : (f, 3) int
+        Triangles.
+
+    Returns
+    -------
+    min_angle : (f,) float
+        Smallest of the three angles, in degrees (0 for a degenerate triangle).
+    area : (f,) float
+        Unsigned area.
+    """
+    P = uv[faces]  # (f, 3, 2)
+    e = np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 1], P[:, 0] - P[:, 2]], axis=1)  # (f, 3, 2)
+    L = np.linalg.norm(e, axis=2)
+    area = triangle_areas_2d(uv, faces)
+    # angle at corner k lies between edges k-1 (reversed) and k
+    ang = []
+    for k in range(3):
+        a, b = -e[:, k - 1], e[:, k]
+        den = L[:, k - 1] * L[:, k]
+        c = np.where(den > 0, (a * b).sum(axis=1) / np.maximum(den, 1e-300), 1.0)
+        ang.append(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+    return np.min(np.stack(ang, axis=1), axis=1), area
+
+
+def quality(garment: Garment) -> dict[str, float]:
+    """Mesh and flattening quality of one garment (the figures the corpus is held to).
+
+    Returns a dict with: ``min_angle_deg`` / ``min_area_mm2`` (over all 2D triangles), ``bad_triangles``
+    (2D angle < 5 degrees or area < 0.5 mm^2), ``triangles``, ``ratio_median`` (per-triangle 2D/3D area
+    ratio), ``ratio_dev_p95`` (95th percentile of |ratio - 1|), ``compressed_frac`` (share of the 3D area
+    whose 2D/3D ratio exceeds 1.05: cloth drawn smaller in 3D than its pattern), ``stretched_frac`` (ratio
+    below 0.95), ``panels``, ``seams`` (maximal stitched runs, see :func:`check_invariants`), ``vertices``.
+    """
+    ang, ar, rat, a3s = [], [], [], []
+    for p in garment.panels:
+        a, s = triangle_quality(p.uv, p.faces)
+        a3 = triangle_areas_3d(p.xyz, p.faces)
+        ang.append(a)
+        ar.append(s)
+        rat.append(s / np.maximum(a3, 1e-15))
+        a3s.append(a3)
+    ang, ar, rat, a3s = (np.concatenate(x) for x in (ang, ar, rat, a3s))
+    dev = np.abs(rat - 1.0)
+    tot = float(a3s.sum())
+    return {
+        "min_angle_deg": float(ang.min()),
+        "min_area_mm2": float(ar.min() * 1e6),
+        "bad_triangles": float(((ang < 5.0) | (ar < 0.5e-6)).sum()),
+        "triangles": float(len(ang)),
+        "ratio_median": float(np.median(rat)),
+        "ratio_dev_p95": float(np.percentile(dev, 95)),
+        "compressed_frac": float(a3s[rat > 1.05].sum() / tot),
+        "stretched_frac": float(a3s[rat < 0.95].sum() / tot),
+        "panels": float(len(garment.panels)),
+        "seams": float(len(_seam_runs(garment))),
+        "vertices": float(garment.n_vertices),
+    }
+
+
+def quality_violations(q: dict[str, float]) -> list[str]:
+    """One line per :data:`QUALITY_LIMITS` entry the figures of :func:`quality` break."""
+    out = []
+    for key, (op, lim) in QUALITY_LIMITS.items():
+        v = q[key]
+        if not (v <= lim if op == "<=" else v >= lim):
+            out.append(f"{key} = {v:.4g} (must be {op} {lim})")
+    return out
+
+
+# ------------------------------------------------------------------------------------------ captions
+
+_SLEEVE_WORDS = ("sleeves",)
+
+
+def caption_mismatches(garment: Garment) -> list[str]:
+    """Claims of the caption that the garment's panels and stitches do not bear out (empty = honest).
+
+    Read from the structure only (labels, panel counts, stitches), not from the design attributes:
+    ``N gores`` = the number of skirt panels (``skirt_pant_*`` of a skirt or a dress's skirt), ``cuffs`` /
+    ``waistband`` / ``hem band`` / ``ruffle hem`` / ``hood`` / ``pockets`` / ``side panels`` / a collar word /
+    ``button front`` / ``sleeves`` <=> panels of class cuff / waist / hem / ruffles / hat / pocket /
+    body_side or skirt_pant_side / collar / stripe / sleeve; ``darts`` => a panel stitched to itself;
+    ``sleeveless`` / ``strapless`` => no sleeve panel. The first part must name the category.
+    """
+    from collections import Counter
+
+    g = garment
+    parts = [p.strip() for p in g.meta.caption.split(",")]
+    lab = Counter(g.labels)
+    cat = g.meta.category
+    out: list[str] = []
+    first = {"tops": "top", "outerwear": "jacket", "pants": "pants", "skirts": "skirt", "dresses": "dress"}
+    if cat in first and parts[0] != first[cat]:
+        if not (cat == "other" or parts[0] in _OTHER_NAMES):
+            out.append(f"caption starts with {parts[0]!r}, category is {cat}")
+    if cat == "other" and parts[0] not in _OTHER_NAMES:
+        out.append(f"caption of an 'other' garment starts with {parts[0]!r}")
+    has = lambda word: any(p == word or p.endswith(" " + word) for p in parts)
+
+    def claim(word_present: bool, n: int, what: str, cls: str) -> None:
+        if word_present and n == 0:
+            out.append(f"caption says {what!r}, no {cls} panel")
+        if not word_present and n > 0:
+            out.append(f"{n} {cls} panel(s), caption does not say {what!r}")
+
+    claim(has("cuffs"), lab["cuff"], "cuffs", "cuff")
+    claim(has("waistband"), lab["waist"], "waistband", "waist")
+    claim(has("hem band"), lab["hem"], "hem band", "hem")
+    claim(has("ruffle hem") or has("ruffles"), lab["ruffles"], "ruffle hem", "ruffles")
+    claim(has("hood"), lab["hat"], "hood", "hat")
+    claim(has("pockets"), lab["pocket"], "pockets", "pocket")
+    claim(has("button front") or has("button stand") or has("stripe"), lab["stripe"], "button front", "stripe")
+    collar_words = ("rib collar", "stand collar", "lapels", "shirt collar")
+    claim(any(has(w) for w in collar_words), lab["collar"], "collar", "collar")
+    sides = lab["body_side"] + (lab["skirt_pant_side"] if cat != "skirts" and cat != "dresses" else 0)
+    claim(has("side panels"), sides, "side panels", "body_side")
+    sleeves = lab["sleeve"]
+    said = any(p.endswith("sleeves") for p in parts)
+    if said and sleeves == 0:
+        out.append("caption says sleeves, no sleeve panel")
+    if (has("sleeveless") or has("strapless")) and sleeves:
+        out.append(f"caption says sleeveless, {sleeves} sleeve panels")
+    if sleeves and not said:
+        out.append(f"{sleeves} sleeve panels, caption names no sleeves")
+    gores = [p for p in parts if p.endswith(" gores")]
+    nsk = sum(lab[c] for c in ("skirt_pant_front", "skirt_pant_back", "skirt_pant_side"))
+    if gores:
+        n = int(gores[0].split()[0])
+        if n != nsk:
+            out.append(f"caption says {n} gores, {nsk} skirt panels")
+    if has("darts"):
+        self_st = any(int(a) == int(b) for (a, _), (b, _) in g.stitches)
+        if not self_st:
+            out.append("caption says darts, no panel is stitched to itself")
+    return out
+
+
+#: First words of captions of the category "other".
+_OTHER_NAMES = ("jumpsuit", "vest", "romper")
