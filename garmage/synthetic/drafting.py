@@ -691,9 +691,99 @@ class BandSurface:
         return self.tube.eval(th, hb + b * (hf - hb))
 
 
+class RuledBand:
+    """A developable strip ``X(a) + b * width * U(a)``: ``a`` = arc length along the chain points ``X``,
+    ``b`` in [0, 1], rulings ``U`` pointing at one apex (a cone) or all parallel (a cylinder).
+
+    Consecutive rulings of a cone or cylinder are coplanar, so every quad between two chain points is
+    planar and :meth:`develop` (the strip unfolded quad by quad) is an isometry: the band's pattern is its
+    exact development, not a compromise of the flattening.
+    """
+
+    period = None
+
+    def __init__(self, name: str, X: np.ndarray, U: np.ndarray, width: float) -> None:
+        self.name = name
+        self.X, self.U, self.width = np.asarray(X, float), np.asarray(U, float), float(width)
+        self.knots = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(self.X, axis=0), axis=1))]
+        F = self.X + self.width * self.U
+        n = len(self.X)
+        x2, f2 = np.zeros((n, 2)), np.zeros((n, 2))
+        f2[0] = (0.0, float(np.linalg.norm(F[0] - self.X[0])))
+
+        def place(p, q, lp, lq, side):
+            """The 2D point at distances lp from p and lq from q, on the given side of p->q."""
+            d = q - p
+            L = max(float(np.linalg.norm(d)), 1e-15)
+            x = (lp * lp - lq * lq + L * L) / (2 * L)
+            y = math.sqrt(max(lp * lp - x * x, 0.0))
+            e = d / L
+            return p + x * e + side * y * np.array([-e[1], e[0]])
+
+        for i in range(n - 1):  # unfold triangles (X_i, F_i, X_i+1) and (X_i+1, F_i, F_i+1)
+            x2[i + 1] = place(x2[i], f2[i], np.linalg.norm(self.X[i + 1] - self.X[i]),
+                              np.linalg.norm(self.X[i + 1] - F[i]), -1.0)
+            f2[i + 1] = place(x2[i + 1], f2[i], np.linalg.norm(F[i + 1] - self.X[i + 1]),
+                              np.linalg.norm(F[i + 1] - F[i]), -1.0)
+        # the middle ruling points up (+v: the warp)
+        m = n // 2
+        r = f2[m] - x2[m]
+        ang = math.atan2(r[0], r[1])
+        c, s = math.cos(ang), math.sin(ang)
+        Rm = np.array([[c, -s], [s, c]])
+        self.x2, self.f2 = (x2 - x2[m]) @ Rm.T, (f2 - x2[m]) @ Rm.T
+
+    def eval(self, a, b):
+        a = np.asarray(a, np.float64).ravel()
+        b = np.asarray(b, np.float64).ravel()
+        x = np.stack([np.interp(a, self.knots, self.X[:, k]) for k in range(3)], axis=1)
+        u = np.stack([np.interp(a, self.knots, self.U[:, k]) for k in range(3)], axis=1)
+        return x + (b * self.width)[:, None] * u
+
+    def develop(self, a, b):
+        """``(n, 2)`` pattern coordinates of parameters ``(a, b)`` (bilinear on the unfolded quads)."""
+        a = np.asarray(a, np.float64).ravel()
+        b = np.asarray(b, np.float64).ravel()
+        x = np.stack([np.interp(a, self.knots, self.x2[:, k]) for k in range(2)], axis=1)
+        f = np.stack([np.interp(a, self.knots, self.f2[:, k]) for k in range(2)], axis=1)
+        return x + b[:, None] * (f - x)
+
+
+def _ruling_dirs(body: Body, X: np.ndarray, ideal: np.ndarray, width: float, sagittal: bool) -> np.ndarray:
+    """Unit rulings of a cone (apex on the vertical body axis, x = 0) or a cylinder (vertical) that
+    follow the ideal far edge ``ideal`` best while the far edge keeps clear of the avatar."""
+    yc = float(X[:, 1].mean())
+    zc = float(np.interp(yc, body.heights, body.torso_cz))
+    up = np.sign(float((ideal[:, 1] - X[:, 1]).mean())) or 1.0
+    best, best_key = None, None
+    for L in (0.12, 0.18, 0.25, 0.35, 0.5, 0.8, np.inf, -0.8, -0.5, -0.35, -0.25):
+        if np.isinf(L):
+            U = np.tile([0.0, up, 0.0], (len(X), 1))
+        else:
+            apex = np.array([0.0, yc + up * L, zc])
+            U = (apex - X) * np.sign(L)
+            if sagittal:
+                U[np.abs(X[:, 0]) < 1e-9, 0] = 0.0
+            U = U / np.maximum(np.linalg.norm(U, axis=1, keepdims=True), 1e-12)
+        far = X + width * U
+        dev = float(np.linalg.norm(far - ideal, axis=1).mean())
+        sd = float(body.signed_distance(np.r_[far, X + 0.5 * width * U]).min())
+        key = (sd < 0.005, dev if sd >= 0.005 else -sd)
+        if best_key is None or key < best_key:
+            best, best_key = U, key
+    return best
+
+
 def band(d: Draft, t: Tube, chain: list[Edge], width: float, key: str, label: str, closed: bool,
-         panel_id: str | None = None) -> Seam:
-    """A band along a chain (increasing theta): ``width`` > 0 above it (along the surface), < 0 below."""
+         panel_id: str | None = None, end_keys: tuple[str, str] | None = None, far_key: str | None = None,
+         sagittal_ends: bool = False) -> Seam:
+    """A band along a chain (increasing theta): ``width`` > 0 above it (along the surface), < 0 below.
+
+    A band rising from the chain (collars, waistbands) is a :class:`RuledBand` (developable: a cone or a
+    cylinder fitted to the surface above the chain); a band hanging below (hem bands) lies on ``t``.
+    ``end_keys`` / ``far_key`` name the end and far seams (default ``{key}_end``, ``{key}_end1``,
+    ``{key}_far``); ``sagittal_ends`` puts the end seams exactly on the plane x = 0 (mirrored halves).
+    """
     P = np.concatenate([_ep(e, t)[:-1] for e in chain] + [_ep(chain[-1], t)[-1:]])
     xs = [(e.seam.xyz[::-1] if e.reverse else e.seam.xyz) for e in chain]
     X = np.concatenate([x[:-1] for x in xs] + [xs[-1][-1:]])
@@ -708,7 +798,12 @@ def band(d: Draft, t: Tube, chain: list[Edge], width: float, key: str, label: st
         far = np.r_[far, far[:1]]
     else:
         far = np.convolve(np.r_[far[:1], far, far[-1:]], np.ones(3) / 3, mode="valid")  # no kinks
-    bs = BandSurface(f"band_{key}", t, P, X, far)
+    if width > 0:
+        ideal = t.eval(P[:, 0], far)
+        U = _ruling_dirs(d.body, X, ideal, width, sagittal_ends)
+        bs = RuledBand(f"band_{key}", X, U, width)
+    else:
+        bs = BandSurface(f"band_{key}", t, P, X, far)
     k0 = 0
     for e in chain:  # parameters of the chain seams on the band: (arc length, 0)
         n = e.seam.n
@@ -716,12 +811,17 @@ def band(d: Draft, t: Tube, chain: list[Edge], width: float, key: str, label: st
         e.seam.params[bs.name] = np.c_[kn[::-1] if e.reverse else kn, np.zeros(n)]
         k0 += n - 1
     S = float(bs.knots[-1])
-    top = d.seam(f"{key}_far", bs, line(0.0, 1.0, S, 1.0))
-    e0 = d.seam(f"{key}_end", bs, line(0.0, 0.0, 0.0, 1.0))
+    k_end0, k_end1 = end_keys or (f"{key}_end", f"{key}_end1")
+    top = d.seam(far_key or f"{key}_far", bs, line(0.0, 1.0, S, 1.0))
+    e0 = d.seam(k_end0, bs, line(0.0, 0.0, 0.0, 1.0))
     if closed:
         e1 = Seam(e0.key, e0.xyz, {bs.name: e0.params[bs.name] + np.array([S, 0.0])})
     else:
-        e1 = d.seam(f"{key}_end1", bs, line(S, 0.0, S, 1.0))
+        e1 = d.seam(k_end1, bs, line(S, 0.0, S, 1.0))
+    if sagittal_ends:
+        for sm in (e0, e1):
+            sm.xyz[:, 0] = 0.0
+        top.xyz[0, 0] = top.xyz[-1, 0] = 0.0
     edges = [F(e0), F(top), R(e1)] + [_flip(e) for e in reversed(chain)]
     d.add(PanelSpec(panel_id or key, label, bs, edges))
     return top
@@ -931,16 +1031,10 @@ def pants(d: Draft, s: PantsSpec) -> dict[str, object]:
     mf = d.add(PanelSpec("pant_front_L", "skirt_pant_front", t, [F(hf), F(out), F(wf), F(cf), F(ins)]))
     mb = d.add(PanelSpec("pant_back_L", "skirt_pant_back", t, [F(hb), R(insb), R(cb), R(wb), R(out)]))
     made = [mf, mb]
-    if s.waistband > 0:
-        top = hw + s.waistband
-        wt = d.seam("pwb_top_L", t, lambda u: (f_front(top) + (f_back(top) - f_front(top)) * u, np.full_like(u, top)))
-        ef = d.seam("pwb_cf", t, lambda u: (f_front(hw + (top - hw) * u), hw + (top - hw) * u))
-        eb = d.seam("pwb_cb", t, lambda u: (f_back(hw + (top - hw) * u), hw + (top - hw) * u))
-        for sm in (ef, eb):
-            sm.xyz[:, 0] = 0.0
-        ef.xyz[0] = cf.xyz[0]
-        eb.xyz[0] = cb.xyz[0]
-        made.append(d.add(PanelSpec("waistband_L", "waist", t, [R(wf), F(wb), F(eb), R(wt), R(ef)])))
+    if s.waistband > 0:  # a developable band from centre front round the side to centre back
+        band(d, t, [R(wf), F(wb)], s.waistband, "pwb", "waist", False, panel_id="waistband_L",
+             end_keys=("pwb_cf", "pwb_cb"), far_key="pwb_top_L", sagittal_ends=True)
+        made.append(d.meshes[-1])
     if s.cuff > 0:
         h2 = hem - s.cuff
         cfl = d.seam("pcuff_f_L", t, line(float(f_in(h2)), h2, HALF, h2))

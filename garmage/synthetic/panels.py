@@ -137,12 +137,19 @@ class PanelMesh:
 class _Chart:
     """Row/column arc-length chart of a surface over a parameter box."""
 
-    def __init__(self, surface: Surface, lo: np.ndarray, hi: np.ndarray, na: int = 36, nb: int = 36) -> None:
+    def __init__(self, surface: Surface, lo: np.ndarray, hi: np.ndarray, na: int = 36, nb: int = 36,
+                 develop=None) -> None:
         self.lo, self.hi = lo, hi
         self.na, self.nb = na, nb
         A = np.linspace(lo[0], hi[0], na)
         B = np.linspace(lo[1], hi[1], nb)
         AA, BB = np.meshgrid(A, B)  # (nb, na)
+        self.AA, self.BB = AA, BB
+        self._inv = None
+        if develop is not None:  # tables from an exact development (u, v) = develop(a, b)
+            uv = develop(AA.ravel(), BB.ravel())
+            self.U, self.V = uv[:, 0].reshape(nb, na), uv[:, 1].reshape(nb, na)
+            return
         P = surface.eval(AA.ravel(), BB.ravel()).reshape(nb, na, 3)
         du = np.linalg.norm(np.diff(P, axis=1), axis=2)
         dv = np.linalg.norm(np.diff(P, axis=0), axis=2)
@@ -315,7 +322,10 @@ def build_panel(spec: PanelSpec, pd: float, min_angle: float = 28.0) -> PanelMes
 
     lo, hi = all_p.min(axis=0), all_p.max(axis=0)
     pad = (hi - lo) * 0.02 + 1e-6
-    chart = _Chart(getattr(surf, "chart_surface", None) or surf, lo - pad, hi + pad)
+    if hasattr(surf, "develop"):  # a developable surface: its exact development is the chart
+        chart = _Chart(surf, lo - pad, hi + pad, na=max(64, 4 * len(all_p)), nb=3, develop=surf.develop)
+    else:
+        chart = _Chart(getattr(surf, "chart_surface", None) or surf, lo - pad, hi + pad)
     c0 = chart.forward(all_p[:, 0], all_p[:, 1])
     darts = []
     for d in spec.darts:
@@ -446,9 +456,26 @@ def _initial_flattening(m: PanelMesh) -> np.ndarray:
     return u
 
 
+def _seam_length_error(m: PanelMesh, uv: np.ndarray) -> float:
+    """Largest relative difference between the 2D and the 3D length of any seam of the piece."""
+    worst = 0.0
+    for _, verts in m.usages:
+        v = np.asarray(verts)
+        if len(v) < 2:
+            continue
+        l3 = float(np.linalg.norm(np.diff(m.xyz[v], axis=0), axis=1).sum())
+        l2 = float(np.linalg.norm(np.diff(uv[v], axis=0), axis=1).sum())
+        if l3 > 0:
+            worst = max(worst, abs(l2 - l3) / l3)
+    return worst
+
+
 def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: float, body,
              clearance: float = 0.003, arap_iters: int = 12, gap: float = 0.05,
-             boundary_weight: float = 15.0) -> Garment:
+             boundary_weight: float = 15.0, seam_tolerance: float = 0.008) -> Garment:
+    """Push the pieces clear of the avatar, flatten each (ARAP; the outline made length-true by
+    :func:`true_boundary` where a seam's 2D length is off its 3D length by more than ``seam_tolerance``,
+    so the two sides of every seam stay within twice that), lay the pieces out and stitch the seams."""
     _push_out(meshes, body, clearance)
     panels = []
     x_cursor = 0.0
@@ -456,7 +483,8 @@ def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: fl
         k = arap_iters if len(m.xyz) > 600 else (2 * arap_iters if len(m.xyz) > 250 else 3 * arap_iters)
         init = _initial_flattening(m)
         uv = arap(m.xyz, m.faces, init, iterations=k, max_iterations=k, tol=0.0, boundary_weight=boundary_weight)
-        uv = true_boundary(m.xyz, m.faces, uv)
+        if _seam_length_error(m, uv) > seam_tolerance:  # make the outline length-true only where needed:
+            uv = true_boundary(m.xyz, m.faces, uv, iterations=16)  # fixing it costs interior distortion
         uv = uv - [uv[:, 0].min() - x_cursor, uv[:, 1].min()]
         x_cursor = uv[:, 0].max() + gap
         panels.append(Panel(m.spec.id, m.spec.label, uv, m.xyz, m.faces, np.array([0.0, 1.0])))
