@@ -39,7 +39,7 @@ __all__ = [
     "check_invariants", "violations", "LIMITS", "sample_design", "caption", "OPTIONS", "CATEGORY_WEIGHTS",
 ]
 
-_CATS = ("tops", "outerwear", "pants", "skirts", "dresses")
+_CATS = ("tops", "outerwear", "pants", "skirts", "dresses", "other")
 
 
 def garment_id(index: int, seed: int) -> str:
@@ -131,7 +131,7 @@ def _draft_once(category, design, garment_id, seed, index, particle_distance, bo
     return g
 
 
-_EXTRA_KEYS = {"center_back_seam", "darts", "princess_seams", "cuffs", "two_piece_sleeves", "hem_band", "gores",
+_EXTRA_KEYS = {"pockets", "side_panels", "center_back_seam", "darts", "princess_seams", "cuffs", "two_piece_sleeves", "hem_band", "gores",
                "waistband", "skirt_detail", "waistline", "neckline", "collar", "opening", "sleeve_length",
                "sleeve_type", "silhouette", "length"}
 

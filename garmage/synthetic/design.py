@@ -13,8 +13,9 @@ from typing import Any
 
 import numpy as np
 
-#: GarmageSet's category shares (its "other" class left out), used when no category is forced.
-CATEGORY_WEIGHTS = {"dresses": 0.40, "tops": 0.22, "outerwear": 0.16, "skirts": 0.12, "pants": 0.10}
+#: Category shares after GarmageSet's, used when no category is forced. "other" is drafted as vests
+#: (sleeveless, open or closed fronts, optional hood and pockets).
+CATEGORY_WEIGHTS = {"dresses": 0.37, "tops": 0.21, "outerwear": 0.15, "skirts": 0.12, "pants": 0.10, "other": 0.05}
 
 NECKLINES = ("round", "crew", "v", "scoop", "square", "boat", "high")
 SLEEVE_LENGTHS = ("sleeveless", "cap", "short", "elbow", "three-quarter", "long")
@@ -24,7 +25,7 @@ OPTIONS: dict[str, dict[str, tuple]] = {
         "silhouette": ("fitted", "regular", "loose", "oversized"),
         "length": ("cropped", "waist", "hip", "tunic"),
         "neckline": NECKLINES,
-        "collar": ("none", "rib", "stand"),
+        "collar": ("none", "rib", "stand", "hood"),
         "opening": ("none", "buttoned", "zip"),
         "sleeve_length": SLEEVE_LENGTHS,
         "sleeve_type": ("set-in", "puff", "bell", "fitted", "bishop"),
@@ -55,14 +56,26 @@ OPTIONS: dict[str, dict[str, tuple]] = {
         "silhouette": ("fitted", "regular", "boxy", "oversized"),
         "length": ("waist", "hip", "thigh", "knee"),
         "neckline": ("round", "v", "high"),
-        "collar": ("none", "stand", "rib", "lapel"),
+        "collar": ("none", "stand", "rib", "lapel", "hood"),
         "opening": ("open", "zip", "buttoned"),
         "sleeve_length": ("three-quarter", "long", "long", "elbow"),
         "sleeve_type": ("set-in", "fitted"),
     },
+    "other": {  # vests
+        "silhouette": ("fitted", "regular", "boxy"),
+        "length": ("waist", "hip", "thigh"),
+        "neckline": ("round", "v", "high"),
+        "collar": ("none", "stand", "hood"),
+        "opening": ("buttoned", "zip", "open"),
+    },
 }
 
-SINGULAR = {"tops": "top", "dresses": "dress", "skirts": "skirt", "pants": "pants", "outerwear": "jacket"}
+SINGULAR = {"tops": "top", "dresses": "dress", "skirts": "skirt", "pants": "pants", "outerwear": "jacket",
+            "other": "vest"}
+
+#: Chance of a patch pocket pair and of side panels per category.
+_POCKETS = {"tops": 0.2, "dresses": 0.3, "skirts": 0.45, "pants": 0.5, "outerwear": 0.6, "other": 0.6}
+_SIDE_PANELS = {"tops": 0.35, "dresses": 0.35, "outerwear": 0.45, "other": 0.45}
 
 
 def sample_category(rng: np.random.Generator) -> str:
@@ -82,7 +95,13 @@ def sample_design(category: str, rng: np.random.Generator) -> dict[str, Any]:
     for key, values in o.items():
         a[key] = _pick(rng, values)
     u = rng.random(8)  # structural coin flips, always drawn so the stream does not depend on choices
-    if category in ("tops", "dresses", "outerwear"):
+    if category == "other":
+        a["sleeve_length"], a["sleeve_type"] = "sleeveless", "none"
+    w = rng.random(2)
+    a["pockets"] = "patch" if w[0] < _POCKETS[category] else "none"
+    if category in _SIDE_PANELS:
+        a["side_panels"] = bool(w[1] < _SIDE_PANELS[category])
+    if category in ("tops", "dresses", "outerwear", "other"):
         a["center_back_seam"] = bool(u[0] < (0.7 if category == "outerwear" else 0.5))
         a["darts"] = bool(u[1] < 0.5)
         a["princess_seams"] = bool(u[2] < (0.4 if category == "dresses" else 0.25))
@@ -119,6 +138,8 @@ def normalise(a: dict[str, Any]) -> dict[str, Any]:
         a["princess_seams"] = False
         a["opening"] = "zip" if a.get("opening") == "buttoned" else a.get("opening", "none")
     if a.get("collar") in ("rib", "stand") and a.get("opening") in ("open",):
+        a["collar"] = "none"
+    if a.get("collar") == "hood" and a.get("neckline") == "strapless":
         a["collar"] = "none"
     if a.get("collar") == "lapel":
         a["opening"] = "open"
@@ -203,4 +224,8 @@ def caption(a: dict[str, Any]) -> str:
         parts.append("waistband")
     if a.get("hem_band"):
         parts.append("hem band")
+    if a.get("side_panels"):
+        parts.append("side panels")
+    if a.get("pockets") == "patch":
+        parts.append("patch pockets")
     return ", ".join(parts)

@@ -236,6 +236,7 @@ class BodiceSpec:
     back_label: str = "body_back"
     strapless_top: float = 0.0
     hem_splits: tuple = ()      # extra hem split angles (where skirt gores attach)
+    pockets: bool = False       # patch pockets on the front hips
 
 
 class Bodice:
@@ -256,6 +257,11 @@ class Bodice:
             self.h_ns = h_where_radius(tube, HALF, x_ns, self.h_tip + 0.004, b.y_neck + 0.06)
             self.h_ns = max(self.h_ns, self.h_tip + 0.006)
         self.seams: dict[str, Seam] = {}
+        self.pockets = 0
+        top_side = self.top if self.strapless else self.h_pit
+        #: Half-width (theta) of a side panel at the hem; 0 = none. Only where the panel is short enough
+        #: for its apex at the armpit to keep a sound angle.
+        self.dl = 0.22 if (s.side_panels and top_side - s.hem < 0.5) else 0.0
         self._make_seams()
 
     # --------------------------------------------------------------- seams
@@ -281,8 +287,14 @@ class Bodice:
         neg = lambda p: np.c_[-p[:, 0], p[:, 1]]
         back_m = lambda p: np.c_[TWO_PI - p[:, 0], p[:, 1]]
         # side seams (+x), hem to armpit / top
-        S["side_L"] = d.seam("side_L", t, line(HALF, hem, HALF, top_side))
+        dl = self.dl
+        S["side_L"] = d.seam("side_L", t, line(HALF - dl, hem, HALF, top_side))
         S["side_R"] = mir(S["side_L"], "side_R", neg)
+        if dl:  # side panels: the back's side seam is its own, meeting the front's at the armpit
+            S["sideb_L"] = d.seam("sideb_L", t, line(HALF + dl, hem, HALF, top_side))
+            S["sideb_R"] = mir(S["sideb_L"], "sideb_R", neg)
+        else:
+            S["sideb_L"], S["sideb_R"] = S["side_L"], S["side_R"]
         if self.strapless:
             S["top_f"] = d.seam("top_f", t, line(-HALF, self.top, HALF, self.top))
             S["top_b"] = d.seam("top_b", t, line(HALF, self.top, 3 * HALF, self.top))
@@ -374,20 +386,24 @@ class Bodice:
             res["front_edges"] = []
             self._split_front(gap, darts_on, dart_th, res)
         else:
-            edges, hems, darts = self._hem_edges("hem_f", -HALF, HALF, [-dart_th, dart_th] if darts_on else [])
+            edges, hems, darts = self._hem_edges("hem_f", -HALF + self.dl, HALF - self.dl,
+                                                 [-dart_th, dart_th] if darts_on else [])
             res["hem_front"] = [F(h) for h in hems]
             edges += self._upper_front_right() + self._upper_front_left()
             if s.princess:
                 self._princess_front(res)
             else:
-                d.add(PanelSpec("front", s.front_label, t, edges, darts))
+                inner = [] if darts else (self._pocket_seams(0.15, HALF - 0.12, "L")
+                                          + self._pocket_seams(-HALF + 0.12, -0.15, "R"))
+                d.add(PanelSpec("front", s.front_label, t, edges, darts, interior=inner))
+                self._add_pockets(inner, mirror=False)
         # ---------------------------------------------------------------- back
         if s.center_back:
-            hedges, hbs, _ = self._hem_edges("hem_bL", HALF, PI, [])
+            hedges, hbs, _ = self._hem_edges("hem_bL", HALF + self.dl, PI, [])
             cb = d.seam("cb", t, line(PI, hem, PI, self._cb_top()))
             edges = hedges + [F(cb)] + self._upper_back_left_from_cb() + self._upper_back_left_down()
             m = d.add(PanelSpec("back_L", s.back_label, t, edges))
-            keymap = {"side_L": "side_R", "arm_b_L": "arm_b_R", "sh_L": "sh_R", "neck_b1": "neck_b2", "cb": "cb",
+            keymap = {"side_L": "side_R", "sideb_L": "sideb_R", "arm_b_L": "arm_b_R", "sh_L": "sh_R", "neck_b1": "neck_b2", "cb": "cb",
                       "top_b1": "top_b2"}
             mirrored = []
             for h in hbs:
@@ -397,15 +413,23 @@ class Bodice:
             d.add_mirror(m, "back_R", keymap)
             res["hem_back"] = [F(h) for h in hbs] + [R(h) for h in reversed(mirrored)]
         else:
-            hedges, hbs, _ = self._hem_edges("hem_b", HALF, 3 * HALF, [])
+            hedges, hbs, _ = self._hem_edges("hem_b", HALF + self.dl, 3 * HALF - self.dl, [])
             res["hem_back"] = [F(h) for h in hbs]
             edges = hedges + self._upper_back_right() + self._upper_back_left_down_full()
             d.add(PanelSpec("back", s.back_label, t, edges))
+        sides_L, sides_R = [], []
+        if self.dl:  # side panels between front and back, from the hem to the armpit
+            hs = d.seam("hem_sL", t, line(HALF - self.dl, hem, HALF + self.dl, hem))
+            m = d.add(PanelSpec("side_L", "body_side", t, [F(hs), F(S["sideb_L"]), R(S["side_L"])]))
+            d.add_mirror(m, "side_R", {"hem_sL": "hem_sR", "sideb_L": "sideb_R", "side_L": "side_R"})
+            hsR = mirror_seam(hs, "hem_sR", {t.name: np.c_[-hs.params[t.name][:, 0], hs.params[t.name][:, 1]]})
+            sides_L, sides_R = [F(hs)], [Edge(hsR.alias(t, (TWO_PI, 0.0)), True)]
+            res["side_panels"] = 2
         if s.opening == "open":  # the chain runs from the left front edge round the back to the right one
-            res["hem_chain"] = (res["hem_front_L"] + res["hem_back"]
+            res["hem_chain"] = (res["hem_front_L"] + sides_L + res["hem_back"] + sides_R
                                 + [Edge(e.seam.alias(t, (TWO_PI, 0.0)), e.reverse) for e in res["hem_front_R"]])
         else:
-            res["hem_chain"] = res["hem_front"] + res["hem_back"]
+            res["hem_chain"] = res["hem_front"] + sides_L + res["hem_back"] + sides_R
         if not self.strapless:
             fronts = res.get("armhole_front_pieces", [S["arm_f_L"]])
             res["armhole_L"] = [S["arm_b_L"]] + list(fronts)
@@ -414,6 +438,31 @@ class Bodice:
             else:
                 res["neck_chain"] = [R(S["neck_b2"].alias(t, (-TWO_PI, 0.0))), R(S["neck_f"]), F(S["neck_b1"])]
         return res
+
+    def _pocket_seams(self, lo: float, hi: float, side: str) -> list[Seam]:
+        """The sewn edge of a hip patch pocket between theta ``lo`` and ``hi`` (if it fits above the hem)."""
+        if not self.s.pockets:
+            return []
+        t, b = self.tube, self.d.body
+        h_bot = self.hem + 0.06
+        h_top = h_bot + 0.15
+        c = 0.5 * (lo + hi)
+        r = float(t.radius(np.array([c]), np.array([h_top]))[0])
+        w = 0.075 / max(r, 0.05)
+        if h_top > b.y_waist - 0.03 or c - w < lo or c + w > hi:
+            return []
+        from garmage.synthetic.extras import pocket_seam
+
+        return [pocket_seam(self.d, t, f"pocket_{side}", c - w, c + w, h_top, h_bot)]
+
+    def _add_pockets(self, sewn: list[Seam], mirror: bool) -> None:
+        from garmage.synthetic.extras import patch_pocket
+
+        for sw in sewn:
+            m = patch_pocket(self.d, self.tube, sw, sw.key)
+            self.pockets += 2 if mirror else 1
+            if mirror:
+                self.d.add_mirror(m, _rkey(m.spec.id), {k: _rkey(k) for k, _ in m.usages})
 
     # helpers for outline pieces (theta increasing = towards +x on the front) -----------------
     def _upper_front_right(self) -> list[Edge]:
@@ -433,14 +482,14 @@ class Bodice:
         S, t = self.seams, self.tube
         al = lambda sm: sm.alias(t, (TWO_PI, 0.0))
         if self.strapless:
-            return [F(al(S["side_R"])), F(S["top_b"]).__class__(S["top_b"], True)]
-        return [F(al(S["side_R"])), R(al(S["arm_b_R"])), F(al(S["sh_R"])), F(S["neck_b2"]), R(S["neck_b1"])]
+            return [F(al(S["sideb_R"])), F(S["top_b"]).__class__(S["top_b"], True)]
+        return [F(al(S["sideb_R"])), R(al(S["arm_b_R"])), F(al(S["sh_R"])), F(S["neck_b2"]), R(S["neck_b1"])]
 
     def _upper_back_left_down_full(self) -> list[Edge]:
         S = self.seams
         if self.strapless:
-            return [R(S["side_L"])]
-        return [R(S["sh_L"]), F(S["arm_b_L"]), R(S["side_L"])]
+            return [R(S["sideb_L"])]
+        return [R(S["sh_L"]), F(S["arm_b_L"]), R(S["sideb_L"])]
 
     def _cb_top(self) -> float:
         if self.strapless:
@@ -482,14 +531,16 @@ class Bodice:
             top_h = float(P[k, 1])
             e0 = float(P[k, 0])
         fe = d.seam("fedge_L", t, line(e0, hem, e0, top_h))
-        edges, hems, darts = self._hem_edges("hem_fL", e0, HALF, [dart_th] if darts_on else [])
+        edges, hems, darts = self._hem_edges("hem_fL", e0, HALF - self.dl, [dart_th] if darts_on else [])
         if self.strapless:
             tf = d.seam("top_fL", t, line(HALF, top_h, e0, top_h))
             S["top_fL"] = tf
             edges += [F(S["side_L"]), F(tf), R(fe)]
         else:
             edges += [F(S["side_L"]), F(S["arm_f_L"]), F(S["sh_L"]), F(S["neck_fL"]), R(fe)]
-        m = d.add(PanelSpec("front_L", s.front_label, t, edges, darts))
+        inner = self._pocket_seams(e0 + 0.1, HALF - 0.12, "L") if not darts else []
+        m = d.add(PanelSpec("front_L", s.front_label, t, edges, darts, interior=inner))
+        self._add_pockets(inner, mirror=True)
         keymap = {k: k.replace("_L", "_R").replace("fL", "fR") for k, _ in m.usages}
         keymap.update({"fedge_L": "fedge_R" if s.opening != "zip" else "fedge_L"})
         d.add_mirror(m, "front_R", keymap)
@@ -532,7 +583,7 @@ class Bodice:
         top = P[k]
         ps = d.seam("princ_fL", t, polyline([(th_p, hem), (th_p, d.body.y_bust), (top[0], top[1])]))
         h0 = d.seam("hem_fc", t, line(-th_p, hem, th_p, hem))
-        h1 = d.seam("hem_fs", t, line(th_p, hem, HALF, hem))
+        h1 = d.seam("hem_fs", t, line(th_p, hem, HALF - self.dl, hem))
         side = d.add(PanelSpec("front_side_L", s.front_label, t, [F(h1), F(S["side_L"]), F(a1), R(ps)]))
         keymap = {"hem_fs": "hem_fs_R", "side_L": "side_R", "arm_f_L1": "arm_f_R1", "princ_fL": "princ_fR"}
         d.add_mirror(side, "front_side_R", keymap)
@@ -614,7 +665,27 @@ def skirt(d: Draft, tube: Tube, s: SkirtSpec, chain: list[Edge] | None = None) -
                                                          else "skirt_pant_side")
         labels.append(lab)
         edges = [F(left), F(hm), R(right)] + [_flip(e) for e in reversed(g)]
-        d.add(PanelSpec(f"skirt_{k}", lab, t, edges))
+        inner, pockets = [], []
+        if s.pockets:  # patch pockets at the front hips, on whichever gore holds them whole
+            from garmage.synthetic.extras import pocket_seam
+
+            top_h = min(float(_ep(e, t)[:, 1].min()) for e in g)
+            h_top, h_bot = top_h - 0.07, top_h - 0.07 - 0.15
+            for lr, c in (("L", 0.78), ("R", -0.78)):
+                r = float(t.radius(np.array([c]), np.array([h_top]))[0])
+                w = 0.07 / max(r, 0.05)
+                if not (a0 + 0.1 < c - w and c + w < a1 - 0.1):
+                    c = 0.5 * (a0 + a1) if abs(0.5 * (a0 + a1) - c) < 0.45 else c  # centred on its gore
+                if a0 + 0.1 < c - w and c + w < a1 - 0.1 and h_bot > hem_h + 0.06:
+                    sw = pocket_seam(d, t, f"pocket_{lr}", c - w, c + w, h_top, h_bot)
+                    inner.append(sw)
+                    pockets.append((sw, f"pocket_{lr}"))
+        d.add(PanelSpec(f"skirt_{k}", lab, t, edges, interior=inner))
+        for sw, pid in pockets:
+            from garmage.synthetic.extras import patch_pocket
+
+            patch_pocket(d, t, sw, pid)
+            res["pockets"] = res.get("pockets", 0) + 1
     res["hems"] = hems
     res["labels"] = labels
     res["tops"] = [e for g in groups for e in g]
@@ -954,6 +1025,7 @@ class PantsSpec:
     waistband: float = 0.04
     cuff: float = 0.0
     crotch_drop_max: float = 0.16
+    pockets: bool = False        # patch pockets on the back legs
     smooth_rows: float = 7.0
 
 
@@ -1029,8 +1101,26 @@ def pants(d: Draft, s: PantsSpec) -> dict[str, object]:
     hb = d.seam("phem_b_L", t, line(HALF, hem, th_hem + TWO_PI, hem))
     insb = ins.alias(t, (TWO_PI, 0.0))
     mf = d.add(PanelSpec("pant_front_L", "skirt_pant_front", t, [F(hf), F(out), F(wf), F(cf), F(ins)]))
-    mb = d.add(PanelSpec("pant_back_L", "skirt_pant_back", t, [F(hb), R(insb), R(cb), R(wb), R(out)]))
+    inner, pk = [], None
+    if s.pockets:  # a patch pocket on the seat of each back leg
+        from garmage.synthetic.extras import pocket_seam
+
+        h_top = hw - 0.05
+        h_bot = h_top - 0.14
+        c_b = float(f_back(h_bot))
+        r = float(t.radius(np.array([HALF + 1.0]), np.array([h_top]))[0])
+        w = 0.065 / max(r, 0.05)
+        c = HALF + 0.55 * (c_b - HALF)
+        if h_bot > max(h_i, hem) + 0.04 and HALF + 0.15 < c - w and c + w < c_b - 0.2:
+            pk = pocket_seam(d, t, "pocket_L", c - w, c + w, h_top, h_bot)
+            inner.append(pk)
+    mb = d.add(PanelSpec("pant_back_L", "skirt_pant_back", t, [F(hb), R(insb), R(cb), R(wb), R(out)],
+                         interior=inner))
     made = [mf, mb]
+    if pk is not None:
+        from garmage.synthetic.extras import patch_pocket
+
+        made.append(patch_pocket(d, t, pk, "pocket_L"))
     if s.waistband > 0:  # a developable band from centre front round the side to centre back
         band(d, t, [R(wf), F(wb)], s.waistband, "pwb", "waist", False, panel_id="waistband_L",
              end_keys=("pwb_cf", "pwb_cb"), far_key="pwb_top_L", sagittal_ends=True)

@@ -54,3 +54,71 @@ def lapels(d: Draft, tube, bod, res: dict, rng) -> None:
 
     d.add_mirror(m, "lapel_R", {key: _rkey(key) for key, _ in m.usages})
     del lower
+
+
+def pocket_seam(d: Draft, t, key: str, a0: float, a1: float, h_top: float, h_bot: float) -> Seam:
+    """The sewn edge of a patch pocket on surface ``t`` (left side down, bottom, right side up), as an
+    interior seam for the host panel; :func:`patch_pocket` then adds the pocket sewn along it."""
+    from garmage.synthetic.panels import polyline, sample_curve
+
+    return sample_curve(key, t, polyline([(a0, h_top), (a0, h_bot), (a1, h_bot), (a1, h_top)]), d.pd,
+                        min_segments=6)
+
+
+def patch_pocket(d: Draft, t, sewn: Seam, pid: str, lift: float = 0.004, label: str = "pocket"):
+    """A patch pocket on ``t`` lifted off its host by up to ``lift`` metres (0 on the sewn edge, open at the
+    top): its outline is the sewn seam and a free top edge. Returns the pocket's mesh."""
+    from garmage.synthetic.panels import sample_curve
+
+    P = sewn.params[t.name]
+    a0, a1 = float(P[0, 0]), float(P[-1, 0])
+    h_top, h_bot = float(P[0, 1]), float(P[:, 1].min())
+    wa = 0.25 * abs(a1 - a0)
+    wb = 0.25 * abs(h_top - h_bot)
+
+    def bump(a, b):
+        a = np.asarray(a, float)
+        b = np.asarray(b, float)
+        lo, hi = min(a0, a1), max(a0, a1)
+        return lift * smoothstep((a - lo) / wa) * smoothstep((hi - a) / wa) * smoothstep((b - h_bot) / wb)
+
+    surf = Offset(f"pocket_{pid}", t, bump)
+    sewn.params[surf.name] = P.copy()
+    top = sample_curve(f"{sewn.key}_top", surf, line(a1, h_top, a0, h_top), d.pd)
+    top.xyz[0], top.xyz[-1] = sewn.xyz[-1], sewn.xyz[0]
+    return d.add(PanelSpec(pid, label, surf, [F(sewn), F(top)]))
+
+
+def hood(d: Draft, tube, bod, rng, lift: float = 0.008) -> int:
+    """A hood, worn down: two panels (label ``hat``) sewn to the back neckline and to each other at centre
+    back, lying over the upper back (lifted up to ``lift`` off the bodice, 0 on the neck seam). The side
+    edge runs close under the neckline first so the hood stays clear of the sleeve caps. Returns 2."""
+    from garmage.synthetic.drafting import HALF, PI, _rkey
+    from garmage.synthetic.panels import polyline, sample_curve
+
+    S = bod.seams
+    nb = S["neck_b1"]  # side neck point (theta = pi/2) -> centre back (pi)
+    P = nb.params[tube.name]
+    h_ns, h_cb = float(P[0, 1]), float(P[-1, 1])
+    order = np.argsort(P[:, 0])
+    neck_h = lambda a: np.interp(a, P[order, 0], P[order, 1])
+    depth = float(0.24 + 0.08 * rng.random())
+    th_s = HALF + float(0.8 + 0.15 * rng.random())
+
+    def bump(a, b):
+        return lift * smoothstep((neck_h(np.asarray(a, float)) - np.asarray(b, float)) / 0.04)
+
+    surf = Offset("hood_surface", tube, bump)
+    nb.params[surf.name] = P.copy()
+    cb = sample_curve("hood_cb", surf, line(PI, h_cb, PI, h_cb - depth), d.pd)
+    cb.xyz[:, 0] = 0.0
+    cb.xyz[0] = nb.xyz[-1]
+    low = sample_curve("hood_low_L", surf, line(PI, h_cb - depth, th_s, h_cb - 0.8 * depth), d.pd)
+    low.xyz[0] = cb.xyz[-1]
+    side = sample_curve("hood_side_L", surf, polyline([(th_s, h_cb - 0.8 * depth),
+                                                        (HALF + 0.45, h_ns - 0.07), (HALF, h_ns)]), d.pd)
+    side.xyz[0], side.xyz[-1] = low.xyz[-1], nb.xyz[0]
+    m = d.add(PanelSpec("hood_L", "hat", surf, [F(nb), F(cb), F(low), F(side)]))
+    keymap = {k: ("hood_cb" if k == "hood_cb" else "neck_b2" if k == "neck_b1" else _rkey(k)) for k, _ in m.usages}
+    d.add_mirror(m, "hood_R", keymap)
+    return 2

@@ -39,7 +39,7 @@ def _heights(b: Body, a: dict[str, Any]) -> float:
         if L in _TOP_LEN:
             return b.y_waist + _TOP_LEN[L]
         return b.y_hip + 0.05 if L == "hip" else b.y_crotch - 0.04
-    if c == "outerwear":
+    if c in ("outerwear", "other"):
         return {"waist": b.y_waist - 0.02, "hip": b.y_hip + 0.03, "thigh": b.y_crotch - 0.11,
                 "knee": b.y_knee + 0.05}[L]
     return _DRESS_LEN[L]
@@ -125,15 +125,23 @@ def _upper(d: Draft, b: Body, a: dict[str, Any], rng, tube, hem: float, outer: b
                       sleeveless=a.get("sleeve_length") == "sleeveless", opening=opening,
                       open_gap=_j(rng, 0.05, 0.12), center_back=bool(a.get("center_back_seam")),
                       princess=bool(a.get("princess_seams")), darts=bool(a.get("darts")),
-                      shoulder=_j(rng, -0.01, 0.006) + (0.012 if outer else 0.0), hem_splits=tuple(hem_splits))
+                      shoulder=_j(rng, -0.01, 0.006) + (0.012 if outer else 0.0), hem_splits=tuple(hem_splits),
+                      side_panels=bool(a.get("side_panels")), pockets=a.get("pockets") == "patch")
     if a.get("sleeve_length") == "sleeveless" and nk != "strapless":
         spec.shoulder -= _j(rng, 0.01, 0.04)
         spec.armhole_drop = _j(rng, 0.02, 0.035)
     bod = Bodice(d, tube, spec)
     res = bod.build()
+    a["side_panels"] = bool(res.get("side_panels"))  # what was built (captions say only that)
     if a.get("sleeve_length") not in (None, "sleeveless") and nk != "strapless":
         sleeve(d, tube, bod, _sleeve_spec(b, a, rng, outer), res["armhole_L"])
     col = a.get("collar", "none")
+    if col != "none" and (nk == "strapless" or (col in ("rib", "stand") and _neck_chain(res, bod, tube) is None)):
+        a["collar"] = "none"
+    if col == "hood" and nk != "strapless":
+        from garmage.synthetic.extras import hood
+
+        hood(d, tube, bod, rng)
     if col in ("rib", "stand") and nk != "strapless":
         nc = _neck_chain(res, bod, tube)
         if nc is not None:
@@ -153,6 +161,7 @@ def build_tops(d: Draft, a: dict[str, Any], rng) -> None:
     darts = a.get("darts") and hem > b.y_waist - 0.02
     a["darts"] = bool(darts)
     bod, res = _upper(d, b, a, rng, tube, hem, outer=False)
+    a["pockets"] = "patch" if bod.pockets else "none"
     if a.get("hem_band"):
         band(d, tube, res["hem_chain"], -_j(rng, 0.04, 0.07), "hem_band", "hem", a.get("opening") != "open")
 
@@ -169,6 +178,7 @@ def build_outerwear(d: Draft, a: dict[str, Any], rng) -> None:
     tube = torso_tube(b, prof)
     a["darts"] = False
     bod, res = _upper(d, b, a, rng, tube, hem, outer=True)
+    a["pockets"] = "patch" if bod.pockets else "none"
     if a.get("collar") == "lapel":
         from garmage.synthetic.extras import lapels
 
@@ -207,8 +217,10 @@ def build_dresses(d: Draft, a: dict[str, Any], rng) -> None:
         prof.fold2 = (hem, _multiple(gores, int(rng.integers(16, 26))), _j(rng, 0.015, 0.025), -HALF)
     tube = torso_tube(b, prof)
     if waist is None:
-        # one-piece dress: bodice pieces run to the hem
+        # one-piece dress: bodice pieces run to the hem (no skirt gores)
+        a["gores"] = 0
         bod, res = _upper(d, b, a, rng, tube, hem, outer=False)
+        a["pockets"] = "patch" if bod.pockets else "none"
         if ruffle:
             from garmage.synthetic.drafting import hanging_bands
 
@@ -218,8 +230,10 @@ def build_dresses(d: Draft, a: dict[str, Any], rng) -> None:
     half = gores // 2
     splits = [-HALF + PI * k / half for k in range(1, half)] + [HALF + PI * k / half for k in range(1, half)]
     bod, res = _upper(d, b, a, rng, tube, waist, outer=False, hem_splits=splits)
-    sk = SkirtSpec(top=waist, hem=hem, gores=gores, ruffle=ruffle)
-    skirt(d, tube, sk, chain=res["hem_chain"])
+    sk = SkirtSpec(top=waist, hem=hem, gores=gores, ruffle=ruffle, pockets=a.get("pockets") == "patch")
+    r = skirt(d, tube, sk, chain=res["hem_chain"])
+    a["gores"] = len(r["labels"])
+    a["pockets"] = "patch" if (r.get("pockets", 0) or bod.pockets) else "none"
 
 
 def build_skirts(d: Draft, a: dict[str, Any], rng) -> None:
@@ -246,8 +260,11 @@ def build_skirts(d: Draft, a: dict[str, Any], rng) -> None:
     if ruffle:
         prof.fold2 = (hem, _multiple(n, int(rng.integers(16, 26))), _j(rng, 0.015, 0.025), th0)
     tube = torso_tube(b, prof)
-    sk = SkirtSpec(top=top, hem=hem, gores=int(a.get("gores", 2)), waistband=wb, ruffle=ruffle, hem_band=hb)
-    skirt(d, tube, sk)
+    sk = SkirtSpec(top=top, hem=hem, gores=int(a.get("gores", 2)), waistband=wb, ruffle=ruffle, hem_band=hb,
+                   pockets=a.get("pockets") == "patch")
+    r = skirt(d, tube, sk)
+    a["gores"] = len(r["labels"])
+    a["pockets"] = "patch" if r.get("pockets", 0) else "none"
 
 
 def build_pants(d: Draft, a: dict[str, Any], rng) -> None:
@@ -261,9 +278,17 @@ def build_pants(d: Draft, a: dict[str, Any], rng) -> None:
         flare = 0.0
     s = PantsSpec(waist=_waist(b, a), hem=hem, ease_hip=_j(rng, 0.01, 0.018), ease_leg=ease * _j(rng, 0.9, 1.2),
                   slope=slope, flare=flare, waistband=_j(rng, 0.03, 0.045) if a.get("waistband") else 0.0,
-                  cuff=_j(rng, 0.03, 0.05) if a.get("cuffs") else 0.0)
+                  cuff=_j(rng, 0.03, 0.05) if a.get("cuffs") else 0.0, pockets=a.get("pockets") == "patch")
+    n0 = len(d.meshes)
     pants(d, s)
+    a["pockets"] = "patch" if any(m.spec.label == "pocket" for m in d.meshes[n0:]) else "none"
 
 
-BUILDERS = {"tops": build_tops, "outerwear": build_outerwear, "dresses": build_dresses, "skirts": build_skirts,
+def build_other(d: Draft, a: dict[str, Any], rng) -> None:
+    """Vests: an outerwear bodice without sleeves (buttoned, zipped or open front)."""
+    a["sleeve_length"], a["sleeve_type"], a["cuffs"], a["two_piece_sleeves"] = "sleeveless", "none", False, False
+    build_outerwear(d, a, rng)
+
+
+BUILDERS = {"other": build_other, "tops": build_tops, "outerwear": build_outerwear, "dresses": build_dresses, "skirts": build_skirts,
             "pants": build_pants}
