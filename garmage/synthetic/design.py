@@ -74,8 +74,8 @@ SINGULAR = {"tops": "top", "dresses": "dress", "skirts": "skirt", "pants": "pant
             "other": "vest"}
 
 #: Chance of a patch pocket pair and of side panels per category.
-_POCKETS = {"tops": 0.2, "dresses": 0.3, "skirts": 0.45, "pants": 0.5, "outerwear": 0.6, "other": 0.6}
-_SIDE_PANELS = {"tops": 0.35, "dresses": 0.35, "outerwear": 0.45, "other": 0.45}
+_POCKETS = {"tops": 0.3, "dresses": 0.4, "skirts": 0.5, "pants": 0.6, "outerwear": 0.7, "other": 0.6}
+_SIDE_PANELS = {"tops": 0.55, "dresses": 0.55, "outerwear": 0.6, "other": 0.6}
 
 
 def sample_category(rng: np.random.Generator) -> str:
@@ -102,14 +102,14 @@ def sample_design(category: str, rng: np.random.Generator) -> dict[str, Any]:
     if category in _SIDE_PANELS:
         a["side_panels"] = bool(w[1] < _SIDE_PANELS[category])
     if category in ("tops", "dresses", "outerwear", "other"):
-        a["center_back_seam"] = bool(u[0] < (0.7 if category == "outerwear" else 0.5))
+        a["center_back_seam"] = bool(u[0] < (0.75 if category == "outerwear" else 0.6))
         a["darts"] = bool(u[1] < 0.5)
-        a["princess_seams"] = bool(u[2] < (0.4 if category == "dresses" else 0.25))
-        a["cuffs"] = bool(u[3] < 0.6)
-        a["two_piece_sleeves"] = bool(u[4] < (0.75 if category == "outerwear" else 0.45))
+        a["princess_seams"] = bool(u[2] < (0.5 if category == "dresses" else 0.4))
+        a["cuffs"] = bool(u[3] < 0.7)
+        a["two_piece_sleeves"] = bool(u[4] < (0.8 if category == "outerwear" else 0.6))
         a["hem_band"] = bool(u[5] < (0.45 if category != "dresses" else 0.0))
     if category in ("dresses", "skirts"):
-        a["gores"] = int(_pick(rng, (2, 4, 4, 6, 6, 8, 8, 10, 12)))
+        a["gores"] = int(_pick(rng, (2, 4, 6, 6, 8, 8, 10, 10, 12, 12)))
         a["waistband"] = bool(u[6] < 0.6) if category == "skirts" else False
     if category == "pants":
         a["waistband"] = bool(u[6] < 0.85)
