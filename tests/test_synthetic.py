@@ -14,13 +14,15 @@ from garmage.synthetic import (DEFAULT_PARTICLE_DISTANCE, category_for, check_in
                                generate_garment, stratified_split, violations)
 
 SEED = 3
-CATS = ("tops", "outerwear", "pants", "skirts", "dresses")
-PER_CATEGORY = 7
+CATS = ("tops", "outerwear", "pants", "skirts", "dresses", "other")
+PER_CATEGORY = 6
+FIRST = {"tops": "top", "outerwear": "jacket", "pants": "pants", "skirts": "skirt", "dresses": "dress",
+         "other": "vest"}
 
 
 @pytest.fixture(scope="module")
 def corpus() -> list[Garment]:
-    """35 garments at the default resolution, 7 per category (indices 0..34, category forced round-robin)."""
+    """36 garments at the default resolution, 6 per category (indices 0..35, category forced round-robin)."""
     return [generate_garment(i, SEED, category=CATS[i % len(CATS)]) for i in range(PER_CATEGORY * len(CATS))]
 
 
@@ -58,8 +60,7 @@ def test_metadata_captions_and_warp(corpus):
         assert g.meta.source == "synthetic:v1"
         json.dumps(g.meta.attributes)  # JSON-serialisable
         parts = [p.strip() for p in g.meta.caption.split(",")]
-        first = {"tops": "top", "outerwear": "jacket", "pants": "pants", "skirts": "skirt", "dresses": "dress"}
-        assert parts[0] == first[g.meta.category]
+        assert parts[0] == FIRST[g.meta.category]
         assert len(parts) >= 3 and all(parts)
         for p in g.panels:
             assert p.label in PANEL_CLASSES
@@ -68,9 +69,9 @@ def test_metadata_captions_and_warp(corpus):
 
 def test_panel_statistics(corpus):
     n = np.array([len(g.panels) for g in corpus])
-    assert n.mean() >= 8.0, f"panels per garment {n.mean():.2f} +- {n.std():.2f}"
-    assert n.max() <= 32
-    assert len({g.meta.category for g in corpus}) == 5
+    assert n.mean() >= 10.0, f"panels per garment {n.mean():.2f} +- {n.std():.2f}"
+    assert n.std() >= 3.0 and n.max() <= 32
+    assert len({g.meta.category for g in corpus}) == 6
 
 
 def test_garments_validate_and_round_trip(corpus, tmp_path):
@@ -208,14 +209,19 @@ def test_design_validation():
 
 
 def test_label_coverage_over_built_garments():
-    """>= 10 of the 15 classes over 100 built garments (at a coarse 7 cm particle distance and without the
-    invariant check, for speed: the panel structure and labels do not depend on the mesh resolution)."""
-    labels = set()
+    """All 15 classes and all 6 categories over 100 sampled garments, >= 11 panels on average (at a coarse
+    7 cm particle distance and without the invariant check, for speed: the panel structure and labels do
+    not depend on the mesh resolution)."""
+    labels, n, cats = set(), [], set()
     for i in range(100):
         g = draft(category_for(i, 101), garment_id=f"cov-{i}", seed=101, index=i, particle_distance=0.07,
                   validate=False)
         labels.update(g.labels)
-    assert len(labels & set(PANEL_CLASSES)) >= 10, sorted(labels)
+        n.append(len(g.panels))
+        cats.add(g.meta.category)
+    assert labels >= set(PANEL_CLASSES), sorted(set(PANEL_CLASSES) - labels)
+    assert cats == set(CATS)
+    assert np.mean(n) >= 11.0 and np.std(n) >= 4.0 and max(n) <= 32, (np.mean(n), np.std(n), max(n))
 
 
 def test_stratified_split():
@@ -236,3 +242,91 @@ def test_stratified_split():
 
 def test_default_particle_distance():
     assert 0.01 <= DEFAULT_PARTICLE_DISTANCE <= 0.02
+
+
+# ------------------------------------------------------------------------------- quality and new panel kinds
+
+
+def test_triangle_quality_on_known_triangles():
+    from garmage.synthetic.checks import triangle_quality
+
+    uv = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, np.sqrt(3) / 2], [0.0, 1.0], [1.0, 1e-3]])
+    ang, area = triangle_quality(uv, np.array([[0, 1, 2], [0, 1, 3], [0, 1, 4]]))
+    assert np.allclose(ang[:2], [60.0, 45.0]) and ang[2] < 0.1
+    assert np.allclose(area, [np.sqrt(3) / 4, 0.5, 5e-4])
+
+
+def test_captions_match_structure(corpus):
+    from garmage.synthetic.checks import caption_mismatches
+
+    bad = {g.id: caption_mismatches(g) for g in corpus if caption_mismatches(g)}
+    assert not bad, bad
+
+
+def test_caption_checker_catches_claims_the_garment_lacks():
+    from dataclasses import replace
+
+    from garmage.synthetic.checks import caption_mismatches
+
+    g = draft("skirts", {"gores": 4, "waistband": True, "skirt_detail": "plain", "pockets": "none"})
+    assert caption_mismatches(g) == [] and "4 gores" in g.meta.caption
+    lie = lambda c: Garment(g.id, g.panels, g.stitches, replace(g.meta, caption=c))
+    assert any("6 gores" in m for m in caption_mismatches(lie(g.meta.caption.replace("4 gores", "6 gores"))))
+    assert caption_mismatches(lie(g.meta.caption + ", patch pockets"))
+    assert caption_mismatches(lie(g.meta.caption.replace(", waistband", "")))
+
+
+def _quality(g):
+    from garmage.synthetic.checks import quality
+
+    return quality(g)
+
+
+def test_ruled_collars_and_waistbands_flatten_exactly():
+    """Collars and waistbands are developable (cone or cylinder): their pattern is their development, so
+    the 2D/3D area ratio stays within a few percent (the landed bands reached 0.03-5). Open collars (button
+    fronts) still reach ~0.15 where the outline is made length-true (see the report)."""
+    from garmage.mesh import triangle_areas_2d, triangle_areas_3d
+
+    for cat, des, label in (("tops", {"collar": "rib", "opening": "none", "neckline": "round"}, "collar"),
+                            ("skirts", {"waistband": True, "gores": 6}, "waist"),
+                            ("pants", {"waistband": True, "length": "shorts"}, "waist")):
+        g = draft(cat, des, seed=4711)
+        bands = [p for p in g.panels if p.label == label]
+        assert bands
+        for p in bands:
+            r = triangle_areas_2d(p.uv, p.faces) / triangle_areas_3d(p.xyz, p.faces)
+            assert np.percentile(np.abs(r - 1), 95) < 0.05, (cat, p.id)
+        _ok(g)
+
+
+def test_side_panels():
+    g = draft("tops", {"side_panels": True, "length": "waist", "opening": "none", "princess_seams": False,
+                       "sleeve_length": "short"}, seed=4712)
+    sides = [p.id for p in g.panels if p.label == "body_side"]
+    assert sides == ["side_L", "side_R"] and "side panels" in g.meta.caption
+    partners = _stitch_partners(g, "side_L")
+    assert {"front", "back"} & partners and any(p.label == "body_back" for p in g.panels if p.id in partners)
+    _ok(g)
+
+
+def test_patch_pockets_on_skirt_pants_and_jacket():
+    for cat, des in (("skirts", {"gores": 2, "pockets": "patch", "length": "knee"}),
+                     ("pants", {"pockets": "patch", "length": "full"}),
+                     ("outerwear", {"pockets": "patch", "length": "thigh", "opening": "zip"})):
+        g = draft(cat, des, seed=4713)
+        pockets = [p.id for p in g.panels if p.label == "pocket"]
+        assert len(pockets) == 2 and "patch pockets" in g.meta.caption, (cat, g.labels)
+        for pid in pockets:
+            hosts = _stitch_partners(g, pid)
+            assert len(hosts) == 1 and g.panels[[p.id for p in g.panels].index(hosts.pop())].label != "pocket"
+        _ok(g)
+
+
+def test_hood_and_vest():
+    g = draft("other", {"collar": "hood", "opening": "zip", "length": "hip"}, seed=4714)
+    assert g.meta.category == "other" and g.meta.caption.startswith("vest") and "hood" in g.meta.caption
+    assert g.labels.count("hat") == 2 and "sleeve" not in g.labels and "sleeveless" in g.meta.caption
+    assert "hood_R" in _stitch_partners(g, "hood_L")  # the centre back seam
+    assert any(g.panels[[p.id for p in g.panels].index(q)].label == "body_back" for q in _stitch_partners(g, "hood_L"))
+    _ok(g)
