@@ -44,13 +44,15 @@ _EDGES = ((0, 1), (1, 2), (2, 0))
 
 
 def arap(xyz: np.ndarray, faces: np.ndarray, init: np.ndarray, iterations: int = 12,
-         boundary_weight: float = 1.0, max_iterations: int = 100, tol: float = 2e-6) -> np.ndarray:
+         boundary_weight: float = 1.0, max_iterations: int = 100, tol: float = 2e-6,
+         boost: np.ndarray | None = None, boost_factor: float = 8.0) -> np.ndarray:
     """ARAP parameterisation of ``(xyz, faces)`` starting from ``init : (n, 2)``; returns ``(n, 2)``.
 
     At least ``iterations`` local/global steps are made, then more (up to ``max_iterations``) until no
     vertex moves by more than ``tol`` metres in a step (long thin bands converge slowly).
     ``boundary_weight`` multiplies the weight of boundary edges: above 1 the outline keeps its 3D lengths
-    more closely (seams stay length-true) and the interior takes the distortion.
+    more closely (seams stay length-true) and the interior takes the distortion. ``boost : (n,) bool``
+    marks vertices whose boundary edges (both ends marked) get ``boost_factor`` times that weight again.
     The result is aligned to ``init`` by a rotation and translation (no reflection), so the caller's frame
     (e.g. warp = +v) is kept.
     """
@@ -58,12 +60,15 @@ def arap(xyz: np.ndarray, faces: np.ndarray, init: np.ndarray, iterations: int =
     loc = _local_frames(xyz, faces)
     cot = np.clip(_cotangents(loc), 1e-3, 1e3) * 0.5
     if boundary_weight != 1.0:
-        e = np.concatenate([faces[:, [i, j]] for i, j in _EDGES])
-        key = np.sort(e, axis=1)
-        _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+        e = np.concatenate([faces[:, [i, j]] for i, j in _EDGES]).astype(np.int64)
+        key = np.minimum(e[:, 0], e[:, 1]) * (n + 1) + np.maximum(e[:, 0], e[:, 1])  # one int per edge
+        _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
         bnd = (cnt[inv.reshape(-1)] == 1).reshape(3, -1).T  # (f, 3) per edge slot
         # cot weights are 0.5*cot >= ~0; give boundary half-edges a floor too so the constraint bites
         cot = np.where(bnd, np.maximum(cot, 0.3) * boundary_weight, cot)
+        if boost is not None:
+            both = np.stack([boost[faces[:, i]] & boost[faces[:, j]] for i, j in _EDGES], axis=1)
+            cot = np.where(bnd & both, cot * boost_factor, cot)
     I = np.concatenate([faces[:, i] for i, _ in _EDGES])
     J = np.concatenate([faces[:, j] for _, j in _EDGES])
     W = np.concatenate([cot[:, e] for e in range(3)])

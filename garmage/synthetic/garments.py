@@ -92,7 +92,7 @@ def _sleeve_spec(b: Body, a: dict[str, Any], rng, outer: bool = False) -> Sleeve
     if st == "fitted":
         sp.ease, sp.taper = 0.011 + (0.01 if outer else 0.0), 0.02
     elif st == "puff":
-        sp.puff, sp.folds, sp.fold_depth = _j(rng, 0.02, 0.035), int(rng.integers(9, 14)), 0.006
+        sp.puff, sp.folds, sp.fold_depth = _j(rng, 0.012, 0.022), int(rng.integers(9, 14)), 0.005
     elif st == "bell":
         sp.flare = _j(rng, 0.12, 0.22)
         sp.folds, sp.fold_depth = int(rng.integers(6, 9)), 0.012

@@ -456,18 +456,24 @@ def _initial_flattening(m: PanelMesh) -> np.ndarray:
     return u
 
 
-def _seam_length_error(m: PanelMesh, uv: np.ndarray) -> float:
-    """Largest relative difference between the 2D and the 3D length of any seam of the piece."""
-    worst = 0.0
-    for _, verts in m.usages:
+def _seam_errors(m: PanelMesh, uv: np.ndarray) -> np.ndarray:
+    """Relative difference between the 2D and the 3D length of each seam usage of the piece: ``(u,)``."""
+    out = np.zeros(len(m.usages))
+    for k, (_, verts) in enumerate(m.usages):
         v = np.asarray(verts)
         if len(v) < 2:
             continue
         l3 = float(np.linalg.norm(np.diff(m.xyz[v], axis=0), axis=1).sum())
         l2 = float(np.linalg.norm(np.diff(uv[v], axis=0), axis=1).sum())
         if l3 > 0:
-            worst = max(worst, abs(l2 - l3) / l3)
-    return worst
+            out[k] = abs(l2 - l3) / l3
+    return out
+
+
+def _seam_length_error(m: PanelMesh, uv: np.ndarray) -> float:
+    """Largest relative difference between the 2D and the 3D length of any seam of the piece."""
+    e = _seam_errors(m, uv)
+    return float(e.max()) if len(e) else 0.0
 
 
 def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: float, body,
@@ -483,8 +489,18 @@ def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: fl
         k = arap_iters if len(m.xyz) > 600 else (2 * arap_iters if len(m.xyz) > 250 else 3 * arap_iters)
         init = _initial_flattening(m)
         uv = arap(m.xyz, m.faces, init, iterations=k, max_iterations=k, tol=0.0, boundary_weight=boundary_weight)
-        if _seam_length_error(m, uv) > seam_tolerance:  # make the outline length-true only where needed:
-            uv = true_boundary(m.xyz, m.faces, uv, iterations=16)  # fixing it costs interior distortion
+        boost = np.zeros(len(m.xyz), bool)
+        for _ in range(2):  # stiffen the seams that came out too long or short, re-solve from there
+            bad = _seam_errors(m, uv) > seam_tolerance
+            if not bad.any():
+                break
+            for (key, verts), b in zip(m.usages, bad):
+                if b:
+                    boost[np.asarray(verts)] = True
+            uv = arap(m.xyz, m.faces, uv, iterations=k, max_iterations=k, tol=0.0,
+                      boundary_weight=boundary_weight, boost=boost)
+        if _seam_length_error(m, uv) > seam_tolerance:  # the last resort: an exactly length-true outline
+            uv = true_boundary(m.xyz, m.faces, uv, iterations=16)  # (it costs interior distortion)
         uv = uv - [uv[:, 0].min() - x_cursor, uv[:, 1].min()]
         x_cursor = uv[:, 0].max() + gap
         panels.append(Panel(m.spec.id, m.spec.label, uv, m.xyz, m.faces, np.array([0.0, 1.0])))
