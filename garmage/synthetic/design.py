@@ -103,8 +103,8 @@ def sample_design(category: str, rng: np.random.Generator) -> dict[str, Any]:
         a["side_panels"] = bool(w[1] < _SIDE_PANELS[category])
     if category in ("tops", "dresses", "outerwear", "other"):
         a["center_back_seam"] = bool(u[0] < (0.75 if category == "outerwear" else 0.6))
-        a["darts"] = bool(u[1] < 0.5)
-        a["princess_seams"] = bool(u[2] < (0.5 if category == "dresses" else 0.4))
+        a["darts"] = bool(u[1] < 0.7)
+        a["princess_seams"] = bool(u[2] < (0.6 if category == "dresses" else 0.5))
         a["cuffs"] = bool(u[3] < 0.7)
         a["two_piece_sleeves"] = bool(u[4] < (0.8 if category == "outerwear" else 0.6))
         a["hem_band"] = bool(u[5] < (0.45 if category != "dresses" else 0.0))

@@ -536,11 +536,30 @@ class Bodice:
             tf = d.seam("top_fL", t, line(HALF, top_h, e0, top_h))
             S["top_fL"] = tf
             edges += [F(S["side_L"]), F(tf), R(fe)]
-        else:
+        elif not s.princess:
             edges += [F(S["side_L"]), F(S["arm_f_L"]), F(S["sh_L"]), F(S["neck_fL"]), R(fe)]
-        inner = self._pocket_seams(e0 + 0.1, HALF - 0.12, "L") if not darts else []
-        m = d.add(PanelSpec("front_L", s.front_label, t, edges, darts, interior=inner))
-        self._add_pockets(inner, mirror=True)
+        if s.princess and not self.strapless:  # an armhole princess seam through the bust point
+            af = S["arm_f_L"]
+            P = af.params[t.name]
+            kk = max(2, min(af.n - 3, int(round(af.n * 0.45))))
+            a1 = Seam("arm_f_L1", af.xyz[:kk + 1].copy(), {t.name: P[:kk + 1].copy()})
+            a2 = Seam("arm_f_L2", af.xyz[kk:].copy(), {t.name: P[kk:].copy()})
+            th_p = 0.55
+            ps = d.seam("princ_fL", t, polyline([(th_p, hem), (th_p, d.body.y_bust), (P[kk, 0], P[kk, 1])]))
+            hc = d.seam("hem_fL0", t, line(e0, hem, th_p, hem))
+            hs = d.seam("hem_fL1", t, line(th_p, hem, HALF - self.dl, hem))
+            side = d.add(PanelSpec("front_side_L", s.front_label, t, [F(hs), F(S["side_L"]), F(a1), R(ps)]))
+            d.add_mirror(side, "front_side_R", {"hem_fL1": "hem_fR1", "side_L": "side_R", "arm_f_L1": "arm_f_R1",
+                                                "princ_fL": "princ_fR"})
+            m = d.add(PanelSpec("front_L", s.front_label, t,
+                                [F(hc), F(ps), F(a2), F(S["sh_L"]), F(S["neck_fL"]), R(fe)]))
+            hems = [hc, hs]
+            res["armhole_front_pieces"] = [a1, a2]
+            S["arm_f_L"] = None
+        else:
+            inner = self._pocket_seams(e0 + 0.1, HALF - 0.12, "L") if not darts else []
+            m = d.add(PanelSpec("front_L", s.front_label, t, edges, darts, interior=inner))
+            self._add_pockets(inner, mirror=True)
         keymap = {k: k.replace("_L", "_R").replace("fL", "fR") for k, _ in m.usages}
         keymap.update({"fedge_L": "fedge_R" if s.opening != "zip" else "fedge_L"})
         d.add_mirror(m, "front_R", keymap)
