@@ -313,7 +313,7 @@ def test_side_panels():
 def test_patch_pockets_on_skirt_pants_and_jacket():
     for cat, des in (("skirts", {"gores": 2, "pockets": "patch", "length": "knee"}),
                      ("pants", {"pockets": "patch", "length": "full"}),
-                     ("outerwear", {"pockets": "patch", "length": "thigh", "opening": "zip"})):
+                     ("outerwear", {"pockets": "patch", "length": "thigh", "opening": "zip", "princess_seams": False})):
         g = draft(cat, des, seed=4713)
         pockets = [p.id for p in g.panels if p.label == "pocket"]
         assert len(pockets) == 2 and "patch pockets" in g.meta.caption, (cat, g.labels)
