@@ -456,6 +456,65 @@ def _initial_flattening(m: PanelMesh) -> np.ndarray:
     return u
 
 
+def _flip_slivers(uv: np.ndarray, faces: np.ndarray, min_angle: float = 5.0, passes: int = 4) -> np.ndarray:
+    """Flip the longest interior edge of every 2D triangle whose smallest angle is below ``min_angle``
+    degrees, where the two triangles form a convex quad and the flip raises the smaller of their minimum
+    angles. The vertices (2D and 3D) stay; only the connectivity of a few triangles changes."""
+    from garmage.synthetic.checks import triangle_quality
+
+    F = faces.copy()
+    major = np.sign(np.median(signed_areas_2d(uv, F)))
+    for _ in range(passes):
+        ang, _ = triangle_quality(uv, F)
+        bad = np.flatnonzero(ang < min_angle)
+        if len(bad) == 0:
+            break
+        edge_faces: dict[tuple[int, int], list[int]] = {}
+        for f, tri in enumerate(F):
+            for k in range(3):
+                a, b = int(tri[k]), int(tri[(k + 1) % 3])
+                edge_faces.setdefault((min(a, b), max(a, b)), []).append(f)
+        changed = False
+        touched: set[int] = set()
+        for f in bad:
+            if f in touched:
+                continue
+            tri = F[f]
+            L = [np.linalg.norm(uv[tri[(k + 1) % 3]] - uv[tri[k]]) for k in range(3)]
+            k = int(np.argmax(L))
+            a, b, c = int(tri[k]), int(tri[(k + 1) % 3]), int(tri[(k + 2) % 3])
+            nb = [g for g in edge_faces.get((min(a, b), max(a, b)), []) if g != f]
+            if len(nb) != 1 or nb[0] in touched:
+                continue
+            g = nb[0]
+            d = int([v for v in F[g] if v != a and v != b][0])
+            if (min(c, d), max(c, d)) in edge_faces:
+                continue  # the new diagonal exists already: flipping would make a non-manifold edge
+            new = np.array([[a, d, c], [d, b, c]])
+            area = 0.5 * ((uv[new[:, 1], 0] - uv[new[:, 0], 0]) * (uv[new[:, 2], 1] - uv[new[:, 0], 1])
+                          - (uv[new[:, 1], 1] - uv[new[:, 0], 1]) * (uv[new[:, 2], 0] - uv[new[:, 0], 0]))
+            if not (np.sign(area[0]) == np.sign(area[1]) == major):
+                continue  # not a convex quad (or folded): the flip would fold
+            old_min = min(ang[f], ang[g])
+            na, _ = triangle_quality(uv, new)
+            if na.min() <= old_min:
+                continue
+            F[f], F[g] = new[0], new[1]  # (a, d, c), (d, b, c) keep the pair's orientation
+            touched.update((f, g))
+            changed = True
+        if not changed:
+            break
+    return F
+
+
+def _same_boundary(f0: np.ndarray, f1: np.ndarray) -> bool:
+    """Whether two triangulations of the same vertices have the same (directed) boundary edges."""
+    from garmage.mesh import boundary_edges
+
+    a, b = boundary_edges(f0), boundary_edges(f1)
+    return len(a) == len(b) and set(map(tuple, a.tolist())) == set(map(tuple, b.tolist()))
+
+
 def _seam_errors(m: PanelMesh, uv: np.ndarray) -> np.ndarray:
     """Relative difference between the 2D and the 3D length of each seam usage of the piece: ``(u,)``."""
     out = np.zeros(len(m.usages))
@@ -501,6 +560,9 @@ def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: fl
                       boundary_weight=boundary_weight, boost=boost)
         if _seam_length_error(m, uv) > seam_tolerance:  # the last resort: an exactly length-true outline
             uv = true_boundary(m.xyz, m.faces, uv, iterations=16)  # (it costs interior distortion)
+        flipped = _flip_slivers(uv, m.faces)  # slivers the flattening made: better diagonals
+        if _same_boundary(m.faces, flipped):
+            m.faces = flipped
         uv = uv - [uv[:, 0].min() - x_cursor, uv[:, 1].min()]
         x_cursor = uv[:, 0].max() + gap
         panels.append(Panel(m.spec.id, m.spec.label, uv, m.xyz, m.faces, np.array([0.0, 1.0])))
