@@ -330,3 +330,30 @@ def test_hood_and_vest():
     assert "hood_R" in _stitch_partners(g, "hood_L")  # the centre back seam
     assert any(g.panels[[p.id for p in g.panels].index(q)].label == "body_back" for q in _stitch_partners(g, "hood_L"))
     _ok(g)
+
+
+QUALITY_SEED = 8642  # used by no other test or benchmark
+
+
+def test_quality_targets_on_unseen_seed():
+    """Per-garment p95 |2D/3D area ratio - 1| <= 0.15, median ratio ~1 and (almost) no sliver triangles on
+    one garment per non-trouser category drawn by the design sampler. Trousers: see the xfail below."""
+    from garmage.synthetic.checks import quality
+
+    p95 = []
+    for i, c in enumerate(("tops", "outerwear", "skirts", "dresses", "other")):
+        q = quality(generate_garment(i, QUALITY_SEED, category=c))
+        p95.append(q["ratio_dev_p95"])
+        assert q["ratio_dev_p95"] <= 0.15, (c, q)
+        assert abs(q["ratio_median"] - 1) <= 0.02, (c, q)
+        assert q["bad_triangles"] <= 2e-3 * q["triangles"], (c, q)  # target 0: not met everywhere
+    assert np.median(p95) <= 0.11, p95
+
+
+@pytest.mark.xfail(strict=True, reason="trouser crotch: the leg panels follow the thigh contact wall below "
+                                       "the crotch and mesh it as slivers (known, not fixed)")
+def test_quality_targets_on_trousers():
+    from garmage.synthetic.checks import quality, quality_violations
+
+    q = quality(generate_garment(5, QUALITY_SEED, category="pants"))
+    assert not quality_violations(q), q
