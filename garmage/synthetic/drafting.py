@@ -236,6 +236,7 @@ class BodiceSpec:
     back_label: str = "body_back"
     strapless_top: float = 0.0
     hem_splits: tuple = ()      # extra hem split angles (where skirt gores attach)
+    pockets: bool = False       # patch pockets on the front hips
 
 
 class Bodice:
@@ -256,6 +257,11 @@ class Bodice:
             self.h_ns = h_where_radius(tube, HALF, x_ns, self.h_tip + 0.004, b.y_neck + 0.06)
             self.h_ns = max(self.h_ns, self.h_tip + 0.006)
         self.seams: dict[str, Seam] = {}
+        self.pockets = 0
+        top_side = self.top if self.strapless else self.h_pit
+        #: Half-width (theta) of a side panel at the hem; 0 = none. Only where the panel is short enough
+        #: for its apex at the armpit to keep a sound angle.
+        self.dl = 0.22 if (s.side_panels and top_side - s.hem < 0.5) else 0.0
         self._make_seams()
 
     # --------------------------------------------------------------- seams
@@ -281,8 +287,14 @@ class Bodice:
         neg = lambda p: np.c_[-p[:, 0], p[:, 1]]
         back_m = lambda p: np.c_[TWO_PI - p[:, 0], p[:, 1]]
         # side seams (+x), hem to armpit / top
-        S["side_L"] = d.seam("side_L", t, line(HALF, hem, HALF, top_side))
+        dl = self.dl
+        S["side_L"] = d.seam("side_L", t, line(HALF - dl, hem, HALF, top_side))
         S["side_R"] = mir(S["side_L"], "side_R", neg)
+        if dl:  # side panels: the back's side seam is its own, meeting the front's at the armpit
+            S["sideb_L"] = d.seam("sideb_L", t, line(HALF + dl, hem, HALF, top_side))
+            S["sideb_R"] = mir(S["sideb_L"], "sideb_R", neg)
+        else:
+            S["sideb_L"], S["sideb_R"] = S["side_L"], S["side_R"]
         if self.strapless:
             S["top_f"] = d.seam("top_f", t, line(-HALF, self.top, HALF, self.top))
             S["top_b"] = d.seam("top_b", t, line(HALF, self.top, 3 * HALF, self.top))
@@ -374,20 +386,24 @@ class Bodice:
             res["front_edges"] = []
             self._split_front(gap, darts_on, dart_th, res)
         else:
-            edges, hems, darts = self._hem_edges("hem_f", -HALF, HALF, [-dart_th, dart_th] if darts_on else [])
+            edges, hems, darts = self._hem_edges("hem_f", -HALF + self.dl, HALF - self.dl,
+                                                 [-dart_th, dart_th] if darts_on else [])
             res["hem_front"] = [F(h) for h in hems]
             edges += self._upper_front_right() + self._upper_front_left()
             if s.princess:
                 self._princess_front(res)
             else:
-                d.add(PanelSpec("front", s.front_label, t, edges, darts))
+                inner = [] if darts else (self._pocket_seams(0.15, HALF - 0.12, "L")
+                                          + self._pocket_seams(-HALF + 0.12, -0.15, "R"))
+                d.add(PanelSpec("front", s.front_label, t, edges, darts, interior=inner))
+                self._add_pockets(inner, mirror=False)
         # ---------------------------------------------------------------- back
         if s.center_back:
-            hedges, hbs, _ = self._hem_edges("hem_bL", HALF, PI, [])
+            hedges, hbs, _ = self._hem_edges("hem_bL", HALF + self.dl, PI, [])
             cb = d.seam("cb", t, line(PI, hem, PI, self._cb_top()))
             edges = hedges + [F(cb)] + self._upper_back_left_from_cb() + self._upper_back_left_down()
             m = d.add(PanelSpec("back_L", s.back_label, t, edges))
-            keymap = {"side_L": "side_R", "arm_b_L": "arm_b_R", "sh_L": "sh_R", "neck_b1": "neck_b2", "cb": "cb",
+            keymap = {"side_L": "side_R", "sideb_L": "sideb_R", "arm_b_L": "arm_b_R", "sh_L": "sh_R", "neck_b1": "neck_b2", "cb": "cb",
                       "top_b1": "top_b2"}
             mirrored = []
             for h in hbs:
@@ -397,15 +413,23 @@ class Bodice:
             d.add_mirror(m, "back_R", keymap)
             res["hem_back"] = [F(h) for h in hbs] + [R(h) for h in reversed(mirrored)]
         else:
-            hedges, hbs, _ = self._hem_edges("hem_b", HALF, 3 * HALF, [])
+            hedges, hbs, _ = self._hem_edges("hem_b", HALF + self.dl, 3 * HALF - self.dl, [])
             res["hem_back"] = [F(h) for h in hbs]
             edges = hedges + self._upper_back_right() + self._upper_back_left_down_full()
             d.add(PanelSpec("back", s.back_label, t, edges))
+        sides_L, sides_R = [], []
+        if self.dl:  # side panels between front and back, from the hem to the armpit
+            hs = d.seam("hem_sL", t, line(HALF - self.dl, hem, HALF + self.dl, hem))
+            m = d.add(PanelSpec("side_L", "body_side", t, [F(hs), F(S["sideb_L"]), R(S["side_L"])]))
+            d.add_mirror(m, "side_R", {"hem_sL": "hem_sR", "sideb_L": "sideb_R", "side_L": "side_R"})
+            hsR = mirror_seam(hs, "hem_sR", {t.name: np.c_[-hs.params[t.name][:, 0], hs.params[t.name][:, 1]]})
+            sides_L, sides_R = [F(hs)], [Edge(hsR.alias(t, (TWO_PI, 0.0)), True)]
+            res["side_panels"] = 2
         if s.opening == "open":  # the chain runs from the left front edge round the back to the right one
-            res["hem_chain"] = (res["hem_front_L"] + res["hem_back"]
+            res["hem_chain"] = (res["hem_front_L"] + sides_L + res["hem_back"] + sides_R
                                 + [Edge(e.seam.alias(t, (TWO_PI, 0.0)), e.reverse) for e in res["hem_front_R"]])
         else:
-            res["hem_chain"] = res["hem_front"] + res["hem_back"]
+            res["hem_chain"] = res["hem_front"] + sides_L + res["hem_back"] + sides_R
         if not self.strapless:
             fronts = res.get("armhole_front_pieces", [S["arm_f_L"]])
             res["armhole_L"] = [S["arm_b_L"]] + list(fronts)
@@ -414,6 +438,31 @@ class Bodice:
             else:
                 res["neck_chain"] = [R(S["neck_b2"].alias(t, (-TWO_PI, 0.0))), R(S["neck_f"]), F(S["neck_b1"])]
         return res
+
+    def _pocket_seams(self, lo: float, hi: float, side: str) -> list[Seam]:
+        """The sewn edge of a hip patch pocket between theta ``lo`` and ``hi`` (if it fits above the hem)."""
+        if not self.s.pockets:
+            return []
+        t, b = self.tube, self.d.body
+        h_bot = self.hem + 0.06
+        h_top = h_bot + 0.15
+        c = 0.5 * (lo + hi)
+        r = float(t.radius(np.array([c]), np.array([h_top]))[0])
+        w = 0.075 / max(r, 0.05)
+        if h_top > b.y_waist - 0.03 or c - w < lo or c + w > hi:
+            return []
+        from garmage.synthetic.extras import pocket_seam
+
+        return [pocket_seam(self.d, t, f"pocket_{side}", c - w, c + w, h_top, h_bot)]
+
+    def _add_pockets(self, sewn: list[Seam], mirror: bool) -> None:
+        from garmage.synthetic.extras import patch_pocket
+
+        for sw in sewn:
+            m = patch_pocket(self.d, self.tube, sw, sw.key)
+            self.pockets += 2 if mirror else 1
+            if mirror:
+                self.d.add_mirror(m, _rkey(m.spec.id), {k: _rkey(k) for k, _ in m.usages})
 
     # helpers for outline pieces (theta increasing = towards +x on the front) -----------------
     def _upper_front_right(self) -> list[Edge]:
@@ -433,14 +482,14 @@ class Bodice:
         S, t = self.seams, self.tube
         al = lambda sm: sm.alias(t, (TWO_PI, 0.0))
         if self.strapless:
-            return [F(al(S["side_R"])), F(S["top_b"]).__class__(S["top_b"], True)]
-        return [F(al(S["side_R"])), R(al(S["arm_b_R"])), F(al(S["sh_R"])), F(S["neck_b2"]), R(S["neck_b1"])]
+            return [F(al(S["sideb_R"])), F(S["top_b"]).__class__(S["top_b"], True)]
+        return [F(al(S["sideb_R"])), R(al(S["arm_b_R"])), F(al(S["sh_R"])), F(S["neck_b2"]), R(S["neck_b1"])]
 
     def _upper_back_left_down_full(self) -> list[Edge]:
         S = self.seams
         if self.strapless:
-            return [R(S["side_L"])]
-        return [R(S["sh_L"]), F(S["arm_b_L"]), R(S["side_L"])]
+            return [R(S["sideb_L"])]
+        return [R(S["sh_L"]), F(S["arm_b_L"]), R(S["sideb_L"])]
 
     def _cb_top(self) -> float:
         if self.strapless:
@@ -482,14 +531,35 @@ class Bodice:
             top_h = float(P[k, 1])
             e0 = float(P[k, 0])
         fe = d.seam("fedge_L", t, line(e0, hem, e0, top_h))
-        edges, hems, darts = self._hem_edges("hem_fL", e0, HALF, [dart_th] if darts_on else [])
+        edges, hems, darts = self._hem_edges("hem_fL", e0, HALF - self.dl, [dart_th] if darts_on else [])
         if self.strapless:
             tf = d.seam("top_fL", t, line(HALF, top_h, e0, top_h))
             S["top_fL"] = tf
             edges += [F(S["side_L"]), F(tf), R(fe)]
-        else:
+        elif not s.princess:
             edges += [F(S["side_L"]), F(S["arm_f_L"]), F(S["sh_L"]), F(S["neck_fL"]), R(fe)]
-        m = d.add(PanelSpec("front_L", s.front_label, t, edges, darts))
+        if s.princess and not self.strapless:  # an armhole princess seam through the bust point
+            af = S["arm_f_L"]
+            P = af.params[t.name]
+            kk = max(2, min(af.n - 3, int(round(af.n * 0.45))))
+            a1 = Seam("arm_f_L1", af.xyz[:kk + 1].copy(), {t.name: P[:kk + 1].copy()})
+            a2 = Seam("arm_f_L2", af.xyz[kk:].copy(), {t.name: P[kk:].copy()})
+            th_p = 0.55
+            ps = d.seam("princ_fL", t, polyline([(th_p, hem), (th_p, d.body.y_bust), (P[kk, 0], P[kk, 1])]))
+            hc = d.seam("hem_fL0", t, line(e0, hem, th_p, hem))
+            hs = d.seam("hem_fL1", t, line(th_p, hem, HALF - self.dl, hem))
+            side = d.add(PanelSpec("front_side_L", s.front_label, t, [F(hs), F(S["side_L"]), F(a1), R(ps)]))
+            d.add_mirror(side, "front_side_R", {"hem_fL1": "hem_fR1", "side_L": "side_R", "arm_f_L1": "arm_f_R1",
+                                                "princ_fL": "princ_fR"})
+            m = d.add(PanelSpec("front_L", s.front_label, t,
+                                [F(hc), F(ps), F(a2), F(S["sh_L"]), F(S["neck_fL"]), R(fe)]))
+            hems = [hc, hs]
+            res["armhole_front_pieces"] = [a1, a2]
+            S["arm_f_L"] = None
+        else:
+            inner = self._pocket_seams(e0 + 0.1, HALF - 0.12, "L") if not darts else []
+            m = d.add(PanelSpec("front_L", s.front_label, t, edges, darts, interior=inner))
+            self._add_pockets(inner, mirror=True)
         keymap = {k: k.replace("_L", "_R").replace("fL", "fR") for k, _ in m.usages}
         keymap.update({"fedge_L": "fedge_R" if s.opening != "zip" else "fedge_L"})
         d.add_mirror(m, "front_R", keymap)
@@ -532,7 +602,7 @@ class Bodice:
         top = P[k]
         ps = d.seam("princ_fL", t, polyline([(th_p, hem), (th_p, d.body.y_bust), (top[0], top[1])]))
         h0 = d.seam("hem_fc", t, line(-th_p, hem, th_p, hem))
-        h1 = d.seam("hem_fs", t, line(th_p, hem, HALF, hem))
+        h1 = d.seam("hem_fs", t, line(th_p, hem, HALF - self.dl, hem))
         side = d.add(PanelSpec("front_side_L", s.front_label, t, [F(h1), F(S["side_L"]), F(a1), R(ps)]))
         keymap = {"hem_fs": "hem_fs_R", "side_L": "side_R", "arm_f_L1": "arm_f_R1", "princ_fL": "princ_fR"}
         d.add_mirror(side, "front_side_R", keymap)
@@ -614,7 +684,27 @@ def skirt(d: Draft, tube: Tube, s: SkirtSpec, chain: list[Edge] | None = None) -
                                                          else "skirt_pant_side")
         labels.append(lab)
         edges = [F(left), F(hm), R(right)] + [_flip(e) for e in reversed(g)]
-        d.add(PanelSpec(f"skirt_{k}", lab, t, edges))
+        inner, pockets = [], []
+        if s.pockets:  # patch pockets at the front hips, on whichever gore holds them whole
+            from garmage.synthetic.extras import pocket_seam
+
+            top_h = min(float(_ep(e, t)[:, 1].min()) for e in g)
+            h_top, h_bot = top_h - 0.07, top_h - 0.07 - 0.15
+            for lr, c in (("L", 0.78), ("R", -0.78)):
+                r = float(t.radius(np.array([c]), np.array([h_top]))[0])
+                w = 0.07 / max(r, 0.05)
+                if not (a0 + 0.1 < c - w and c + w < a1 - 0.1):
+                    c = 0.5 * (a0 + a1) if abs(0.5 * (a0 + a1) - c) < 0.45 else c  # centred on its gore
+                if a0 + 0.1 < c - w and c + w < a1 - 0.1 and h_bot > hem_h + 0.06:
+                    sw = pocket_seam(d, t, f"pocket_{lr}", c - w, c + w, h_top, h_bot)
+                    inner.append(sw)
+                    pockets.append((sw, f"pocket_{lr}"))
+        d.add(PanelSpec(f"skirt_{k}", lab, t, edges, interior=inner))
+        for sw, pid in pockets:
+            from garmage.synthetic.extras import patch_pocket
+
+            patch_pocket(d, t, sw, pid)
+            res["pockets"] = res.get("pockets", 0) + 1
     res["hems"] = hems
     res["labels"] = labels
     res["tops"] = [e for g in groups for e in g]
@@ -691,9 +781,99 @@ class BandSurface:
         return self.tube.eval(th, hb + b * (hf - hb))
 
 
+class RuledBand:
+    """A developable strip ``X(a) + b * width * U(a)``: ``a`` = arc length along the chain points ``X``,
+    ``b`` in [0, 1], rulings ``U`` pointing at one apex (a cone) or all parallel (a cylinder).
+
+    Consecutive rulings of a cone or cylinder are coplanar, so every quad between two chain points is
+    planar and :meth:`develop` (the strip unfolded quad by quad) is an isometry: the band's pattern is its
+    exact development, not a compromise of the flattening.
+    """
+
+    period = None
+
+    def __init__(self, name: str, X: np.ndarray, U: np.ndarray, width: float) -> None:
+        self.name = name
+        self.X, self.U, self.width = np.asarray(X, float), np.asarray(U, float), float(width)
+        self.knots = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(self.X, axis=0), axis=1))]
+        F = self.X + self.width * self.U
+        n = len(self.X)
+        x2, f2 = np.zeros((n, 2)), np.zeros((n, 2))
+        f2[0] = (0.0, float(np.linalg.norm(F[0] - self.X[0])))
+
+        def place(p, q, lp, lq, side):
+            """The 2D point at distances lp from p and lq from q, on the given side of p->q."""
+            d = q - p
+            L = max(float(np.linalg.norm(d)), 1e-15)
+            x = (lp * lp - lq * lq + L * L) / (2 * L)
+            y = math.sqrt(max(lp * lp - x * x, 0.0))
+            e = d / L
+            return p + x * e + side * y * np.array([-e[1], e[0]])
+
+        for i in range(n - 1):  # unfold triangles (X_i, F_i, X_i+1) and (X_i+1, F_i, F_i+1)
+            x2[i + 1] = place(x2[i], f2[i], np.linalg.norm(self.X[i + 1] - self.X[i]),
+                              np.linalg.norm(self.X[i + 1] - F[i]), -1.0)
+            f2[i + 1] = place(x2[i + 1], f2[i], np.linalg.norm(F[i + 1] - self.X[i + 1]),
+                              np.linalg.norm(F[i + 1] - F[i]), -1.0)
+        # the middle ruling points up (+v: the warp)
+        m = n // 2
+        r = f2[m] - x2[m]
+        ang = math.atan2(r[0], r[1])
+        c, s = math.cos(ang), math.sin(ang)
+        Rm = np.array([[c, -s], [s, c]])
+        self.x2, self.f2 = (x2 - x2[m]) @ Rm.T, (f2 - x2[m]) @ Rm.T
+
+    def eval(self, a, b):
+        a = np.asarray(a, np.float64).ravel()
+        b = np.asarray(b, np.float64).ravel()
+        x = np.stack([np.interp(a, self.knots, self.X[:, k]) for k in range(3)], axis=1)
+        u = np.stack([np.interp(a, self.knots, self.U[:, k]) for k in range(3)], axis=1)
+        return x + (b * self.width)[:, None] * u
+
+    def develop(self, a, b):
+        """``(n, 2)`` pattern coordinates of parameters ``(a, b)`` (bilinear on the unfolded quads)."""
+        a = np.asarray(a, np.float64).ravel()
+        b = np.asarray(b, np.float64).ravel()
+        x = np.stack([np.interp(a, self.knots, self.x2[:, k]) for k in range(2)], axis=1)
+        f = np.stack([np.interp(a, self.knots, self.f2[:, k]) for k in range(2)], axis=1)
+        return x + b[:, None] * (f - x)
+
+
+def _ruling_dirs(body: Body, X: np.ndarray, ideal: np.ndarray, width: float, sagittal: bool) -> np.ndarray:
+    """Unit rulings of a cone (apex on the vertical body axis, x = 0) or a cylinder (vertical) that
+    follow the ideal far edge ``ideal`` best while the far edge keeps clear of the avatar."""
+    yc = float(X[:, 1].mean())
+    zc = float(np.interp(yc, body.heights, body.torso_cz))
+    up = np.sign(float((ideal[:, 1] - X[:, 1]).mean())) or 1.0
+    best, best_key = None, None
+    for L in (0.12, 0.18, 0.25, 0.35, 0.5, 0.8, np.inf, -0.8, -0.5, -0.35, -0.25):
+        if np.isinf(L):
+            U = np.tile([0.0, up, 0.0], (len(X), 1))
+        else:
+            apex = np.array([0.0, yc + up * L, zc])
+            U = (apex - X) * np.sign(L)
+            if sagittal:
+                U[np.abs(X[:, 0]) < 1e-9, 0] = 0.0
+            U = U / np.maximum(np.linalg.norm(U, axis=1, keepdims=True), 1e-12)
+        far = X + width * U
+        dev = float(np.linalg.norm(far - ideal, axis=1).mean())
+        sd = float(body.signed_distance(np.r_[far, X + 0.5 * width * U]).min())
+        key = (sd < 0.005, dev if sd >= 0.005 else -sd)
+        if best_key is None or key < best_key:
+            best, best_key = U, key
+    return best
+
+
 def band(d: Draft, t: Tube, chain: list[Edge], width: float, key: str, label: str, closed: bool,
-         panel_id: str | None = None) -> Seam:
-    """A band along a chain (increasing theta): ``width`` > 0 above it (along the surface), < 0 below."""
+         panel_id: str | None = None, end_keys: tuple[str, str] | None = None, far_key: str | None = None,
+         sagittal_ends: bool = False) -> Seam:
+    """A band along a chain (increasing theta): ``width`` > 0 above it (along the surface), < 0 below.
+
+    A band rising from the chain (collars, waistbands) is a :class:`RuledBand` (developable: a cone or a
+    cylinder fitted to the surface above the chain); a band hanging below (hem bands) lies on ``t``.
+    ``end_keys`` / ``far_key`` name the end and far seams (default ``{key}_end``, ``{key}_end1``,
+    ``{key}_far``); ``sagittal_ends`` puts the end seams exactly on the plane x = 0 (mirrored halves).
+    """
     P = np.concatenate([_ep(e, t)[:-1] for e in chain] + [_ep(chain[-1], t)[-1:]])
     xs = [(e.seam.xyz[::-1] if e.reverse else e.seam.xyz) for e in chain]
     X = np.concatenate([x[:-1] for x in xs] + [xs[-1][-1:]])
@@ -708,7 +888,12 @@ def band(d: Draft, t: Tube, chain: list[Edge], width: float, key: str, label: st
         far = np.r_[far, far[:1]]
     else:
         far = np.convolve(np.r_[far[:1], far, far[-1:]], np.ones(3) / 3, mode="valid")  # no kinks
-    bs = BandSurface(f"band_{key}", t, P, X, far)
+    if width > 0:
+        ideal = t.eval(P[:, 0], far)
+        U = _ruling_dirs(d.body, X, ideal, width, sagittal_ends)
+        bs = RuledBand(f"band_{key}", X, U, width)
+    else:
+        bs = BandSurface(f"band_{key}", t, P, X, far)
     k0 = 0
     for e in chain:  # parameters of the chain seams on the band: (arc length, 0)
         n = e.seam.n
@@ -716,12 +901,17 @@ def band(d: Draft, t: Tube, chain: list[Edge], width: float, key: str, label: st
         e.seam.params[bs.name] = np.c_[kn[::-1] if e.reverse else kn, np.zeros(n)]
         k0 += n - 1
     S = float(bs.knots[-1])
-    top = d.seam(f"{key}_far", bs, line(0.0, 1.0, S, 1.0))
-    e0 = d.seam(f"{key}_end", bs, line(0.0, 0.0, 0.0, 1.0))
+    k_end0, k_end1 = end_keys or (f"{key}_end", f"{key}_end1")
+    top = d.seam(far_key or f"{key}_far", bs, line(0.0, 1.0, S, 1.0))
+    e0 = d.seam(k_end0, bs, line(0.0, 0.0, 0.0, 1.0))
     if closed:
         e1 = Seam(e0.key, e0.xyz, {bs.name: e0.params[bs.name] + np.array([S, 0.0])})
     else:
-        e1 = d.seam(f"{key}_end1", bs, line(S, 0.0, S, 1.0))
+        e1 = d.seam(k_end1, bs, line(S, 0.0, S, 1.0))
+    if sagittal_ends:
+        for sm in (e0, e1):
+            sm.xyz[:, 0] = 0.0
+        top.xyz[0, 0] = top.xyz[-1, 0] = 0.0
     edges = [F(e0), F(top), R(e1)] + [_flip(e) for e in reversed(chain)]
     d.add(PanelSpec(panel_id or key, label, bs, edges))
     return top
@@ -854,6 +1044,7 @@ class PantsSpec:
     waistband: float = 0.04
     cuff: float = 0.0
     crotch_drop_max: float = 0.16
+    pockets: bool = False        # patch pockets on the back legs
     smooth_rows: float = 7.0
 
 
@@ -929,18 +1120,30 @@ def pants(d: Draft, s: PantsSpec) -> dict[str, object]:
     hb = d.seam("phem_b_L", t, line(HALF, hem, th_hem + TWO_PI, hem))
     insb = ins.alias(t, (TWO_PI, 0.0))
     mf = d.add(PanelSpec("pant_front_L", "skirt_pant_front", t, [F(hf), F(out), F(wf), F(cf), F(ins)]))
-    mb = d.add(PanelSpec("pant_back_L", "skirt_pant_back", t, [F(hb), R(insb), R(cb), R(wb), R(out)]))
+    inner, pk = [], None
+    if s.pockets:  # a patch pocket on the seat of each back leg
+        from garmage.synthetic.extras import pocket_seam
+
+        h_top = hw - 0.05
+        h_bot = h_top - 0.14
+        c_b = float(f_back(h_bot))
+        r = float(t.radius(np.array([HALF + 1.0]), np.array([h_top]))[0])
+        w = 0.065 / max(r, 0.05)
+        c = HALF + 0.55 * (c_b - HALF)
+        if h_bot > max(h_i, hem) + 0.04 and HALF + 0.15 < c - w and c + w < c_b - 0.2:
+            pk = pocket_seam(d, t, "pocket_L", c - w, c + w, h_top, h_bot)
+            inner.append(pk)
+    mb = d.add(PanelSpec("pant_back_L", "skirt_pant_back", t, [F(hb), R(insb), R(cb), R(wb), R(out)],
+                         interior=inner))
     made = [mf, mb]
-    if s.waistband > 0:
-        top = hw + s.waistband
-        wt = d.seam("pwb_top_L", t, lambda u: (f_front(top) + (f_back(top) - f_front(top)) * u, np.full_like(u, top)))
-        ef = d.seam("pwb_cf", t, lambda u: (f_front(hw + (top - hw) * u), hw + (top - hw) * u))
-        eb = d.seam("pwb_cb", t, lambda u: (f_back(hw + (top - hw) * u), hw + (top - hw) * u))
-        for sm in (ef, eb):
-            sm.xyz[:, 0] = 0.0
-        ef.xyz[0] = cf.xyz[0]
-        eb.xyz[0] = cb.xyz[0]
-        made.append(d.add(PanelSpec("waistband_L", "waist", t, [R(wf), F(wb), F(eb), R(wt), R(ef)])))
+    if pk is not None:
+        from garmage.synthetic.extras import patch_pocket
+
+        made.append(patch_pocket(d, t, pk, "pocket_L"))
+    if s.waistband > 0:  # a developable band from centre front round the side to centre back
+        band(d, t, [R(wf), F(wb)], s.waistband, "pwb", "waist", False, panel_id="waistband_L",
+             end_keys=("pwb_cf", "pwb_cb"), far_key="pwb_top_L", sagittal_ends=True)
+        made.append(d.meshes[-1])
     if s.cuff > 0:
         h2 = hem - s.cuff
         cfl = d.seam("pcuff_f_L", t, line(float(f_in(h2)), h2, HALF, h2))

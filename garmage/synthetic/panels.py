@@ -137,12 +137,19 @@ class PanelMesh:
 class _Chart:
     """Row/column arc-length chart of a surface over a parameter box."""
 
-    def __init__(self, surface: Surface, lo: np.ndarray, hi: np.ndarray, na: int = 36, nb: int = 36) -> None:
+    def __init__(self, surface: Surface, lo: np.ndarray, hi: np.ndarray, na: int = 36, nb: int = 36,
+                 develop=None) -> None:
         self.lo, self.hi = lo, hi
         self.na, self.nb = na, nb
         A = np.linspace(lo[0], hi[0], na)
         B = np.linspace(lo[1], hi[1], nb)
         AA, BB = np.meshgrid(A, B)  # (nb, na)
+        self.AA, self.BB = AA, BB
+        self._inv = None
+        if develop is not None:  # tables from an exact development (u, v) = develop(a, b)
+            uv = develop(AA.ravel(), BB.ravel())
+            self.U, self.V = uv[:, 0].reshape(nb, na), uv[:, 1].reshape(nb, na)
+            return
         P = surface.eval(AA.ravel(), BB.ravel()).reshape(nb, na, 3)
         du = np.linalg.norm(np.diff(P, axis=1), axis=2)
         dv = np.linalg.norm(np.diff(P, axis=0), axis=2)
@@ -315,7 +322,10 @@ def build_panel(spec: PanelSpec, pd: float, min_angle: float = 28.0) -> PanelMes
 
     lo, hi = all_p.min(axis=0), all_p.max(axis=0)
     pad = (hi - lo) * 0.02 + 1e-6
-    chart = _Chart(getattr(surf, "chart_surface", None) or surf, lo - pad, hi + pad)
+    if hasattr(surf, "develop"):  # a developable surface: its exact development is the chart
+        chart = _Chart(surf, lo - pad, hi + pad, na=max(64, 4 * len(all_p)), nb=3, develop=surf.develop)
+    else:
+        chart = _Chart(getattr(surf, "chart_surface", None) or surf, lo - pad, hi + pad)
     c0 = chart.forward(all_p[:, 0], all_p[:, 1])
     darts = []
     for d in spec.darts:
@@ -446,9 +456,91 @@ def _initial_flattening(m: PanelMesh) -> np.ndarray:
     return u
 
 
+def _flip_slivers(uv: np.ndarray, faces: np.ndarray, min_angle: float = 5.0, passes: int = 4) -> np.ndarray:
+    """Flip the longest interior edge of every 2D triangle whose smallest angle is below ``min_angle``
+    degrees, where the two triangles form a convex quad and the flip raises the smaller of their minimum
+    angles. The vertices (2D and 3D) stay; only the connectivity of a few triangles changes."""
+    from garmage.synthetic.checks import triangle_quality
+
+    F = faces.copy()
+    major = np.sign(np.median(signed_areas_2d(uv, F)))
+    for _ in range(passes):
+        ang, _ = triangle_quality(uv, F)
+        bad = np.flatnonzero(ang < min_angle)
+        if len(bad) == 0:
+            break
+        edge_faces: dict[tuple[int, int], list[int]] = {}
+        for f, tri in enumerate(F):
+            for k in range(3):
+                a, b = int(tri[k]), int(tri[(k + 1) % 3])
+                edge_faces.setdefault((min(a, b), max(a, b)), []).append(f)
+        changed = False
+        touched: set[int] = set()
+        for f in bad:
+            if f in touched:
+                continue
+            tri = F[f]
+            L = [np.linalg.norm(uv[tri[(k + 1) % 3]] - uv[tri[k]]) for k in range(3)]
+            k = int(np.argmax(L))
+            a, b, c = int(tri[k]), int(tri[(k + 1) % 3]), int(tri[(k + 2) % 3])
+            nb = [g for g in edge_faces.get((min(a, b), max(a, b)), []) if g != f]
+            if len(nb) != 1 or nb[0] in touched:
+                continue
+            g = nb[0]
+            d = int([v for v in F[g] if v != a and v != b][0])
+            if (min(c, d), max(c, d)) in edge_faces:
+                continue  # the new diagonal exists already: flipping would make a non-manifold edge
+            new = np.array([[a, d, c], [d, b, c]])
+            area = 0.5 * ((uv[new[:, 1], 0] - uv[new[:, 0], 0]) * (uv[new[:, 2], 1] - uv[new[:, 0], 1])
+                          - (uv[new[:, 1], 1] - uv[new[:, 0], 1]) * (uv[new[:, 2], 0] - uv[new[:, 0], 0]))
+            if not (np.sign(area[0]) == np.sign(area[1]) == major):
+                continue  # not a convex quad (or folded): the flip would fold
+            old_min = min(ang[f], ang[g])
+            na, _ = triangle_quality(uv, new)
+            if na.min() <= old_min:
+                continue
+            F[f], F[g] = new[0], new[1]  # (a, d, c), (d, b, c) keep the pair's orientation
+            touched.update((f, g))
+            changed = True
+        if not changed:
+            break
+    return F
+
+
+def _same_boundary(f0: np.ndarray, f1: np.ndarray) -> bool:
+    """Whether two triangulations of the same vertices have the same (directed) boundary edges."""
+    from garmage.mesh import boundary_edges
+
+    a, b = boundary_edges(f0), boundary_edges(f1)
+    return len(a) == len(b) and set(map(tuple, a.tolist())) == set(map(tuple, b.tolist()))
+
+
+def _seam_errors(m: PanelMesh, uv: np.ndarray) -> np.ndarray:
+    """Relative difference between the 2D and the 3D length of each seam usage of the piece: ``(u,)``."""
+    out = np.zeros(len(m.usages))
+    for k, (_, verts) in enumerate(m.usages):
+        v = np.asarray(verts)
+        if len(v) < 2:
+            continue
+        l3 = float(np.linalg.norm(np.diff(m.xyz[v], axis=0), axis=1).sum())
+        l2 = float(np.linalg.norm(np.diff(uv[v], axis=0), axis=1).sum())
+        if l3 > 0:
+            out[k] = abs(l2 - l3) / l3
+    return out
+
+
+def _seam_length_error(m: PanelMesh, uv: np.ndarray) -> float:
+    """Largest relative difference between the 2D and the 3D length of any seam of the piece."""
+    e = _seam_errors(m, uv)
+    return float(e.max()) if len(e) else 0.0
+
+
 def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: float, body,
              clearance: float = 0.003, arap_iters: int = 12, gap: float = 0.05,
-             boundary_weight: float = 15.0) -> Garment:
+             boundary_weight: float = 15.0, seam_tolerance: float = 0.008) -> Garment:
+    """Push the pieces clear of the avatar, flatten each (ARAP; the outline made length-true by
+    :func:`true_boundary` where a seam's 2D length is off its 3D length by more than ``seam_tolerance``,
+    so the two sides of every seam stay within twice that), lay the pieces out and stitch the seams."""
     _push_out(meshes, body, clearance)
     panels = []
     x_cursor = 0.0
@@ -456,7 +548,21 @@ def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: fl
         k = arap_iters if len(m.xyz) > 600 else (2 * arap_iters if len(m.xyz) > 250 else 3 * arap_iters)
         init = _initial_flattening(m)
         uv = arap(m.xyz, m.faces, init, iterations=k, max_iterations=k, tol=0.0, boundary_weight=boundary_weight)
-        uv = true_boundary(m.xyz, m.faces, uv)
+        boost = np.zeros(len(m.xyz), bool)
+        for _ in range(2):  # stiffen the seams that came out too long or short, re-solve from there
+            bad = _seam_errors(m, uv) > seam_tolerance
+            if not bad.any():
+                break
+            for (key, verts), b in zip(m.usages, bad):
+                if b:
+                    boost[np.asarray(verts)] = True
+            uv = arap(m.xyz, m.faces, uv, iterations=k, max_iterations=k, tol=0.0,
+                      boundary_weight=boundary_weight, boost=boost)
+        if _seam_length_error(m, uv) > seam_tolerance:  # the last resort: an exactly length-true outline
+            uv = true_boundary(m.xyz, m.faces, uv, iterations=16)  # (it costs interior distortion)
+        flipped = _flip_slivers(uv, m.faces)  # slivers the flattening made: better diagonals
+        if _same_boundary(m.faces, flipped):
+            m.faces = flipped
         uv = uv - [uv[:, 0].min() - x_cursor, uv[:, 1].min()]
         x_cursor = uv[:, 0].max() + gap
         panels.append(Panel(m.spec.id, m.spec.label, uv, m.xyz, m.faces, np.array([0.0, 1.0])))
