@@ -23,12 +23,12 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import triangle
 
 from garmage.garment import Garment, GarmentMeta, Panel, dedupe_stitches
 from garmage.mesh import signed_areas_2d
 from garmage.synthetic.flatten import arap, lscm, true_boundary
 from garmage.synthetic.surfaces import Surface
+from garmage.triangulate import TriangulationError, triangulate
 
 
 class DraftError(RuntimeError):
@@ -338,19 +338,13 @@ def build_panel(spec: PanelSpec, pd: float, min_angle: float = 28.0) -> PanelMes
     if int_seg:
         seg = np.r_[seg, np.asarray(int_seg)]
     _check_pslg(c0, seg, spec.id, pd)
-    center = c0.mean(axis=0)
-    max_area = 1.5 * math.sqrt(3.0) / 4.0 * 0.92
+    max_area = 1.5 * math.sqrt(3.0) / 4.0 * 0.92 * pd * pd     # ~1.5 equilateral triangles of side pd
     try:
-        out = triangle.triangulate({"vertices": (c0 - center) / pd, "segments": seg},
-                                   f"pq{min_angle:.3f}a{max_area:.6f}YYQ")
-    except Exception as ex:  # noqa: BLE001
-        raise DraftError(f"panel {spec.id}: triangulation failed ({ex})") from None
-    if "triangles" not in out or len(out["triangles"]) == 0:
-        raise DraftError(f"panel {spec.id}: triangulation produced no triangles")
-    V = np.asarray(out["vertices"], np.float64) * pd + center
-    F = np.asarray(out["triangles"], np.int64).reshape(-1, 3)
-    if len(V) < n_in or not np.allclose(V[:n_in], c0, atol=1e-9):
-        raise DraftError(f"panel {spec.id}: triangulation moved or dropped outline points")
+        tri = triangulate(c0, seg, min_angle=min_angle, max_area=max_area, scale=pd, keep_segments="all",
+                          where=f"panel {spec.id}")
+    except TriangulationError as ex:
+        raise DraftError(str(ex)) from None
+    V, F = tri.vertices, tri.faces
     extra = V[n_in:]
     if len(extra):
         ue = extra[:, 0].copy()
@@ -364,12 +358,6 @@ def build_panel(spec: PanelSpec, pd: float, min_angle: float = 28.0) -> PanelMes
         xyz = np.r_[all_x, ex3]
     else:
         xyz = all_x
-    used = np.zeros(len(V), bool)
-    used[F.ravel()] = True
-    if not used.all():
-        raise DraftError(f"panel {spec.id}: unused vertices after triangulation")
-    sa = signed_areas_2d(V, F)
-    F[sa < 0] = F[sa < 0][:, ::-1]
     return PanelMesh(spec, V, xyz, F, [], usages)
 
 
