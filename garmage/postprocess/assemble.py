@@ -40,9 +40,10 @@ class Reconstruction:
 
     garment : Garment
     source_index : (k,) int64 — Garmage panel index of each garment panel (empty panels are skipped)
-    loops : list (per garment panel) of list of Loop — the vectorised outline
-    seams : list of Seam — in garment panel indices
-    resampled : Resampled — the seam-aware boundary (pieces, sub-seams)
+    loops : list (per outlined panel) of list of Loop — the vectorised outlines
+    seams : list of Seam — in outlined-panel indices
+    resampled : Resampled — the seam-aware boundary (pieces, sub-seams), outlined-panel indices
+    garment_index : (n_outlined,) int64 — garment panel index of each outlined panel (-1: not meshed)
     skipped : list of (int, str) — Garmage panels left out and why
     timings : dict — seconds per step
     """
@@ -52,6 +53,7 @@ class Reconstruction:
     loops: list[list[Loop]]
     seams: list[Seam]
     resampled: Resampled
+    garment_index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     skipped: list[tuple[int, str]] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
 
@@ -201,9 +203,7 @@ def reconstruct(g: Garmage, stitches: np.ndarray | None = None, *, particle_dist
     garment = Garment(g.id or "garment", tuple(panels), vst, meta, max(len(panels), 32))
     t["total"] = time.perf_counter() - t0
     src = np.asarray(kept, np.int64)[final_index >= 0]
-    return Reconstruction(garment, src, [loops[k] for k in range(len(kept)) if final_index[k] >= 0],
-                          [sm for sm in seams if final_index[sm.a.panel] >= 0 and final_index[sm.b.panel] >= 0],
-                          res, skipped, t)
+    return Reconstruction(garment, src, loops, seams, res, final_index, skipped, t)
 
 
 def garment_from_garmage(g: Garmage, stitches: np.ndarray | None = None, *, particle_distance: float,
