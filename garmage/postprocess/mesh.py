@@ -8,11 +8,10 @@ points on the outline so that the seam points stay exactly the mesh boundary (re
 Triangle refuses; the original points then still come first). Triangles are counter-clockwise in uv.
 
 3D lift. Every vertex's 3D position is sampled from the Garmage: the vertex's pattern position maps to a
-continuous pixel position (pixel centres at integers); the four surrounding pixels are mixed bilinearly
-over those that are *valid* (``alpha > valid_alpha``), the weights renormalised; a vertex with no valid
-neighbour, and by default every outline vertex, takes the nearest valid pixel (sparse pooling stores the
-outline's own 3D position in the outline pixels, so this puts the boundary on the cloth's edge). Normalised
-xyz are mapped to metres by the panel's box. 2D and 3D therefore share the vertex order exactly.
+continuous pixel position (pixel centres at integers); inside, the four surrounding pixels are mixed
+bilinearly; in the band along the outline (where a neighbour is not a clean interior pixel) the local
+affine map of the nearest clean pixels is extrapolated to the vertex (:func:`lift_to_3d`). Normalised xyz
+are mapped to metres by the panel's box. 2D and 3D therefore share the vertex order exactly.
 """
 
 from __future__ import annotations
@@ -108,8 +107,15 @@ def triangulate_panel(loops: list[np.ndarray], *, max_edge: float, min_angle: fl
 
 
 def lift_to_3d(uv: np.ndarray, image: np.ndarray, frame: PanelFrame, *, valid_alpha: float = 0.0,
-               nearest: np.ndarray | None = None) -> np.ndarray:
+               nearest: np.ndarray | None = None, k: int = 9) -> np.ndarray:
     """3D positions ``(n, 3)`` metres of pattern points ``uv (n, 2)`` sampled from one geometry image.
+
+    A pixel is *valid* when ``alpha > valid_alpha`` and *clean* when its 3x3 neighbourhood is valid (its value
+    is then the surface at the pixel centre; sparse pooling gives outline pixels the mean of the outline
+    instead). A vertex whose four surrounding pixels are clean is mixed bilinearly; any other vertex (the
+    outline band) takes the least-squares affine map pixel -> xyz of its ``k`` nearest clean pixels,
+    evaluated at its own pixel position (exact on flat and affine pieces, no inward pull of the outline).
+    With fewer than 3 clean pixels, or for the vertices flagged ``nearest``, the nearest valid pixel is used.
 
     Parameters
     ----------
@@ -122,8 +128,11 @@ def lift_to_3d(uv: np.ndarray, image: np.ndarray, frame: PanelFrame, *, valid_al
     valid_alpha : float
         Pixels with ``alpha > valid_alpha`` hold geometry.
     nearest : (n,) bool, optional
-        Vertices that take the nearest valid pixel instead of the bilinear mix (the outline).
+        Vertices that take the nearest valid pixel.
+    k : int
+        Clean pixels per affine fit.
     """
+    from scipy.ndimage import binary_erosion
     from scipy.spatial import cKDTree
 
     R = image.shape[0]
@@ -131,26 +140,42 @@ def lift_to_3d(uv: np.ndarray, image: np.ndarray, frame: PanelFrame, *, valid_al
     valid = image[..., 3] > valid_alpha
     if not valid.any():
         raise MeshError("no valid pixel to sample 3D positions from")
+    clean = binary_erosion(valid, np.ones((3, 3), bool), border_value=0)
     r0 = np.floor(rc[:, 0]).astype(np.int64)
     c0 = np.floor(rc[:, 1]).astype(np.int64)
     fr, fc = rc[:, 0] - r0, rc[:, 1] - c0
-    acc = np.zeros((len(uv), 3))
-    wsum = np.zeros(len(uv))
+    xyz = np.zeros((len(uv), 3))
+    allclean = np.ones(len(uv), bool)
     for dr, dc, w in ((0, 0, (1 - fr) * (1 - fc)), (0, 1, (1 - fr) * fc), (1, 0, fr * (1 - fc)), (1, 1, fr * fc)):
         r, c = r0 + dr, c0 + dc
         inb = (r >= 0) & (r < R) & (c >= 0) & (c < R)
         rr, cc = np.clip(r, 0, R - 1), np.clip(c, 0, R - 1)
-        ok = inb & valid[rr, cc]
-        ww = np.where(ok, w, 0.0)
-        acc += ww[:, None] * image[rr, cc, :3]
-        wsum += ww
-    xyz = acc / np.maximum(wsum, 1e-12)[:, None]
-    need = wsum < 1e-6
-    if nearest is not None:
-        need |= np.asarray(nearest, bool)
-    if need.any():
+        allclean &= inb & clean[rr, cc]
+        xyz += w[:, None] * image[rr, cc, :3]
+    near = np.zeros(len(uv), bool) if nearest is None else np.asarray(nearest, bool).copy()
+    band = ~allclean & ~near
+    cp = np.argwhere(clean)
+    if band.any():
+        if len(cp) >= 3:
+            kk = min(k, len(cp))
+            _, nb = cKDTree(cp.astype(np.float64)).query(rc[band], kk)
+            nb = nb.reshape(-1, kk)
+            P = cp[nb].astype(np.float64)  # (b, k, 2)
+            A = np.concatenate([P - rc[band][:, None], np.ones(P.shape[:2] + (1,))], -1)  # centred at the vertex
+            Y = image[P[..., 0].astype(int), P[..., 1].astype(int), :3].astype(np.float64)  # (b, k, 3)
+            AtA = np.einsum("bki,bkj->bij", A, A) + 1e-9 * np.eye(3)
+            AtY = np.einsum("bki,bkj->bij", A, Y)
+            ok = np.linalg.matrix_rank(AtA) == 3
+            sol = np.zeros((len(A), 3, 3))
+            sol[ok] = np.linalg.solve(AtA[ok], AtY[ok])
+            idx = np.flatnonzero(band)
+            xyz[idx[ok]] = sol[ok, 2]  # the affine map at the vertex (offset row)
+            near[idx[~ok]] = True
+        else:
+            near |= band
+    if near.any():
         vp = np.argwhere(valid)
-        _, k = cKDTree(vp.astype(np.float64)).query(rc[need])
-        xyz[need] = image[vp[k, 0], vp[k, 1], :3]
+        _, j = cKDTree(vp.astype(np.float64)).query(rc[near])
+        xyz[near] = image[vp[j, 0], vp[j, 1], :3]
     bbox = np.asarray(frame.bbox, np.float64)
     return xyz * bbox[3:] + bbox[:3]
