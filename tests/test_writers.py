@@ -90,3 +90,17 @@ def test_garmentcode_from_plain_garment(tmp_path):
     path = write_garmentcode(g, tmp_path / "plain_specification.json")
     back = load_garment(path, edge_spacing=0.02)
     assert len(back.panels) == 2 and back.meta.attributes["n_garmentcode_stitches"] == len(spec["pattern"]["stitches"])
+
+
+@pytest.mark.parametrize("ext", ["usda", "usdc"])
+def test_usd_roundtrip(rec, tmp_path, ext):
+    pytest.importorskip("pxr")
+    from garmage.io.usd import read_usd, write_usd
+
+    h = rec.garment
+    back = read_usd(write_usd(h, tmp_path / f"toy.{ext}"))
+    assert [p.id for p in back.panels] == [p.id for p in h.panels] and back.labels == h.labels
+    assert np.array_equal(back.stitches, h.stitches) and back.meta.category == h.meta.category
+    for p, q in zip(h.panels, back.panels):
+        assert np.array_equal(p.faces, q.faces)
+        assert np.abs(p.xyz - q.xyz).max() < 1e-6 and np.abs(p.uv - q.uv).max() < 1e-6  # float32

@@ -154,8 +154,9 @@ def lift_to_3d(uv: np.ndarray, image: np.ndarray, frame: PanelFrame, *, valid_al
         xyz += w[:, None] * image[rr, cc, :3]
     near = np.zeros(len(uv), bool) if nearest is None else np.asarray(nearest, bool).copy()
     band = ~allclean & ~near
-    cp = np.argwhere(clean)
     if band.any():
+        # the k nearest clean pixels of a band vertex lie within a few pixels of the clean region's edge
+        cp = np.argwhere(clean & ~binary_erosion(clean, np.ones((3, 3), bool), iterations=4, border_value=0))
         if len(cp) >= 3:
             kk = min(k, len(cp))
             _, nb = cKDTree(cp.astype(np.float64)).query(rc[band], kk)
