@@ -8,8 +8,9 @@ stitches, and every ``--real`` file, e.g. the GarmageSet GLB, without stitches) 
 reconstruct (:func:`garmage.postprocess.reconstruct`), measure against the source
 (:func:`garmage.postprocess.metrics.reconstruction_report`: Panel-IoU, Chamfer mm, Stitch-F1 at 1 and 2 cm,
 per-triangle 2D/3D area ratios) and time post-processing and export (OBJ + sidecar, GLB, GarmentCode JSON)
-separately; every written file is read back (our OBJ, GLB and GarmentCode readers). Seconds are wall time in
-this process after a warm-up garment (numba / scipy import costs excluded).
+separately; every written file is read back (our OBJ, GLB and GarmentCode readers). Seconds are wall time
+(``*_s``) and this process's CPU time (``*_cpu_s``, what a free core would take; the two differ on a loaded
+machine) after a warm-up garment (numba / scipy import costs excluded). The run's load average is printed.
 """
 
 from __future__ import annotations
@@ -38,15 +39,15 @@ def one(g, R, args, out: Path) -> dict:
     from garmage.postprocess.metrics import reconstruction_report
 
     G = rasterize_garment(g, resolution=R)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rec = reconstruct(G, particle_distance=args.particle_distance, min_angle=args.min_angle)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     h = rec.garment
     base = out / f"{h.id}_{R}"
     write_obj(h, base.with_suffix(".obj"))
     write_glb(h, base.with_suffix(".glb"))
     spec = write_garmentcode(h, Path(f"{base}_specification.json"), rec)
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     o, b = read_obj(base.with_suffix(".obj")), read_glb(base.with_suffix(".glb"))
     m = load_garmentcode(spec, spacing=0.01)
     n_spec = len(json.loads(spec.read_text())["pattern"]["stitches"])
@@ -56,6 +57,7 @@ def one(g, R, args, out: Path) -> dict:
         rep[k].pop("panels")
     return {
         "garment": g.id, "resolution": R, "postprocess_s": t1 - t0, "export_s": t2 - t1,
+        "postprocess_cpu_s": c1 - c0, "export_cpu_s": c2 - c1,
         "timings": rec.timings, "seams": len(rec.seams), "skipped": rec.skipped, "source_stitches": int(len(g.stitches)),
         **rep,
         "readback": {"obj": o.n_vertices == h.n_vertices and np.array_equal(o.stitches, h.stitches),
@@ -103,8 +105,15 @@ def main() -> None:
             "postprocess_s_mean": float(np.mean([r["postprocess_s"] for r in rs])),
             "postprocess_s_max": float(np.max([r["postprocess_s"] for r in rs])),
             "export_s_mean": float(np.mean([r["export_s"] for r in rs])),
+            "postprocess_cpu_s_mean": float(np.mean([r["postprocess_cpu_s"] for r in rs])),
+            "postprocess_cpu_s_max": float(np.max([r["postprocess_cpu_s"] for r in rs])),
+            "export_cpu_s_mean": float(np.mean([r["export_cpu_s"] for r in rs])),
+            "export_cpu_s_max": float(np.max([r["export_cpu_s"] for r in rs])),
         }
+    import os
+
     print(json.dumps({"particle_distance": args.particle_distance, "min_angle": args.min_angle,
+                      "loadavg": os.getloadavg(),
                       "summary_corpus": summary, "rows": rows}, indent=1, default=float))
 
 

@@ -84,7 +84,7 @@ def _fit_bezier(pts: np.ndarray) -> tuple[np.ndarray, float]:
     d = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     t = np.r_[0.0, np.cumsum(d)] / max(d.sum(), 1e-15)
     P0, P3 = pts[0], pts[-1]
-    for _ in range(3):
+    for _ in range(2):
         b0, b1, b2, b3 = (1 - t) ** 3, 3 * t * (1 - t) ** 2, 3 * t**2 * (1 - t), t**3
         A = np.c_[b1, b2]
         rhs = pts - np.outer(b0, P0) - np.outer(b3, P3)

@@ -132,7 +132,7 @@ def lift_to_3d(uv: np.ndarray, image: np.ndarray, frame: PanelFrame, *, valid_al
     k : int
         Clean pixels per affine fit.
     """
-    from scipy.ndimage import binary_erosion
+    import cv2
     from scipy.spatial import cKDTree
 
     R = image.shape[0]
@@ -140,7 +140,9 @@ def lift_to_3d(uv: np.ndarray, image: np.ndarray, frame: PanelFrame, *, valid_al
     valid = image[..., 3] > valid_alpha
     if not valid.any():
         raise MeshError("no valid pixel to sample 3D positions from")
-    clean = binary_erosion(valid, np.ones((3, 3), bool), border_value=0)
+    v8 = valid.astype(np.uint8)
+    clean8 = cv2.erode(v8, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    clean = clean8 > 0
     r0 = np.floor(rc[:, 0]).astype(np.int64)
     c0 = np.floor(rc[:, 1]).astype(np.int64)
     fr, fc = rc[:, 0] - r0, rc[:, 1] - c0
@@ -156,7 +158,8 @@ def lift_to_3d(uv: np.ndarray, image: np.ndarray, frame: PanelFrame, *, valid_al
     band = ~allclean & ~near
     if band.any():
         # the k nearest clean pixels of a band vertex lie within a few pixels of the clean region's edge
-        cp = np.argwhere(clean & ~binary_erosion(clean, np.ones((3, 3), bool), iterations=4, border_value=0))
+        deep = cv2.erode(clean8, np.ones((9, 9), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+        cp = np.argwhere(clean & ~deep)
         if len(cp) >= 3:
             kk = min(k, len(cp))
             _, nb = cKDTree(cp.astype(np.float64)).query(rc[band], kk)
@@ -166,7 +169,7 @@ def lift_to_3d(uv: np.ndarray, image: np.ndarray, frame: PanelFrame, *, valid_al
             Y = image[P[..., 0].astype(int), P[..., 1].astype(int), :3].astype(np.float64)  # (b, k, 3)
             AtA = np.einsum("bki,bkj->bij", A, A) + 1e-9 * np.eye(3)
             AtY = np.einsum("bki,bkj->bij", A, Y)
-            ok = np.linalg.matrix_rank(AtA) == 3
+            ok = np.abs(np.linalg.det(AtA)) > 1e-6  # >= 3 non-collinear clean pixels (pixel units)
             sol = np.zeros((len(A), 3, 3))
             sol[ok] = np.linalg.solve(AtA[ok], AtY[ok])
             idx = np.flatnonzero(band)
