@@ -170,3 +170,25 @@ def test_stitch_f1_rule(toy):
     assert r["precision"] == 1.0 and r["recall"] == pytest.approx(len(half.stitches) / len(g.stitches))
     flipped = Garment("f", g.panels, g.stitches[:, ::-1])  # end order does not matter
     assert stitch_f1(flipped, g, tol=1e-6)["f1"] == 1.0
+
+
+def test_reconstruct_noisy_garmage_and_jigsaw_like_stitches(toy):
+    """Generated Garmages are soft and noisy and predicted stitches jitter and miss: still a valid garment."""
+    from scipy.ndimage import gaussian_filter
+
+    from garmage.garmage_image import Garmage
+    from garmage.postprocess import garment_from_garmage
+
+    g, G = toy
+    rng = np.random.default_rng(0)
+    img = G.images.copy()
+    img[..., 3] = np.clip(gaussian_filter(img[..., 3], (0, 0.7, 0.7)) + rng.normal(0, 0.08, img.shape[:3]), 0, 1)
+    img[..., :3] += rng.normal(0, 0.01, img[..., :3].shape)
+    noisy = Garmage(**{**G.__dict__, "images": img.astype(np.float32)})
+    keep = rng.random(len(G.stitches)) > 0.2
+    pan = np.floor(G.stitches[keep])  # jitter inside each end's own panel (the panel-pixel domain clamps)
+    st = pan + np.clip(G.stitches[keep] - pan + rng.normal(0, 0.5 / G.resolution, pan.shape), 0, 1 - 2**-16)
+    h = garment_from_garmage(noisy, st, particle_distance=0.01, min_angle=25, valid_alpha=0.5)
+    assert [len(p.boundary) for p in h.panels] == [1, 2]  # speckle islands and holes of noise dropped
+    assert min(panel_iou(g, h).values()) > 0.99
+    assert stitch_f1(h, g, tol=0.02)["f1"] > 0.9

@@ -7,6 +7,6 @@ equal point counts) -> :mod:`~garmage.postprocess.mesh` (constrained Delaunay, b
 holds the measures of a reconstruction (Panel-IoU, Chamfer, Stitch-F1, area ratios).
 """
 
-# (assemble imported lazily below)
+from garmage.postprocess.assemble import PAPER_PARTICLE_DISTANCE, Reconstruction, garment_from_garmage, reconstruct
 
-
+__all__ = ["PAPER_PARTICLE_DISTANCE", "Reconstruction", "garment_from_garmage", "reconstruct"]

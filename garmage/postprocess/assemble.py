@@ -73,7 +73,7 @@ def decode_stitch_points(stitches: np.ndarray, g: Garmage) -> tuple[np.ndarray, 
 
 def reconstruct(g: Garmage, stitches: np.ndarray | None = None, *, particle_distance: float, min_angle: float,
                 alpha_threshold: float = 0.5, valid_alpha: float = 0.0, corner_angle: float = 30.0,
-                window_px: float = 3.0, boundary_nearest: bool = False, gap_factor: float = 2.5,
+                window_px: float = 3.0, boundary_nearest: bool = False, gap_factor: float = 3.5,
                 min_stitches: int = 2, max_stitch_dist_px: float = 3.0) -> Reconstruction:
     """Rebuild a garment from a Garmage and point stitches.
 

@@ -9,9 +9,9 @@ Clustering rule (one seam = a run of stitches that advance together on both side
 by the unordered pair of loops they join (a dart or a same-loop seam has both ends on one loop; its ends are
 ordered by ``s``). In a group, stitches sorted by ``s_a`` are chained while consecutive ones are at most
 ``gap`` apart on side A *and* on side B (B measured cyclically) and B keeps one direction (steps of zero
-are gathers, allowed: many-to-one); ``gap = gap_factor`` times the group's median A step, at least
-``min_gap``. The first and last chains join across the loop start when they meet there. A chain of at
-least ``min_stitches`` stitches is a seam ``A[a0, a1] <-> B[b0, b1]`` (``a0 < a1``; ``b1 < b0`` = reversed
+are gathers, allowed: many-to-one); ``gap = gap_factor`` times the group's median A step (3.5: two
+missing stitches in a row still chain), at least ``min_gap``. The first and last chains join across the
+loop start when they meet there. A chain of at least ``min_stitches`` stitches is a seam ``A[a0, a1] <-> B[b0, b1]`` (``a0 < a1``; ``b1 < b0`` = reversed
 orientation), mapping A to B linearly in arc length. Seam ends within ``snap`` of a loop corner are moved
 onto it.
 
@@ -122,7 +122,7 @@ def _wrap(x: np.ndarray, L: float) -> np.ndarray:
 
 
 def cluster_seams(panel: np.ndarray, loop: np.ndarray, s: np.ndarray, lengths: dict[tuple[int, int], float], *,
-                  min_gap: float, gap_factor: float = 2.5, min_stitches: int = 2) -> list[Seam]:
+                  min_gap: float, gap_factor: float = 3.5, min_stitches: int = 2) -> list[Seam]:
     """Cluster located point stitches into seams (rule: module docstring).
 
     Parameters
