@@ -4,15 +4,16 @@ What is written (``properties.units_in_meter = 100``, centimetres; ``curvature_c
 
 * one panel per garment panel, named after its id, with the outer outline only (GarmentCode panels have no
   holes): ``vertices`` are the outline's break points in the panel's own pattern frame; ``edges`` follow the
-  outline (counter-clockwise), one per *piece* of the seam-aware resampling
+  outline (counter-clockwise), one or more per *piece* of the seam-aware resampling
   (:func:`garmage.postprocess.seams.resample_boundary`): corners and seam ends split edges, so each seam
   joins whole edges. An edge whose curve leaves its chord by more than ``straight_tol`` gets a cubic Bezier
   ``curvature`` fitted by least squares with fixed ends (control points in GarmentCode's relative form
-  ``start + a (end - start) + b perp``);
+  ``start + a (end - start) + b perp``); a piece one cubic cannot follow within ``bezier_tol`` is split
+  into 2, 4, ... equal arc-length edges, the two sides of a seam alike;
 * ``translation`` (cm) and ``rotation`` (extrinsic xyz Euler degrees) of the rigid placement that best maps
   ``(u, v, 0)`` onto the panel's 3D vertices (Kabsch, proper rotation): GarmentCode's flat placement, not
   the drape;
-* one stitch per sub-seam, ``[{"panel", "edge"}, {"panel", "edge"}]``, plus GarmentCode's third entry
+* one stitch per sub-seam part, ``[{"panel", "edge"}, {"panel", "edge"}]``, plus GarmentCode's third entry
   ``"right_wrong"`` when both edges run the same way (GarmentCode pairs the first edge's end with the
   second's start otherwise);
 * per panel ``"garmage_label"`` and at the top ``"garmage"`` (id, category, caption): ignored by GarmentCode.
@@ -79,27 +80,30 @@ def pattern_from_garment(g: Garment, *, corner_angle: float = 30.0):
     return loops, seams, res, np.arange(len(g.panels))
 
 
+_TT = np.linspace(0.0, 1.0, 129)
+_BT = np.c_[(1 - _TT) ** 3, 3 * _TT * (1 - _TT) ** 2, 3 * _TT**2 * (1 - _TT), _TT**3]  # (129, 4) Bernstein
+
+
 def _fit_bezier(pts: np.ndarray) -> tuple[np.ndarray, float]:
-    """Cubic Bezier with ends ``pts[0]``, ``pts[-1]`` fitted to ``pts (m, 2)``: ``(ctrl (4, 2), max error)``."""
+    """Cubic Bezier with ends ``pts[0]``, ``pts[-1]`` fitted to ``pts (m, 2)``: ``(ctrl (4, 2), max error)``.
+
+    Least squares for the two inner control points at chord-length parameters, then two rounds of
+    reparameterisation (each sample's nearest parameter on a dense evaluation); the error is the largest
+    distance (m) from a sample to the dense curve.
+    """
     d = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     t = np.r_[0.0, np.cumsum(d)] / max(d.sum(), 1e-15)
     P0, P3 = pts[0], pts[-1]
-    for _ in range(2):
+    for it in range(3):
         b0, b1, b2, b3 = (1 - t) ** 3, 3 * t * (1 - t) ** 2, 3 * t**2 * (1 - t), t**3
-        A = np.c_[b1, b2]
-        rhs = pts - np.outer(b0, P0) - np.outer(b3, P3)
-        sol, *_ = np.linalg.lstsq(A, rhs, rcond=None)
+        sol, *_ = np.linalg.lstsq(np.c_[b1, b2], pts - np.outer(b0, P0) - np.outer(b3, P3), rcond=None)
         ctrl = np.vstack([P0, sol, P3])
-        # reparameterise: nearest parameter on a dense evaluation
-        tt = np.linspace(0, 1, 257)
-        B = np.c_[(1 - tt) ** 3, 3 * tt * (1 - tt) ** 2, 3 * tt**2 * (1 - tt), tt**3] @ ctrl
-        k = np.argmin(((pts[:, None] - B[None]) ** 2).sum(-1), axis=1)
-        t = tt[k]
+        d2 = ((pts[:, None] - (_BT @ ctrl)[None]) ** 2).sum(-1)  # (m, 129)
+        if it == 2:
+            break
+        t = _TT[d2.argmin(1)]
         t[0], t[-1] = 0.0, 1.0
-    tt = np.linspace(0, 1, 257)
-    B = np.c_[(1 - tt) ** 3, 3 * tt * (1 - tt) ** 2, 3 * tt**2 * (1 - tt), tt**3] @ ctrl
-    err = float(np.sqrt(((pts[:, None] - B[None]) ** 2).sum(-1)).min(1).max())
-    return ctrl, err
+    return ctrl, float(np.sqrt(d2.min(1).max()))
 
 
 def _rigid(uv: np.ndarray, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -113,7 +117,20 @@ def _rigid(uv: np.ndarray, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, cy - R @ cx
 
 
-def garment_to_spec(g: Garment, pattern=None, *, straight_tol: float = 5e-4, corner_angle: float = 30.0) -> dict[str, Any]:
+def _parts_needed(loop, lo: float, hi: float, tol: float, max_parts: int = 16) -> int:
+    """Smallest power of two ``m`` such that each of ``m`` equal arc-length parts of ``[lo, hi]`` is a cubic
+    Bezier within ``tol`` (m) of the curve (capped at ``max_parts``)."""
+    m = 1
+    while m < max_parts:
+        edges = np.linspace(lo, hi, m + 1)
+        if all(_fit_bezier(loop.at(np.linspace(a, b, 33)))[1] <= tol for a, b in zip(edges[:-1], edges[1:])):
+            return m
+        m *= 2
+    return m
+
+
+def garment_to_spec(g: Garment, pattern=None, *, straight_tol: float = 5e-4, bezier_tol: float = 1e-3,
+                    corner_angle: float = 30.0) -> dict[str, Any]:
     """The GarmentCode JSON object of ``g`` (layout: module docstring).
 
     Parameters
@@ -124,6 +141,10 @@ def garment_to_spec(g: Garment, pattern=None, *, straight_tol: float = 5e-4, cor
         or the tuple of :func:`pattern_from_garment`; derived from ``g`` when None.
     straight_tol : float
         Largest deviation (m) from the chord for an edge written as a straight line.
+    bezier_tol : float
+        Largest deviation (m) of a written cubic Bezier from the curve: a piece that one cubic cannot follow
+        is split into 2, 4, ... equal arc-length edges (both sides of a seam alike, so every part is still
+        one edge-to-edge stitch).
     """
     from scipy.spatial.transform import Rotation
 
@@ -133,21 +154,36 @@ def garment_to_spec(g: Garment, pattern=None, *, straight_tol: float = 5e-4, cor
         loops, res, gidx = pattern.loops, pattern.resampled, pattern.garment_index
     else:
         loops, _, res, gidx = pattern
+    # parts per piece: a seam's two pieces get the same count
+    parts: dict[tuple[int, int, int], int] = {}
+    for pc in res.pieces:
+        if pc.seam is not None and pc.loop == 0:
+            parts[pc.seam] = _parts_needed(loops[pc.panel][0], pc.lo, pc.hi, bezier_tol)
+    for key in list(parts):
+        other = (key[0], key[1], 1 - key[2])
+        m = max(parts[key], parts.get(other, 1))
+        parts[key] = m
+        if other in parts:
+            parts[other] = m
     panels: dict[str, Any] = {}
-    edge_of: dict[tuple[int, int, int], tuple[str, int]] = {}  # (seam, sub, side) -> (panel name, edge)
+    edge_of: dict[tuple[int, int, int], list[tuple[str, int]]] = {}  # (seam, sub, side) -> edges, loop order
     order = []
     for k, L in enumerate(loops):
         gi = int(gidx[k])
         if gi < 0:
             continue
         p = g.panels[gi]
-        pcs = [pc for pc in res.pieces if pc.panel == k and pc.loop == 0]
         loop = L[0]
+        spans: list[tuple[float, float, tuple[int, int, int] | None]] = []
+        for pc in (pc for pc in res.pieces if pc.panel == k and pc.loop == 0):
+            m = parts[pc.seam] if pc.seam is not None else _parts_needed(loop, pc.lo, pc.hi, bezier_tol)
+            cut = np.linspace(pc.lo, pc.hi, m + 1)
+            spans += [(a, b, pc.seam) for a, b in zip(cut[:-1], cut[1:])]
         verts, edges = [], []
-        for e, pc in enumerate(pcs):
-            pts = loop.at(np.linspace(pc.lo, pc.hi, 33))
+        for e, (lo, hi, tag) in enumerate(spans):
+            pts = loop.at(np.linspace(lo, hi, 33))
             verts.append(pts[0])
-            edge: dict[str, Any] = {"endpoints": [e, (e + 1) % len(pcs)]}
+            edge: dict[str, Any] = {"endpoints": [e, (e + 1) % len(spans)]}
             chord = pts[-1] - pts[0]
             cl = float(np.linalg.norm(chord))
             perp = np.array([-chord[1], chord[0]])
@@ -157,14 +193,13 @@ def garment_to_spec(g: Garment, pattern=None, *, straight_tol: float = 5e-4, cor
                 rel = [[float((c - pts[0]) @ chord / cl**2), float((c - pts[0]) @ perp / cl**2)] for c in ctrl[1:3]]
                 edge["curvature"] = {"type": "cubic", "params": rel}
             edges.append(edge)
-            if pc.seam is not None:
-                edge_of[pc.seam] = (p.id, e)
-        verts = np.asarray(verts)
+            if tag is not None:
+                edge_of.setdefault(tag, []).append((p.id, e))
         R, t = _rigid(p.uv, p.xyz)
         panels[p.id] = {
             "translation": (t * UNITS).tolist(),
             "rotation": Rotation.from_matrix(R).as_euler("xyz", degrees=True).tolist(),
-            "vertices": (verts * UNITS).tolist(),
+            "vertices": (np.asarray(verts) * UNITS).tolist(),
             "edges": edges,
             "garmage_label": p.label,
         }
@@ -173,12 +208,15 @@ def garment_to_spec(g: Garment, pattern=None, *, straight_tol: float = 5e-4, cor
     for si, (sm, subs) in enumerate(res.sub_seams):
         for k, (a0, a1, b0, b1) in enumerate(subs):
             ea, eb = edge_of.get((si, k, 0)), edge_of.get((si, k, 1))
-            if ea is None or eb is None:
+            if ea is None or eb is None or len(ea) != len(eb):
                 continue  # a seam on a hole: GarmentCode panels have none
-            st: list[Any] = [{"panel": ea[0], "edge": ea[1]}, {"panel": eb[0], "edge": eb[1]}]
-            if b1 > b0:  # same direction as the A edge
-                st.append("right_wrong")
-            stitches.append(st)
+            same = b1 > b0  # B runs the same way as A
+            for j in range(len(ea)):
+                pb = eb[j] if same else eb[len(eb) - 1 - j]
+                st: list[Any] = [{"panel": ea[j][0], "edge": ea[j][1]}, {"panel": pb[0], "edge": pb[1]}]
+                if same:
+                    st.append("right_wrong")  # GarmentCode pairs end-to-start unless told otherwise
+                stitches.append(st)
     return {
         "pattern": {"panels": panels, "stitches": stitches, "panel_order": order},
         "properties": {"units_in_meter": UNITS, "curvature_coords": "relative"},
