@@ -29,7 +29,7 @@ sys.path.insert(0, str(REPO))
 
 
 def one(g, R, args, out: Path) -> dict:
-    from garmage.garmage_image import rasterize_garment
+    from garmage.rasterize import rasterize_garment
     from garmage.io.garmentcode import load_garmentcode
     from garmage.io.garmentcode_writer import write_garmentcode
     from garmage.io.glb import read_glb

@@ -7,7 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from garmage.garmage_image import PanelFrame, rasterize_garment
+from garmage.frames import PanelFrame
+from garmage.rasterize import rasterize_garment
 from garmage.garment import Garment, Panel
 from garmage.postprocess.assemble import reconstruct
 from garmage.postprocess.contours import panel_contours, signed_area

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from garmage.garmage_image import rasterize_garment
+from garmage.rasterize import rasterize_garment
 from garmage.io import load_garment, read_source_file
 from garmage.io.garmentcode import load_garmentcode
 from garmage.io.glb import read_glb

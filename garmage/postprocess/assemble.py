@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from garmage.garment import LABELS, MIN_PANEL_AREA, Garment, GarmentMeta, Panel, dedupe_stitches
-from garmage.garmage_image import Garmage, frame_of
+from garmage.frames import frame_of
+from garmage.garmage_image import Garmage
 from garmage.mesh import compact, triangle_areas_2d, triangle_areas_3d
 from garmage.postprocess.contours import panel_contours, pixels_to_pattern
 from garmage.postprocess.mesh import MeshError, lift_to_3d, triangulate_panel
@@ -89,8 +90,8 @@ def reconstruct(g: Garmage, stitches: np.ndarray | None = None, *, particle_dist
     alpha_threshold : float
         Contour iso-level.
     valid_alpha : float
-        Pixels with ``alpha > valid_alpha`` hold 3D geometry for the lift (0 on ground-truth Garmages; raise
-        it to ``alpha_threshold`` for generated, noisy ones).
+        Inside threshold (:func:`garmage.garmage_image.inside`) of the pixels that hold 3D geometry for the
+        lift: ``TOUCHED = 0`` on ground-truth Garmages, ``INSIDE = 0.5`` on generated, soft ones.
     corner_angle, window_px : float
         Corner filter threshold (degrees) and window (pixels), :mod:`.vectorize`.
     boundary_nearest : bool
@@ -159,7 +160,8 @@ def reconstruct(g: Garmage, stitches: np.ndarray | None = None, *, particle_dist
         bnd = res.boundary[k]
         nb = sum(len(x) for x in bnd)
         try:
-            uv, faces = triangulate_panel(bnd, max_edge=particle_distance, min_angle=min_angle)
+            uv, faces = triangulate_panel(bnd, max_edge=particle_distance, min_angle=min_angle,
+                                          where=f"panel {g.panel_ids[i] if i < len(g.panel_ids) else i!r}")
         except MeshError as e:
             skipped.append((i, str(e)))
             vmap.append(np.full(nb, -1, np.int64))

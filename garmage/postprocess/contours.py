@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from garmage.garmage_image import MIN_DIM, PanelFrame
+from garmage.frames import MIN_DIM, PanelFrame
 
 
 @dataclass(frozen=True)

@@ -1,11 +1,11 @@
 """Meshing of one panel: constrained Delaunay triangulation of its seam-resampled outline, and the 3D lift.
 
 Triangulation. The outline loops (outer first, then holes; their points are the panel's first vertices, in
-order) are the segments of a planar straight-line graph; each hole gets a seed point inside it. Shewchuk's
-Triangle builds a constrained quality Delaunay mesh with switches ``p q<min_angle> a<max_area> Y``:
-``max_area = 1.5 * sqrt(3) / 4 * max_edge**2`` (the GarmentCode reader's bound), ``Y`` forbids Steiner
-points on the outline so that the seam points stay exactly the mesh boundary (retried without ``Y`` if
-Triangle refuses; the original points then still come first). Triangles are counter-clockwise in uv.
+order) go through the project's one constrained-Delaunay wrapper, :func:`garmage.triangulate.triangulate_loops`
+(Shewchuk's Triangle, ``p q<min_angle> a<max_area> Y``): ``max_area = 1.5 * sqrt(3) / 4 * max_edge**2``
+(the GarmentCode reader's bound), no Steiner point on the outline, so the seam points are exactly the mesh
+boundary and come first. A self-crossing outline is refused (:class:`MeshError`); the panel is then
+reported as skipped by the caller. Triangles are counter-clockwise in uv.
 
 3D lift. Every vertex's 3D position is sampled from the Garmage: the vertex's pattern position maps to a
 continuous pixel position (pixel centres at integers); inside, the four surrounding pixels are mixed
@@ -20,8 +20,8 @@ import math
 
 import numpy as np
 
-from garmage.garmage_image import PanelFrame
-from garmage.mesh import signed_areas_2d
+from garmage.frames import PanelFrame
+from garmage.garmage_image import inside
 from garmage.postprocess.contours import pattern_to_pixels
 
 
@@ -29,28 +29,9 @@ class MeshError(ValueError):
     """A panel that cannot be meshed; one line naming the problem."""
 
 
-def _cdt(vertices: np.ndarray, segments: np.ndarray, holes: np.ndarray, switches: str) -> dict:
-    """The one call into ``triangle`` (constrained Delaunay); kept behind this function."""
-    import triangle
-
-    data = {"vertices": vertices, "segments": segments}
-    if len(holes):
-        data["holes"] = holes
-    return triangle.triangulate(data, switches)
-
-
-def _hole_seed(loop: np.ndarray) -> np.ndarray:
-    """A point strictly inside the simple polygon ``loop (n, 2)``: centroid of its largest CDT triangle."""
-    n = len(loop)
-    seg = np.c_[np.arange(n), (np.arange(n) + 1) % n]
-    out = _cdt(loop, seg, np.zeros((0, 2)), "pQ")
-    v, f = np.asarray(out["vertices"]), np.asarray(out["triangles"]).reshape(-1, 3)
-    a = np.abs(signed_areas_2d(v, f))
-    return v[f[int(np.argmax(a))]].mean(0)
-
-
-def triangulate_panel(loops: list[np.ndarray], *, max_edge: float, min_angle: float) -> tuple[np.ndarray, np.ndarray]:
-    """Quality CDT of a panel outline.
+def triangulate_panel(loops: list[np.ndarray], *, max_edge: float, min_angle: float,
+                      where: str = "") -> tuple[np.ndarray, np.ndarray]:
+    """Quality CDT of a panel outline through :func:`garmage.triangulate.triangulate_loops`.
 
     Parameters
     ----------
@@ -60,6 +41,8 @@ def triangulate_panel(loops: list[np.ndarray], *, max_edge: float, min_angle: fl
         Target edge length (m), the particle distance.
     min_angle : float
         Triangle's quality bound in degrees (at most 34).
+    where : str
+        Prefix of error messages.
 
     Returns
     -------
@@ -71,46 +54,30 @@ def triangulate_panel(loops: list[np.ndarray], *, max_edge: float, min_angle: fl
     Raises
     ------
     MeshError
+        A self-crossing outline or a failed triangulation (one line).
     """
+    from garmage.triangulate import TriangulationError, first_crossing, triangulate_loops
+
     if not 0 <= min_angle <= 34:
-        raise MeshError(f"min_angle must be in [0, 34] degrees, got {min_angle}")
-    pts = np.concatenate(loops)
-    n = len(pts)
-    off = np.r_[0, np.cumsum([len(l) for l in loops])]
-    seg = np.concatenate([np.c_[np.arange(a, b), np.r_[np.arange(a + 1, b), a]] for a, b in zip(off[:-1], off[1:])])
-    centre = pts.mean(0)
-    scale = float(max_edge)
-    v = (pts - centre) / scale
-    holes = np.array([_hole_seed(v[a:b]) for a, b in zip(off[1:-1], off[2:])]).reshape(-1, 2)
-    area = 1.5 * math.sqrt(3.0) / 4.0
-    out = None
-    for sw in (f"pq{min_angle:.4f}a{area:.6f}YQ", f"pq{min_angle:.4f}a{area:.6f}Q"):
-        try:
-            out = _cdt(v, seg, holes, sw)
-        except Exception:  # noqa: BLE001 - Triangle fails in many ways
-            out = None
-            continue
-        vv = np.asarray(out.get("vertices", np.zeros((0, 2))))
-        if len(vv) >= n and np.allclose(vv[:n], v, atol=1e-9) and len(out.get("triangles", [])):
-            break
-        out = None
-    if out is None:
-        raise MeshError(f"triangulation failed ({n} outline points)")
-    uv = np.asarray(out["vertices"], np.float64) * scale + centre
-    uv[:n] = pts
-    faces = np.asarray(out["triangles"], np.int64).reshape(-1, 3)
-    sa = signed_areas_2d(uv, faces)
-    faces = faces[np.abs(sa) > 1e-18]
-    sa = sa[np.abs(sa) > 1e-18]
-    faces[sa < 0] = faces[sa < 0][:, ::-1]
-    return uv, faces
+        raise MeshError(f"{where}: min_angle must be in [0, 34] degrees, got {min_angle}")
+    for k, lp in enumerate(loops):
+        hit = first_crossing(lp)
+        if hit is not None:
+            raise MeshError(f"{where}: outline loop {k} crosses itself (segments {hit[0]} and {hit[1]})")
+    d = float(max_edge)
+    try:
+        tri = triangulate_loops(loops, min_angle=min_angle, max_area=1.5 * math.sqrt(3.0) / 4.0 * d * d, scale=d,
+                                where=where)
+    except TriangulationError as e:
+        raise MeshError(str(e)) from None
+    return tri.vertices, tri.faces
 
 
 def lift_to_3d(uv: np.ndarray, image: np.ndarray, frame: PanelFrame, *, valid_alpha: float = 0.0,
                nearest: np.ndarray | None = None, k: int = 9) -> np.ndarray:
     """3D positions ``(n, 3)`` metres of pattern points ``uv (n, 2)`` sampled from one geometry image.
 
-    A pixel is *valid* when ``alpha > valid_alpha`` and *clean* when its 3x3 neighbourhood is valid (its value
+    A pixel is *valid* when :func:`garmage.garmage_image.inside` at ``valid_alpha`` and *clean* when its 3x3 neighbourhood is valid (its value
     is then the surface at the pixel centre; sparse pooling gives outline pixels the mean of the outline
     instead). A vertex whose four surrounding pixels are clean is mixed bilinearly; any other vertex (the
     outline band) takes the least-squares affine map pixel -> xyz of its ``k`` nearest clean pixels,
@@ -126,7 +93,8 @@ def lift_to_3d(uv: np.ndarray, image: np.ndarray, frame: PanelFrame, *, valid_al
     frame : PanelFrame
         The panel's frame (2D map and 3D box).
     valid_alpha : float
-        Pixels with ``alpha > valid_alpha`` hold geometry.
+        Inside threshold of the pixels that hold geometry (``TOUCHED = 0`` on ground truth, ``INSIDE = 0.5``
+        on generated soft alpha).
     nearest : (n,) bool, optional
         Vertices that take the nearest valid pixel.
     k : int
@@ -137,7 +105,7 @@ def lift_to_3d(uv: np.ndarray, image: np.ndarray, frame: PanelFrame, *, valid_al
 
     R = image.shape[0]
     rc = pattern_to_pixels(uv, frame, R)
-    valid = image[..., 3] > valid_alpha
+    valid = inside(image[..., 3], valid_alpha)
     if not valid.any():
         raise MeshError("no valid pixel to sample 3D positions from")
     v8 = valid.astype(np.uint8)

@@ -23,7 +23,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from garmage.garmage_image import PanelFrame, rasterize_panel_image, sample_mesh_surface
+from garmage.frames import PanelFrame
+from garmage.metrics import sample_mesh_surface
+from garmage.rasterize import rasterize_panel_image
 from garmage.garment import Garment, Panel
 from garmage.mesh import triangle_areas_2d, triangle_areas_3d
 
