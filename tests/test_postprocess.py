@@ -193,3 +193,14 @@ def test_reconstruct_noisy_garmage_and_jigsaw_like_stitches(toy):
     assert [len(p.boundary) for p in h.panels] == [1, 2]  # speckle islands and holes of noise dropped
     assert min(panel_iou(g, h).values()) > 0.99
     assert stitch_f1(h, g, tol=0.02)["f1"] > 0.9
+
+
+def test_empty_panel_is_skipped_and_its_stitches_dropped(toy):
+    from garmage.garmage_image import Garmage
+
+    g, G = toy
+    img = G.images.copy()
+    img[0, ..., 3] = 0.0  # the front vanished
+    r = reconstruct(Garmage(**{**G.__dict__, "images": img}), particle_distance=0.02, min_angle=20)
+    assert [p.id for p in r.garment.panels] == ["back"] and len(r.garment.stitches) == 0
+    assert r.skipped and r.skipped[0][0] == 0 and list(r.source_index) == [1]

@@ -191,13 +191,14 @@ def reconstruct(g: Garmage, stitches: np.ndarray | None = None, *, particle_dist
     if not panels:
         raise ValueError(f"Garmage {g.id!r}: no panel could be meshed")
     vst = res.stitches
-    if len(vst):
-        pk = final_index[vst[..., 0]]
-        vk = np.stack([np.where(pk[:, e] >= 0, vmap[0][:0].dtype.type(0), -1) for e in range(2)], 1)
+    if len(vst):  # outlined-panel vertex numbering -> final garment (dropped panels, compacted vertices)
+        pk = final_index[vst[..., 0]]  # (m, 2)
+        vk = np.full(pk.shape, -1, np.int64)
         for e in range(2):
             for k in np.unique(vst[:, e, 0]):
                 sel = vst[:, e, 0] == k
-                vk[sel, e] = vmap[k][vst[sel, e, 1]] if pk[sel, e][0] >= 0 else -1
+                if final_index[k] >= 0:
+                    vk[sel, e] = vmap[k][vst[sel, e, 1]]
         good = (pk >= 0).all(1) & (vk >= 0).all(1)
         vst = dedupe_stitches(np.stack([pk, vk], -1)[good])
     meta = GarmentMeta(category=g.category, caption=g.caption, source=f"garmage:{g.id}",
