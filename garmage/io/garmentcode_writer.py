@@ -80,30 +80,40 @@ def pattern_from_garment(g: Garment, *, corner_angle: float = 30.0):
     return loops, seams, res, np.arange(len(g.panels))
 
 
-_TT = np.linspace(0.0, 1.0, 129)
-_BT = np.c_[(1 - _TT) ** 3, 3 * _TT * (1 - _TT) ** 2, 3 * _TT**2 * (1 - _TT), _TT**3]  # (129, 4) Bernstein
+_TT = np.linspace(0.0, 1.0, 65)
+_BT = np.c_[(1 - _TT) ** 3, 3 * _TT * (1 - _TT) ** 2, 3 * _TT**2 * (1 - _TT), _TT**3]  # (65, 4) Bernstein
+
+
+def _fit_bezier_batch(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cubic Beziers with fixed ends fitted to ``pts (P, m, 2)``: ``(ctrl (P, 4, 2), max error (P,))``.
+
+    Least squares for the two inner control points at chord-length parameters, then one round of
+    reparameterisation (each sample's nearest parameter on a dense evaluation); the error is the largest
+    distance (m) from a sample to the dense curve. Vectorised over the ``P`` curves.
+    """
+    d = np.linalg.norm(np.diff(pts, axis=1), axis=2)  # (P, m-1)
+    t = np.concatenate([np.zeros((len(pts), 1)), np.cumsum(d, 1)], 1) / np.maximum(d.sum(1, keepdims=True), 1e-15)
+    P0, P3 = pts[:, 0], pts[:, -1]
+    for it in range(2):
+        b0, b1, b2, b3 = (1 - t) ** 3, 3 * t * (1 - t) ** 2, 3 * t**2 * (1 - t), t**3
+        A = np.stack([b1, b2], -1)  # (P, m, 2)
+        Y = pts - b0[..., None] * P0[:, None] - b3[..., None] * P3[:, None]
+        AtA = np.einsum("pki,pkj->pij", A, A) + 1e-12 * np.eye(2)
+        sol = np.linalg.solve(AtA, np.einsum("pki,pkj->pij", A, Y))  # (P, 2, 2)
+        ctrl = np.concatenate([P0[:, None], sol, P3[:, None]], 1)
+        dense = np.einsum("tk,pkd->ptd", _BT, ctrl)  # (P, 65, 2)
+        d2 = ((pts[:, :, None] - dense[:, None]) ** 2).sum(-1)  # (P, m, 65)
+        if it == 1:
+            break
+        t = _TT[d2.argmin(2)]
+        t[:, 0], t[:, -1] = 0.0, 1.0
+    return ctrl, np.sqrt(d2.min(2).max(1))
 
 
 def _fit_bezier(pts: np.ndarray) -> tuple[np.ndarray, float]:
-    """Cubic Bezier with ends ``pts[0]``, ``pts[-1]`` fitted to ``pts (m, 2)``: ``(ctrl (4, 2), max error)``.
-
-    Least squares for the two inner control points at chord-length parameters, then two rounds of
-    reparameterisation (each sample's nearest parameter on a dense evaluation); the error is the largest
-    distance (m) from a sample to the dense curve.
-    """
-    d = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    t = np.r_[0.0, np.cumsum(d)] / max(d.sum(), 1e-15)
-    P0, P3 = pts[0], pts[-1]
-    for it in range(3):
-        b0, b1, b2, b3 = (1 - t) ** 3, 3 * t * (1 - t) ** 2, 3 * t**2 * (1 - t), t**3
-        sol, *_ = np.linalg.lstsq(np.c_[b1, b2], pts - np.outer(b0, P0) - np.outer(b3, P3), rcond=None)
-        ctrl = np.vstack([P0, sol, P3])
-        d2 = ((pts[:, None] - (_BT @ ctrl)[None]) ** 2).sum(-1)  # (m, 129)
-        if it == 2:
-            break
-        t = _TT[d2.argmin(1)]
-        t[0], t[-1] = 0.0, 1.0
-    return ctrl, float(np.sqrt(d2.min(1).max()))
+    """One curve: ``pts (m, 2)`` -> ``(ctrl (4, 2), max error)`` (see :func:`_fit_bezier_batch`)."""
+    c, e = _fit_bezier_batch(np.asarray(pts, np.float64)[None])
+    return c[0], float(e[0])
 
 
 def _rigid(uv: np.ndarray, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -117,16 +127,28 @@ def _rigid(uv: np.ndarray, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, cy - R @ cx
 
 
-def _parts_needed(loop, lo: float, hi: float, tol: float, max_parts: int = 16) -> int:
-    """Smallest power of two ``m`` such that each of ``m`` equal arc-length parts of ``[lo, hi]`` is a cubic
-    Bezier within ``tol`` (m) of the curve (capped at ``max_parts``)."""
+def _parts_needed(loop, spans: list[tuple[float, float]], tol: float, max_parts: int = 16) -> list[int]:
+    """For each ``(lo, hi)`` of ``loop``, the smallest power of two ``m`` such that each of ``m`` equal
+    arc-length parts is a cubic Bezier within ``tol`` (m) of the curve (capped at ``max_parts``)."""
+    need = [max_parts] * len(spans)
+    todo = list(range(len(spans)))
     m = 1
-    while m < max_parts:
-        edges = np.linspace(lo, hi, m + 1)
-        if all(_fit_bezier(loop.at(np.linspace(a, b, 33)))[1] <= tol for a, b in zip(edges[:-1], edges[1:])):
-            return m
+    while todo and m < max_parts:
+        pts, owner = [], []
+        for k in todo:
+            lo, hi = spans[k]
+            cut = np.linspace(lo, hi, m + 1)
+            for a, b in zip(cut[:-1], cut[1:]):
+                pts.append(loop.at(np.linspace(a, b, 17)))
+                owner.append(k)
+        _, err = _fit_bezier_batch(np.stack(pts))
+        bad = {k for k, e in zip(owner, err) if e > tol}
+        for k in todo:
+            if k not in bad:
+                need[k] = m
+        todo = [k for k in todo if k in bad]
         m *= 2
-    return m
+    return need
 
 
 def garment_to_spec(g: Garment, pattern=None, *, straight_tol: float = 5e-4, bezier_tol: float = 1e-3,
@@ -154,42 +176,45 @@ def garment_to_spec(g: Garment, pattern=None, *, straight_tol: float = 5e-4, bez
         loops, res, gidx = pattern.loops, pattern.resampled, pattern.garment_index
     else:
         loops, _, res, gidx = pattern
-    # parts per piece: a seam's two pieces get the same count
-    parts: dict[tuple[int, int, int], int] = {}
-    for pc in res.pieces:
-        if pc.seam is not None and pc.loop == 0:
-            parts[pc.seam] = _parts_needed(loops[pc.panel][0], pc.lo, pc.hi, bezier_tol)
-    for key in list(parts):
-        other = (key[0], key[1], 1 - key[2])
-        m = max(parts[key], parts.get(other, 1))
-        parts[key] = m
-        if other in parts:
-            parts[other] = m
+    # parts per piece (a seam's two pieces get the same count)
+    parts: dict[tuple[int, int, int], int] = {}  # (panel, loop, piece index) -> parts
+    for k, L in enumerate(loops):
+        pcs = [(j, pc) for j, pc in enumerate(res.pieces) if pc.panel == k and pc.loop == 0]
+        for (j, _), m in zip(pcs, _parts_needed(L[0], [(pc.lo, pc.hi) for _, pc in pcs], bezier_tol)):
+            parts[j] = m
+    by_tag: dict[tuple[int, int, int], int] = {}
+    for j, pc in enumerate(res.pieces):
+        if pc.seam is not None and j in parts:
+            by_tag[pc.seam] = parts[j]
+    for j, pc in enumerate(res.pieces):
+        if pc.seam is not None and j in parts:
+            parts[j] = max(parts[j], by_tag.get((pc.seam[0], pc.seam[1], 1 - pc.seam[2]), 1))
+    # every written edge: (panel k, lo, hi, seam tag); fitted in one batch
+    spans: dict[int, list[tuple[float, float, tuple[int, int, int] | None]]] = {}
+    for j, pc in enumerate(res.pieces):
+        if pc.loop != 0 or int(gidx[pc.panel]) < 0:
+            continue
+        cut = np.linspace(pc.lo, pc.hi, parts[j] + 1)
+        spans.setdefault(pc.panel, []).extend((a, b, pc.seam) for a, b in zip(cut[:-1], cut[1:]))
+    keys = [(k, e) for k in spans for e in range(len(spans[k]))]
+    samples = np.stack([loops[k][0].at(np.linspace(spans[k][e][0], spans[k][e][1], 17)) for k, e in keys])
+    ctrls, _ = _fit_bezier_batch(samples)
+    fit = {key: (samples[n], ctrls[n]) for n, key in enumerate(keys)}
     panels: dict[str, Any] = {}
     edge_of: dict[tuple[int, int, int], list[tuple[str, int]]] = {}  # (seam, sub, side) -> edges, loop order
     order = []
-    for k, L in enumerate(loops):
-        gi = int(gidx[k])
-        if gi < 0:
-            continue
-        p = g.panels[gi]
-        loop = L[0]
-        spans: list[tuple[float, float, tuple[int, int, int] | None]] = []
-        for pc in (pc for pc in res.pieces if pc.panel == k and pc.loop == 0):
-            m = parts[pc.seam] if pc.seam is not None else _parts_needed(loop, pc.lo, pc.hi, bezier_tol)
-            cut = np.linspace(pc.lo, pc.hi, m + 1)
-            spans += [(a, b, pc.seam) for a, b in zip(cut[:-1], cut[1:])]
+    for k in spans:
+        p = g.panels[int(gidx[k])]
         verts, edges = [], []
-        for e, (lo, hi, tag) in enumerate(spans):
-            pts = loop.at(np.linspace(lo, hi, 33))
+        for e, (lo, hi, tag) in enumerate(spans[k]):
+            pts, ctrl = fit[(k, e)]
             verts.append(pts[0])
-            edge: dict[str, Any] = {"endpoints": [e, (e + 1) % len(spans)]}
+            edge: dict[str, Any] = {"endpoints": [e, (e + 1) % len(spans[k])]}
             chord = pts[-1] - pts[0]
             cl = float(np.linalg.norm(chord))
             perp = np.array([-chord[1], chord[0]])
             dev = float(np.abs((pts - pts[0]) @ perp).max() / max(cl, 1e-15))
             if dev > straight_tol and cl > 1e-9:
-                ctrl, _ = _fit_bezier(pts)
                 rel = [[float((c - pts[0]) @ chord / cl**2), float((c - pts[0]) @ perp / cl**2)] for c in ctrl[1:3]]
                 edge["curvature"] = {"type": "cubic", "params": rel}
             edges.append(edge)
