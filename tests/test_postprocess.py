@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -112,9 +110,7 @@ def test_triangulate_keeps_outline_and_quality():
 
 def test_reconstruct_toy_garment(toy):
     g, G = toy
-    t = time.perf_counter()
     rec = reconstruct(G, particle_distance=0.01, min_angle=25)
-    dt = time.perf_counter() - t
     h = rec.garment
     assert isinstance(h, Garment) and [p.id for p in h.panels] == ["front", "back"]
     assert [p.label for p in h.panels] == ["body_front", "body_back"] and h.meta.category == "tops"
@@ -132,7 +128,7 @@ def test_reconstruct_toy_garment(toy):
     assert rep["stitch_f1"]["0.011"]["f1"] > 0.95
     ar = rep["area_ratio"]["panels"]
     assert abs(ar["back"] - 1.0) < 5e-3  # flat back: 2D area = 3D area
-    assert dt < 2.0
+    assert set(rec.timings) >= {"contours", "vectorize", "seams", "mesh", "lift", "total"}  # speed: benchmarks/
 
 
 def test_reconstruct_without_stitches_and_with_external_ones(toy):
