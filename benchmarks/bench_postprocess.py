@@ -79,13 +79,17 @@ def main() -> None:
     from garmage.io import load_garment
     from garmage.synthetic import generate_garment
 
+    from _emit import Report
+
     garments = [generate_garment(i, args.seed) for i in range(args.corpus)] + [load_garment(p) for p in args.real]
     rows = []
+    live = Report()  # one JSON line per garment and resolution as it is measured
     with tempfile.TemporaryDirectory() as tmp:
         one(garments[0], args.resolutions[0], args, Path(tmp))  # warm-up
         for g in garments:
             for R in args.resolutions:
                 rows.append(one(g, R, args, Path(tmp)))
+                live[f"{g.id}@{R}"] = rows[-1]
     summary = {}
     for R in args.resolutions:
         rs = [r for r in rows if r["resolution"] == R and r["source_stitches"] > 0]
