@@ -12,7 +12,7 @@ from garmage.rasterize import rasterize_garment
 from garmage.io import load_garment, read_source_file
 from garmage.io.garmentcode import load_garmentcode
 from garmage.io.glb import read_glb
-from garmage.io.glb_writer import write_glb
+from garmage.io.glb_writer import read_glb_with_extras, write_glb
 from garmage.io.garmentcode_writer import garment_to_spec, write_garmentcode
 from garmage.io.obj import read_obj, write_obj
 from garmage.postprocess.assemble import reconstruct
@@ -62,6 +62,13 @@ def test_glb_roundtrip(rec, tmp_path, unit):
         assert _same_points(q.uv, p.uv) < 1e-6 and _same_points(q.xyz, p.xyz) < 1e-6  # float32 mm
     ex = pygltflib.GLTF2().load(str(path)).scenes[0].extras["garmage"]
     assert len(ex["stitches"]) == len(h.stitches) and [e["label"] for e in ex["panels"]] == h.labels
+    full = read_glb_with_extras(path)  # stitches, labels and metadata back, in the reader's vertex order
+    assert full.labels == h.labels and full.meta.category == h.meta.category and len(full.stitches) == len(h.stitches)
+    for k in range(len(h.stitches)):
+        for e in range(2):
+            i, v = h.stitches[k, e]
+            j, w = full.stitches[k, e]
+            assert i == j and np.abs(full.panels[j].uv[w] - h.panels[i].uv[v]).max() < 1e-6
     with pytest.raises(ValueError, match="position_unit"):
         write_glb(h, tmp_path / "x.glb", position_unit="cm")
 

@@ -10,6 +10,9 @@ with the same uv; for the opposite convention it reads back mirrored (``v -> 1 m
 
 What glTF has no place for — stitches, labels, warp, category, caption — goes in the scene's ``extras``
 under ``"garmage"`` (``stitches`` as garment-wide 0-based vertex pairs in panel order); glTF viewers ignore it.
+:func:`read_glb_with_extras` reads such a file with :func:`garmage.io.glb.read_glb` (which welds and reorders
+vertices) and puts labels, warp, metadata and stitches back, each written vertex matched to the read vertex
+at the same ``(xyz, uv)``.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from garmage.garment import Garment
 from garmage.io.atomic import atomic_path
 from garmage.mesh import vertex_normals
 
-__all__ = ["garment_to_glb", "write_glb"]
+__all__ = ["garment_to_glb", "write_glb", "read_glb_with_extras"]
 
 _SCALE = {"mm": 1000.0, "m": 1.0}
 
@@ -92,3 +95,55 @@ def write_glb(g: Garment, path: str | os.PathLike, *, position_unit: str = "mm")
     with atomic_path(path) as tmp:
         Path(tmp).write_bytes(data)
     return path
+
+
+def read_glb_with_extras(path: str | os.PathLike, max_panels: int = 32) -> Garment:
+    """:func:`garmage.io.glb.read_glb` plus what :func:`write_glb` stored in the scene extras.
+
+    Without ``extras.garmage`` (any other GLB) this is plain :func:`~garmage.io.glb.read_glb`.
+    """
+    import pygltflib as gl
+    from scipy.spatial import cKDTree
+
+    from garmage.garment import GarmentError, GarmentMeta, Panel
+    from garmage.io.glb import read_glb
+    from garmage.io.obj import FormatError
+
+    path = Path(path)
+    g = read_glb(path, max_panels=max_panels)
+    f = gl.GLTF2().load(str(path))
+    scene = f.scenes[f.scene or 0] if f.scenes else None
+    ex = (scene.extras or {}).get("garmage") if scene is not None and isinstance(scene.extras, dict) else None
+    if not ex:
+        return g
+    info = {e["id"]: e for e in ex.get("panels", [])}
+    panels, remap = [], []
+    for mesh in f.meshes:  # written order: one mesh per panel, named by id
+        q = next((p for p in g.panels if p.id == mesh.name), None)
+        if q is None:
+            raise FormatError(f"{path}: extras name panel {mesh.name!r}, which the file does not hold")
+        acc = f.accessors[mesh.primitives[0].attributes.POSITION]
+        bv = f.bufferViews[acc.bufferView]
+        blob = f.binary_blob()
+        pos = np.frombuffer(blob, "<f4", acc.count * 3, (bv.byteOffset or 0) + (acc.byteOffset or 0)).reshape(-1, 3)
+        scale = 1e-3 if ex.get("position_unit", "mm") == "mm" else 1.0
+        d, k = cKDTree(q.xyz).query(pos.astype(np.float64) * scale)
+        if len(d) and d.max() > 1e-5:
+            raise FormatError(f"{path}: panel {q.id!r}: written vertices do not match the read ones")
+        remap.append(k)
+        e = info.get(q.id, {})
+        panels.append(Panel(q.id, e.get("label", q.label), q.uv, q.xyz, q.faces, e.get("warp", q.warp)))
+    off = np.r_[0, np.cumsum([len(k) for k in remap])]
+    glob = np.asarray(ex.get("stitches", []), np.int64).reshape(-1, 2)
+    pi = np.searchsorted(off, glob, side="right") - 1
+    st = np.zeros((0, 2, 2), np.int64)
+    if len(glob):
+        local = glob - off[pi]
+        v = np.stack([remap[i][j] for i, j in zip(pi.ravel(), local.ravel())]).reshape(local.shape)
+        st = np.stack([pi, v], -1)
+    meta = GarmentMeta(category=ex.get("category", "unknown"), caption=ex.get("caption", ""),
+                       source=ex.get("source", "") or g.meta.source)
+    try:
+        return Garment(ex.get("id", g.id), tuple(panels), st, meta, max_panels)
+    except GarmentError as e:
+        raise FormatError(f"{path}: {e}") from None
