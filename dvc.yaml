@@ -15,6 +15,7 @@ stages:
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
     - garmage/io/obj.py
+    - garmage/io/safe.py
     - garmage/io/sidecar.py
     - garmage/mesh.py
     - garmage/split.py
@@ -41,6 +42,9 @@ stages:
     - ingest.n
     - ingest.seed
     - ingest.particle_distance
+    - ingest.max_file_mb
+    - ingest.max_coordinate_m
+    - ingest.max_failure_fraction
     outs:
     - data/garments
   rasterize:
@@ -57,6 +61,7 @@ stages:
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
     - garmage/io/obj.py
+    - garmage/io/safe.py
     - garmage/io/sidecar.py
     - garmage/mesh.py
     - garmage/modalities/__init__.py
@@ -86,6 +91,7 @@ stages:
     - rasterize.previews
     - rasterize.roundtrip_checks
     - rasterize.seed
+    - rasterize.max_failure_fraction
     outs:
     - data/garmages
   train_vae:
@@ -102,6 +108,7 @@ stages:
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
     - garmage/io/obj.py
+    - garmage/io/safe.py
     - garmage/io/sidecar.py
     - garmage/mesh.py
     - garmage/modalities/__init__.py
@@ -149,6 +156,7 @@ stages:
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
     - garmage/io/obj.py
+    - garmage/io/safe.py
     - garmage/io/sidecar.py
     - garmage/mesh.py
     - garmage/modalities/__init__.py

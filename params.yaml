@@ -11,6 +11,9 @@ ingest:
   min_angle: 25.0                # degrees, constrained Delaunay quality bound
   max_panels: 32
   workers: 0                     # 0 = one process per core
+  max_file_mb: 1024.0            # largest input file read (MiB); FIFOs, devices and folders are never read
+  max_coordinate_m: 100.0        # largest |coordinate| accepted, m (a garment is ~2 m across)
+  max_failure_fraction: 0.25     # the stage fails, output untouched, past this fraction of failed inputs
 
 tracking:
   experiment: garmagenet
@@ -40,6 +43,7 @@ rasterize:
   roundtrip_checks: 4
   seed: 0
   workers: 0
+  max_failure_fraction: 0.25     # the stage fails, output untouched, past this fraction of failed garments
 
 train_vae:
   size: cpu                      # cpu (fast CPU blocks, alpha as a BCE-trained logit) | paper (authors' AutoencoderKL layout) | tiny

@@ -7,14 +7,21 @@
 ``garmage params``   print a profile merged with the params file it extends
 ``garmage flow``     run the end-to-end Prefect flow once, or serve it on its cron schedule
 
-Exit codes: 0 success; 1 a batch finished but some inputs failed (each reported on one stderr line);
-2 bad usage, bad params or an unreadable input (one stderr line, no traceback).
+Exit codes: 0 success; 1 a batch finished but some inputs failed (each reported on one stderr line, the
+good outputs written); 2 bad usage, bad params, an unreadable input, an output folder the command refuses
+to replace, or a batch stage past its ``max_failure_fraction`` (one stderr line each, no traceback).
+``garmage stage NAME`` (what ``dvc repro`` runs) exits 0 when its failed inputs stay within the stage's
+``max_failure_fraction`` (they are still reported and listed in the manifest). A closed stdout (``garmage
+inspect X | head``) ends the command quietly with exit 1. Every message is one line: control characters in
+file names are escaped (``\n``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -22,13 +29,65 @@ from typing import Any, Sequence
 import numpy as np
 
 from garmage.config import ConfigError
-from stages.common import one_line
+from garmage.io.safe import printable
+from stages.common import OutputError, StageFailed, one_line
 from stages.ingest import SOURCES
 from stages.params import Params, load_params
 
 
 def _err(msg: str) -> None:
-    print(f"garmage: {msg}", file=sys.stderr)
+    """One stderr line ``garmage: msg`` (control characters escaped, so a file name cannot break it)."""
+    print(f"garmage: {printable(msg)}", file=sys.stderr)
+
+
+def _named(msg: str, path: object) -> str:
+    """``msg`` when it already names ``path``, else ``path: msg``."""
+    where = printable(path)
+    return msg if where in msg else f"{where}: {msg}"
+
+
+def _finite(x: Any) -> Any:
+    """``x`` with every non-finite float replaced by None (JSON has no NaN/Infinity)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, np.generic):
+        return _finite(x.item())
+    return x
+
+
+def _print_json(obj: Any, indent: int | None = None) -> None:
+    """Print strict JSON (non-finite numbers become null, never ``Infinity``)."""
+    print(json.dumps(_finite(obj), indent=indent, allow_nan=False, default=str))
+
+
+def _ranged(kind: type, lo: float | None = None, hi: float | None = None, lo_open: bool = False):
+    """An argparse type: a finite ``kind`` within ``[lo, hi]`` (``(lo, hi]`` when ``lo_open``)."""
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except (ValueError, OverflowError):
+            raise argparse.ArgumentTypeError(f"{printable(text)[:40]!r} is not {'an integer' if kind is int else 'a number'}")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+        if (lo is not None and (v < lo or (lo_open and v == lo))) or (hi is not None and v > hi):
+            left = "(" if lo_open else "["
+            raise argparse.ArgumentTypeError(f"{v} is outside {left}{lo}, {hi}]")
+        return v
+
+    parse.__name__ = kind.__name__
+    return parse
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``garmage: <command>: <problem>``, exit 2) and no usage dump."""
+
+    def error(self, message: str):  # noqa: D401
+        _err(f"{self.prog.removeprefix('garmage').strip() or 'usage'}: {message} (see {self.prog} --help)")
+        raise SystemExit(2)
 
 
 def _params(path: str | None) -> Params:
@@ -68,11 +127,10 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     try:
         fmt = detect_format(path)
         g = load_garment(path, edge_spacing=args.edge_spacing)
-    except (FormatError, ValueError, OSError) as e:
-        msg = one_line(e)
-        _err(msg if str(path) in msg else f"{path}: {msg}")
+    except (FormatError, ValueError, OSError, RecursionError, MemoryError) as e:
+        _err(_named(one_line(e), path))
         return 2
-    print(json.dumps(garment_summary(g, path, fmt), indent=None if args.compact else 2))
+    _print_json(garment_summary(g, path, fmt), indent=None if args.compact else 2)
     return 0
 
 
@@ -80,7 +138,11 @@ def _inspect_garmage(path: Path, args: argparse.Namespace) -> int:
     """A per-garment Garmage export (``<id>.npz``), a shard, or a sharded dataset folder."""
     import zipfile
 
+    from garmage.io.safe import check_regular
+
     try:
+        if not path.is_dir():
+            check_regular(path)
         if path.is_dir():
             from garmage.shards import summarize_dataset
 
@@ -98,16 +160,16 @@ def _inspect_garmage(path: Path, args: argparse.Namespace) -> int:
                 info = summarize_garmage_file(path)
     except Exception as e:  # a corrupt archive surfaces as many exception types; report it on one line
         msg = one_line(e)
-        _err(msg if str(path) in msg else f"{path}: not a readable Garmage file ({msg})")
+        _err(msg if printable(path) in msg else f"{printable(path)}: not a readable Garmage file ({msg})")
         return 2
-    print(json.dumps({"file": str(path), **info}, indent=None if args.compact else 2, default=str))
+    _print_json({"file": str(path), **info}, indent=None if args.compact else 2)
     return 0
 
 
 def _garment_files(src: Path) -> list[Path]:
     """A garment file, or the garment files of a folder (``raw/`` of a canonical folder, sidecars skipped)."""
-    if src.is_file():
-        return [src]
+    if not src.is_dir():
+        return [src]  # a file, or a FIFO/device the reader refuses with its own line
     raw = src / "raw"
     base = raw if raw.is_dir() else src
     return sorted(p for p in base.iterdir() if p.suffix.lower() in (".obj", ".glb", ".gltf", ".json")
@@ -127,50 +189,72 @@ def cmd_preview(args: argparse.Namespace) -> int:
             garments.append(load_garment(f))
         except (FormatError, ValueError, OSError) as e:
             failed += 1
-            _err(f"preview: skipped {one_line(e)}")
+            _err(f"preview: skipped {_named(one_line(e), f)}")
     if not garments:
         _err(f"{src}: no readable garments")
         return 2
     from garmage.render import contact_sheet
 
     out = contact_sheet(garments, args.out, cols=args.cols)
-    print(json.dumps({"out": str(out), "garments": len(garments), "failed": failed}))
+    _print_json({"out": str(out), "garments": len(garments), "failed": failed})
     return 1 if failed else 0
 
 
 def cmd_rasterize(args: argparse.Namespace) -> int:
-    """Per-garment export: ``<id>.npz`` (dims, bbox, images, labels, stitches, ...) for each input garment."""
+    """Per-garment export: ``<id>.npz`` (dims, bbox, images, labels, stitches, ...) for each input garment.
+
+    Each garment is written to ``OUT/<id>.npz`` (the id is a checked file-name component, so nothing lands
+    outside OUT). A second input with the id of an earlier one is a failure (reported, not written): the
+    first one wins, nothing is overwritten silently."""
     from garmage.garmage_image import rasterize_garment, save_garmage
     from garmage.io import FormatError, load_garment
+    from garmage.io.safe import child_path
+    from stages.common import is_own_bug
+    from stages.rasterize import MAX_RASTER
 
     try:
         cfg = _params(args.params).rasterize
     except ConfigError as e:
-        _err(str(e))
+        _err(one_line(e))
         return 2
-    res = args.resolution or cfg.resolution
-    ss = args.supersample or cfg.supersample
+    res = args.resolution if args.resolution is not None else cfg.resolution
+    ss = args.supersample if args.supersample is not None else cfg.supersample
+    if res * ss > MAX_RASTER:
+        _err(f"rasterize: --resolution * --supersample must be <= {MAX_RASTER}, got {res} * {ss}")
+        return 2
     src = Path(args.input)
-    if not src.exists():
+    if not os.path.lexists(src):
         _err(f"{src}: no such file or folder")
         return 2
-    files = _garment_files(src)
+    try:
+        files = _garment_files(src)
+    except OSError as e:
+        _err(f"{src}: cannot list ({e.strerror})")
+        return 2
     if not files:
         _err(f"{src}: no garment files")
         return 2
     out = Path(args.out)
+    if os.path.lexists(out) and not out.is_dir():
+        _err(f"{out}: exists and is not a folder")
+        return 2
     failed = written = 0
+    seen: dict[str, Path] = {}
     for f in files:
         try:
             g = load_garment(f)
+            if g.id in seen:
+                raise FormatError(f"{f}: duplicate garment id {g.id!r} (also {seen[g.id]}); not written")
             gm = rasterize_garment(g, resolution=res, supersample=ss, alpha=cfg.alpha)
-            save_garmage(out / f"{g.id}.npz", gm)
+            save_garmage(child_path(out, g.id, ".npz"), gm)
+            seen[g.id] = f
             written += 1
-        except (FormatError, ValueError, OSError, RuntimeError) as e:
+        except Exception as e:  # a bad input, unless our own code raised a bug type
+            if is_own_bug(e):
+                raise
             failed += 1
-            msg = one_line(e)
-            _err(f"rasterize: skipped {msg if str(f) in msg else f'{f}: {msg}'}")
-    print(json.dumps({"out": str(out), "garments": written, "failed": failed, "resolution": res}))
+            _err(f"rasterize: skipped {_named(one_line(e), f)}")
+    _print_json({"out": str(out), "garments": written, "failed": failed, "resolution": res})
     return 1 if failed else 0
 
 
@@ -197,16 +281,26 @@ def cmd_stage(args: argparse.Namespace) -> int:
         before = set(sys.modules)
         report = run_stage(name, params, dst, log=not args.no_log, **kw)
         _trace_imports(name, before)
+    except StageFailed as e:
+        _report_failures(name, e.failures)
+        _err(one_line(e))
+        return 2
     except (ConfigError, FormatError, ValueError, FileNotFoundError) as e:
         _err(one_line(e))
         return 2
-    for f, msg in report.failures:
-        _err(f"{name}: skipped {msg if f in msg else f + ': ' + msg}")
+    _report_failures(name, report.failures, report.warnings)
     fig = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in report.figures.items()
            if not k.startswith(("label_", "category_"))}
     extra = {"registered": report.info["registered"]} if "registered" in report.info else {}
-    print(json.dumps({"stage": name, "out": str(dst), **fig, "failures": len(report.failures), **extra}, default=str))
-    return 1 if report.failures else 0
+    _print_json({"stage": name, "out": str(dst), **fig, "failures": len(report.failures), **extra})
+    return 0  # failures within the stage's max_failure_fraction: reported, listed in the manifest
+
+
+def _report_failures(name: str, failures, warnings=()) -> None:
+    for f, msg in failures:
+        _err(f"{name}: skipped {_named(msg, f)}")
+    for f, msg in warnings:
+        _err(f"{name}: warning: {_named(msg, f)}")
 
 
 def _trace_imports(stage: str, before: set[str]) -> None:
@@ -267,15 +361,20 @@ def cmd_ingest(args: argparse.Namespace) -> int:
 
         params = with_section(_params(args.params), "ingest", source=args.source, input=args.input,
                               edge_spacing=args.edge_spacing, workers=args.workers, n=args.n, seed=args.seed,
-                              particle_distance=args.particle_distance)
+                              particle_distance=args.particle_distance,
+                              max_failure_fraction=args.max_failure_fraction, max_file_mb=args.max_file_mb,
+                              max_coordinate_m=args.max_coordinate_m)
         report = run_stage("ingest", params, args.out, log=not args.no_log)
+    except StageFailed as e:
+        _report_failures("ingest", e.failures)
+        _err(one_line(e))
+        return 2
     except (ConfigError, FormatError, ValueError) as e:
         _err(one_line(e))
         return 2
-    for f, msg in report.failures:
-        _err(f"ingest: skipped {msg if f in msg else f + ': ' + msg}")
+    _report_failures("ingest", report.failures, report.warnings)
     fig = report.figures
-    print(json.dumps({
+    _print_json({
         "stage": "ingest",
         "out": str(args.out),
         "garments": int(fig.get("garments", 0)),
@@ -283,7 +382,7 @@ def cmd_ingest(args: argparse.Namespace) -> int:
         "panels_mean": round(fig.get("panels_mean", 0.0), 3),
         "stitches_mean": round(fig.get("stitches_mean", 0.0), 3),
         "seconds": round(fig["seconds"], 3),
-    }))
+    })
     return 1 if report.failures else 0
 
 
@@ -292,7 +391,7 @@ def cmd_flow(args: argparse.Namespace) -> int:
         from flows.pipeline import garmage_pipeline
 
         result = garmage_pipeline(params_path=args.params or "params.yaml", root=args.root)
-        print(json.dumps(result, indent=2))
+        _print_json(result, indent=2)
         return 0
     from flows.deploy import serve
 
@@ -302,40 +401,52 @@ def cmd_flow(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from stages.registry import STAGES
-    ap = argparse.ArgumentParser(prog="garmage", description=__doc__.split("\n\n")[0])
-    sub = ap.add_subparsers(dest="command", required=True)
+    ap = _Parser(prog="garmage", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    frac = _ranged(float, 0.0, 1.0)
 
     p = sub.add_parser("ingest", help="read a garment source into canonical garments")
     p.add_argument("--source", choices=SOURCES, help="source format (default: params.yaml ingest.source)")
     p.add_argument("--input", help="source folder or file (default: params.yaml ingest.input)")
     p.add_argument("--out", required=True, help="output folder (GarmageSet layout + sidecars + manifest)")
     p.add_argument("--params", help="params file (default: ./params.yaml if present)")
-    p.add_argument("--edge-spacing", type=float, help="GarmentCode edge discretisation, metres")
-    p.add_argument("--workers", type=int, help="reader processes (0 = one per core)")
-    p.add_argument("--n", type=int, help="synthetic: number of garments")
-    p.add_argument("--seed", type=int, help="synthetic: corpus seed (also seeds the split)")
-    p.add_argument("--particle-distance", type=float, help="synthetic: mesh resolution in metres")
+    p.add_argument("--edge-spacing", type=_ranged(float, 0.0, 1.0, lo_open=True),
+                   help="GarmentCode edge discretisation, metres, in (0, 1]")
+    p.add_argument("--workers", type=_ranged(int, 0, 1024), help="reader processes (0 = one per core)")
+    p.add_argument("--n", type=_ranged(int, 1, 10_000_000), help="synthetic: number of garments")
+    p.add_argument("--seed", type=_ranged(int, 0, 2**32 - 1), help="synthetic: corpus seed (also seeds the split)")
+    p.add_argument("--particle-distance", type=_ranged(float, 0.0, 1.0),
+                   help="synthetic: mesh resolution in metres, in [0, 1] (0 = default)")
+    p.add_argument("--max-failure-fraction", type=frac,
+                   help="fail (output untouched) when more than this fraction of inputs fail, in [0, 1]")
+    p.add_argument("--max-file-mb", type=_ranged(float, 0.0, 1 << 20, lo_open=True),
+                   help="largest input file read, MiB (default: params.yaml ingest.max_file_mb)")
+    p.add_argument("--max-coordinate-m", type=_ranged(float, 0.0, 1e4, lo_open=True),
+                   help="largest absolute coordinate accepted, metres (default: params.yaml)")
     p.add_argument("--no-log", action="store_true", help="do not log the run to MLflow")
     p.set_defaults(func=cmd_ingest)
 
     p = sub.add_parser("preview", help="contact sheet PNG: 3D drape on the avatar + flat pattern per garment")
     p.add_argument("path", help="a garment file, or a folder of garments (canonical raw/ too)")
     p.add_argument("--out", required=True, help="output PNG")
-    p.add_argument("--max", type=int, default=48, help="at most this many garments (default 48)")
-    p.add_argument("--cols", type=int, default=6)
+    p.add_argument("--max", type=_ranged(int, 1, 10_000), default=48, help="at most this many garments (default 48)")
+    p.add_argument("--cols", type=_ranged(int, 1, 100), default=6)
     p.set_defaults(func=cmd_preview)
 
     p = sub.add_parser("inspect", help="print a JSON summary of a garment file")
     p.add_argument("path")
-    p.add_argument("--edge-spacing", type=float, default=0.01, help="GarmentCode edge discretisation, m")
+    p.add_argument("--edge-spacing", type=_ranged(float, 0.0, 1.0, lo_open=True), default=0.01,
+                   help="GarmentCode edge discretisation, m, in (0, 1]")
     p.add_argument("--compact", action="store_true", help="one-line JSON")
     p.set_defaults(func=cmd_inspect)
 
     p = sub.add_parser("rasterize", help="export one Garmage .npz per garment (any supported format)")
     p.add_argument("--input", required=True, help="a garment file, or a folder of them (canonical raw/ too)")
     p.add_argument("--out", required=True, help="output folder for <id>.npz")
-    p.add_argument("--resolution", type=int, help="image size R (default: params.yaml rasterize.resolution)")
-    p.add_argument("--supersample", type=int, help="supersampling factor (default: params.yaml)")
+    p.add_argument("--resolution", type=_ranged(int, 8, 4096),
+                   help="image size R in [8, 4096] (default: params.yaml rasterize.resolution)")
+    p.add_argument("--supersample", type=_ranged(int, 1, 16),
+                   help="supersampling factor in [1, 16] (default: params.yaml); R * supersample <= 8192")
     p.add_argument("--params", help="params file (default: ./params.yaml if present)")
     p.set_defaults(func=cmd_rasterize)
 
@@ -369,8 +480,32 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return int(args.func(args))
+    """Run one command; returns its exit code (argparse errors: 2). A closed stdout (``| head``) ends it
+    quietly with 1, Ctrl-C with 130, each with at most one stderr line and no traceback."""
+    try:
+        try:
+            args = build_parser().parse_args(argv)
+        except SystemExit as e:  # --help (0) or a usage error (2, already reported on one line)
+            return int(e.code or 0) if isinstance(e.code, int) else 2
+        rc = int(args.func(args))
+        sys.stdout.flush()
+        return rc
+    except BrokenPipeError:
+        _quiet_stdout()
+        return 1
+    except KeyboardInterrupt:
+        _err("interrupted")
+        return 130
+
+
+def _quiet_stdout() -> None:
+    """After EPIPE: point stdout at /dev/null so the interpreter's final flush does not fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):
+        pass
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ message naming the garment and the panel.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
@@ -43,6 +44,28 @@ CATEGORIES: tuple[str, ...] = ("tops", "outerwear", "pants", "skirts", "dresses"
 DEFAULT_MAX_PANELS = 32
 #: A panel whose 2D or 3D area is below this (m^2, i.e. 1 mm^2) is degenerate.
 MIN_PANEL_AREA = 1e-6
+
+
+#: A garment id becomes file names (``raw/<id>.obj``, ``<id>.npz``): one file-name component of word
+#: characters (any script), inner blanks and ``. _ - + @ = ~ # ( ) [ ]``, starting with a word character, at
+#: most 128 characters. No separators, no ``..``, no hidden names, no control characters, no commas
+#: (``captions.csv`` splits on the first comma), no surrounding blanks.
+_ID_RE = re.compile(r"[^\W](?:[\w.\-+@=~#()\[\] ]{0,126}[\w.\-+@=~#()\[\]])?")
+
+
+def id_problem(gid: object) -> str | None:
+    """Why ``gid`` cannot be a garment id (None when it can)."""
+    if not isinstance(gid, str):
+        return f"garment id must be a string, got {type(gid).__name__}"
+    if not gid:
+        return "garment id must be a non-empty string"
+    if _ID_RE.fullmatch(gid) is None or len(gid.encode("utf-8")) > 200:
+        return (f"garment id {gid[:80]!r} is not a safe file name (1-128 letters, digits, "
+                f"inner blanks or '._-+@=~#()[]', starting with a letter or digit)")
+    return None
+
+
+_PANEL_ID_BAD = re.compile("[\x00-\x1f\x7f-\x9f\u2028\u2029]")
 
 
 class GarmentError(ValueError):
@@ -191,6 +214,9 @@ def validate_panel(panel: Panel, garment_id: str) -> None:
 
     if not isinstance(pid, str) or not pid:
         _fail(garment_id, "panel id must be a non-empty string")
+    if _PANEL_ID_BAD.search(pid) or pid != pid.strip() or len(pid) > 256:
+        _fail(garment_id, f"panel id {pid[:80]!r}: control characters, surrounding blanks or over 256 "
+                          f"characters (it becomes an OBJ 'g' line)")
     if panel.label not in LABEL_INDEX:
         fail(f"label {panel.label!r} is not one of the 15 panel classes or 'unknown'")
     uv, xyz, faces, warp = panel.uv, panel.xyz, panel.faces, panel.warp
@@ -235,8 +261,9 @@ def validate_panel(panel: Panel, garment_id: str) -> None:
 def validate(g: Garment) -> None:
     """Check the whole garment; raise :class:`GarmentError` on the first problem."""
     gid = g.id
-    if not isinstance(gid, str) or not gid:
-        raise GarmentError("garment id must be a non-empty string")
+    problem = id_problem(gid)
+    if problem is not None:
+        raise GarmentError(problem)
     if len(g.panels) == 0:
         _fail(gid, "no panels")
     if len(g.panels) > g.max_panels:

@@ -84,7 +84,7 @@ def encode(cfg: EncodeConfig, vae_dir: str | os.PathLike, garmages_dir: str | os
     mean = train_rows.astype(np.float64).mean(0)
     std = np.maximum(train_rows.astype(np.float64).std(0), 1e-6)
     tokens = np.where(mask[..., None], (raw - mean) / std, 0.0).astype(np.float32)
-    with staged_output(out_dir) as tmp:
+    with staged_output(out_dir, "encode") as tmp:
         from garmage.io.atomic import atomic_path
 
         with atomic_path(tmp / "tokens.npz") as p:

@@ -7,8 +7,12 @@ Output (``data/garments/`` by default) is a GarmageSet-layout folder that the of
     captions.csv       uuid,text (no header)
     manifest.json      params, statistics, per-garment summary, failures, SHA-256 of every file
 
-A file that cannot be read is reported (one line each) and skipped; the others are still written. Files
-are read in parallel by a process pool (``workers``); results are collected in input order so the output
+A file that cannot be read is reported (one line each, listed under ``failures`` in the manifest) and
+skipped; the others are still written. The stage fails (and leaves ``out_dir`` as it was) only when more
+than ``max_failure_fraction`` of the inputs failed. An IndexError/KeyError/TypeError/AttributeError raised
+by this project's own code is a bug: it is re-raised, never counted as a bad input. Inputs are read
+through :mod:`garmage.io.safe` (regular files only, at most ``max_file_mb``, coordinates within
+``max_coordinate_m``). Files are read in parallel by a process pool (``workers``); results are collected in input order so the output
 bytes do not depend on scheduling.
 """
 
@@ -26,12 +30,14 @@ import numpy as np
 
 from garmage.config import ConfigError, to_dict
 from garmage.garment import LABELS
-from garmage.io import read_source_file, source_captions, source_files
+from garmage.io import read_source_file, source_captions_checked, source_files
 from garmage.io.atomic import atomic_write_json
 from garmage.io.garmageset import write_captions
 from garmage.io.obj import FormatError, write_obj
+from garmage.io.safe import child_path, read_limits
 from garmage.split import stratified_split
-from stages.common import StageReport, one_line, staged_output, write_manifest
+from stages.common import (StageReport, check_failure_fraction, is_own_bug, one_line, staged_output,
+                           write_manifest)
 
 
 SOURCES = ("synthetic", "garmageset", "garmentcode", "glb")
@@ -51,6 +57,9 @@ class IngestConfig:
     n : garments of the procedural corpus (``source: synthetic``).
     seed : seed of the procedural corpus and of the stratified train/val/test split.
     particle_distance : mesh resolution of the procedural corpus in metres (0 = its CPU default).
+    max_file_mb : the largest input file read, MiB (a larger one is a failed input).
+    max_coordinate_m : the largest absolute 2D/3D coordinate accepted, metres (a garment is ~2 m across).
+    max_failure_fraction : the stage fails when more than this fraction of its inputs failed (0 = any).
     """
 
     source: str = "synthetic"
@@ -62,8 +71,17 @@ class IngestConfig:
     n: int = 200
     seed: int = 0
     particle_distance: float = 0.0
+    max_file_mb: float = 1024.0
+    max_coordinate_m: float = 100.0
+    max_failure_fraction: float = 0.25
 
     def __post_init__(self) -> None:
+        if not 0 < self.max_file_mb <= 1 << 20:
+            raise ConfigError(f"ingest.max_file_mb: must be in (0, 1048576], got {self.max_file_mb}")
+        if not 0 < self.max_coordinate_m <= 1e4:
+            raise ConfigError(f"ingest.max_coordinate_m: must be in (0, 10000], got {self.max_coordinate_m}")
+        if not 0 <= self.max_failure_fraction <= 1:
+            raise ConfigError(f"ingest.max_failure_fraction: must be in [0, 1], got {self.max_failure_fraction}")
         if self.n < 1:
             raise ConfigError(f"ingest.n: must be >= 1, got {self.n}")
         if self.particle_distance < 0:
@@ -88,14 +106,19 @@ def _process_one(job: dict[str, Any]) -> dict[str, Any]:
     Garments never travel back to the parent process, so memory stays flat however large the corpus.
     """
     try:
-        if job["source"] == "synthetic":
-            from garmage.synthetic import generate_garment
+        with read_limits(**job["limits"]):
+            if job["source"] == "synthetic":
+                from garmage.synthetic import generate_garment
 
-            g = generate_garment(job["index"], job["seed"], **job["kw"])
-        else:
-            g = read_source_file(job["source"], job["file"], job["captions"], **job["kw"])
-    except (FormatError, ValueError, OSError, ArithmeticError) as e:
-        return {"file": job["file"], "error": one_line(e)}
+                g = generate_garment(job["index"], job["seed"], **job["kw"])
+            else:
+                g = read_source_file(job["source"], job["file"], job["captions"], **job["kw"])
+    except Exception as e:  # a bad input, unless our own code raised a bug type (then: re-raise)
+        if is_own_bug(e):
+            raise
+        msg = one_line(e)
+        return {"file": job["file"], "error": msg if msg.startswith(one_line(job["file"])) else
+                f"{one_line(job['file'])}: {type(e).__name__}: {msg}"}
     write_obj(g, job["part"])
     return {"file": job["file"], "summary": _summary(g)}
 
@@ -136,17 +159,24 @@ def corpus_statistics(items: list[dict[str, Any]]) -> dict[str, float]:
     return fig
 
 
-def _jobs(cfg: IngestConfig, src: Path, parts: Path) -> list[dict[str, Any]]:
+def _limits(cfg: IngestConfig) -> dict[str, Any]:
+    return {"max_bytes": int(cfg.max_file_mb * (1 << 20)), "max_coordinate_m": cfg.max_coordinate_m}
+
+
+def _jobs(cfg: IngestConfig, src: Path, parts: Path, warnings: list[tuple[str, str]]) -> list[dict[str, Any]]:
+    lim = _limits(cfg)
     if cfg.source == "synthetic":
         kw = {} if cfg.particle_distance <= 0 else {"particle_distance": cfg.particle_distance}
         return [{"source": "synthetic", "file": f"synthetic:{cfg.seed}:{i}", "index": i, "seed": cfg.seed,
-                 "kw": kw, "part": str(parts / f"{i:07d}.obj")} for i in range(cfg.n)]
+                 "kw": kw, "limits": lim, "part": str(parts / f"{i:07d}.obj")} for i in range(cfg.n)]
     files = source_files(cfg.source, src)
     if not files:
         raise FormatError(f"{src}: no {cfg.source} garment files found")
-    captions = source_captions(cfg.source, src)
+    with read_limits(**lim):
+        captions, problems = source_captions_checked(cfg.source, src)
+    warnings.extend(problems)
     kw = {"edge_spacing": cfg.edge_spacing, "min_angle": cfg.min_angle, "max_panels": cfg.max_panels}
-    return [{"source": cfg.source, "file": str(f), "captions": captions, "kw": kw,
+    return [{"source": cfg.source, "file": str(f), "captions": captions, "kw": kw, "limits": lim,
              "part": str(parts / f"{k:07d}.obj")} for k, f in enumerate(files)]
 
 
@@ -155,19 +185,23 @@ def ingest(cfg: IngestConfig, out_dir: str | os.PathLike, input_path: str | os.P
     (``source: synthetic``), and write canonical garments plus a stratified ``split.json`` to ``out_dir``.
 
     Returns a :class:`StageReport`; ``report.failures`` lists ``(file, one-line error)`` for every input that
-    could not be read. Raises :class:`FormatError` only when the source itself is missing or empty.
+    could not be read, ``report.warnings`` the skipped ``captions.csv`` lines. Raises :class:`FormatError`
+    when the source itself is missing or empty, :class:`~stages.common.OutputError` when ``out_dir`` is a
+    file or a folder that is not a previous ingest output, and :class:`~stages.common.StageFailed` when more
+    than ``cfg.max_failure_fraction`` of the inputs failed (``out_dir`` is then left as it was).
     """
     t0 = time.perf_counter()
     src = Path(input_path if input_path is not None else cfg.input)
     items: list[dict[str, Any]] = []
     failures: list[tuple[str, str]] = []
+    warnings: list[tuple[str, str]] = []
     seen: dict[str, str] = {}
     out = out_dir
-    with staged_output(out) as tmp:
+    with staged_output(out, "ingest") as tmp:
         parts = tmp / ".parts"
         parts.mkdir()
         (tmp / "raw").mkdir()
-        jobs = _jobs(cfg, src, parts)
+        jobs = _jobs(cfg, src, parts, warnings)
         workers = cfg.workers or (os.cpu_count() or 1)
         workers = max(1, min(workers, len(jobs)))
         if workers > 1:
@@ -179,6 +213,7 @@ def ingest(cfg: IngestConfig, out_dir: str | os.PathLike, input_path: str | os.P
             for job in jobs:
                 _collect(_process_one(job), job, tmp, seen, items, failures)
         shutil.rmtree(parts)
+        check_failure_fraction("ingest", len(jobs), failures, cfg.max_failure_fraction)
         write_captions({it["id"]: it["caption"] for it in items}, tmp / "captions.csv")
         split = stratified_split([it["id"] for it in items], [it["category"] for it in items], cfg.seed)
         atomic_write_json(tmp / "split.json", {s: [g for g in sorted(split) if split[g] == s]
@@ -188,14 +223,15 @@ def ingest(cfg: IngestConfig, out_dir: str | os.PathLike, input_path: str | os.P
         figures = corpus_statistics(items)
         figures["failed"] = float(len(failures))
         params = {"input": str(src) if cfg.source != "synthetic" else "", **to_dict(cfg)}
-        write_manifest(tmp, "ingest", params, figures, items, failures)
+        write_manifest(tmp, "ingest", params, figures, items, failures,
+                       {"warnings": [{"file": f, "warning": w} for f, w in warnings]})
     dt = time.perf_counter() - t0
     timing = {
         "seconds": dt,
         "garments_per_second": len(items) / dt if dt > 0 else 0.0,
         "workers": float(workers),
     }
-    return StageReport("ingest", Path(out), {**figures, **timing}, failures, {"items": items})
+    return StageReport("ingest", Path(out), {**figures, **timing}, failures, {"items": items}, warnings)
 
 
 def _collect(r: dict[str, Any], job: dict[str, Any], tmp: Path, seen: dict[str, str],
@@ -208,11 +244,12 @@ def _collect(r: dict[str, Any], job: dict[str, Any], tmp: Path, seen: dict[str, 
     gid = summ["id"]
     part = Path(job["part"])
     if gid in seen:
-        failures.append((r["file"], f"{r['file']}: duplicate garment id {gid!r} (also {seen[gid]})"))
+        failures.append((r["file"], f"{one_line(r['file'])}: duplicate garment id {gid!r} (also "
+                                    f"{one_line(seen[gid])})"))
         part.unlink(missing_ok=True)
         part.with_suffix(".json").unlink(missing_ok=True)
         return
     seen[gid] = r["file"]
-    os.replace(part, tmp / "raw" / f"{gid}.obj")
-    os.replace(part.with_suffix(".json"), tmp / "raw" / f"{gid}.json")
+    os.replace(part, child_path(tmp / "raw", gid, ".obj"))
+    os.replace(part.with_suffix(".json"), child_path(tmp / "raw", gid, ".json"))
     items.append(summ)

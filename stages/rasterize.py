@@ -15,13 +15,16 @@ ids it does not list fall back to the hash rule), otherwise it is deterministic 
 [:8], 16) / 2^32``; ``u < 0.8`` train, ``u < 0.9`` val, else test. Within a split, ids are sorted and cut
 into shards of ``shard_size``. Shards are the unit of parallel work (a process pool of ``workers``; each
 worker holds one garment at a time and writes its shard itself, so memory stays flat) and the output bytes
-do not depend on scheduling. A garment that fails is reported in ``report.failures`` and skipped.
+do not depend on scheduling. A garment that fails is reported in ``report.failures`` (and the manifest's
+``failures``) and skipped; a garment whose id is not its file's stem (a sidecar ``"id"`` edited by hand,
+which could make two files one garment) is such a failure. The stage fails, leaving ``out_dir`` as it was,
+only when more than ``max_failure_fraction`` of the garments failed; an IndexError/KeyError/TypeError/
+AttributeError raised by this project's own code is a bug and is re-raised, never counted.
 """
 
 from __future__ import annotations
 
 import hashlib
-import json
 import multiprocessing
 import os
 import time
@@ -33,7 +36,8 @@ from typing import Any
 import numpy as np
 
 from garmage.config import ConfigError, to_dict
-from stages.common import StageReport, staged_output, write_manifest
+from stages.common import (StageReport, check_failure_fraction, is_own_bug, one_line, staged_output,
+                           write_manifest)
 
 
 @dataclass(frozen=True)
@@ -59,6 +63,7 @@ class RasterizeConfig:
         are measured for every garment).
     seed : seed of the point-cloud sampling (per garment: seed + crc of the id).
     workers : processes (0 = one per core).
+    max_failure_fraction : the stage fails when more than this fraction of the garments failed (0 = any).
     """
 
     resolution: int = 256
@@ -79,10 +84,17 @@ class RasterizeConfig:
     roundtrip_checks: int = 4
     seed: int = 0
     workers: int = 0
+    max_failure_fraction: float = 0.25
 
     def __post_init__(self) -> None:
         def bad(key: str, msg: str) -> None:
             raise ConfigError(f"rasterize.{key}: {msg}, got {getattr(self, key)!r}")
+
+        if not 0 <= self.max_failure_fraction <= 1:
+            bad("max_failure_fraction", "must be in [0, 1]")
+        if self.resolution * self.supersample > MAX_RASTER:
+            raise ConfigError(f"rasterize: resolution * supersample must be <= {MAX_RASTER} (the raster buffer), "
+                              f"got {self.resolution} * {self.supersample}")
 
         if not 8 <= self.resolution <= 4096:
             bad("resolution", "must be in [8, 4096]")
@@ -117,7 +129,8 @@ class RasterizeConfig:
 
 
 
-_ERRORS = (ValueError, OSError, RuntimeError, IndexError, KeyError, ArithmeticError)
+#: The largest raster side (``resolution * supersample``): 8192^2 buffers take ~1 GB; the paper uses 1024.
+MAX_RASTER = 8192
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -133,7 +146,10 @@ def hash_split(gid: str) -> str:
 
 def read_split(path: str | os.PathLike) -> dict[str, str]:
     """``split.json`` as ``{id: split}``; accepts ``{"train": [ids], ...}`` or ``{id: split}``."""
-    d = json.loads(Path(path).read_text(encoding="utf-8"))
+    from garmage.garment import id_problem
+    from garmage.io.safe import load_json
+
+    d = load_json(path)
     if not isinstance(d, dict):
         raise ValueError(f"{path}: split file must be a JSON object")
     out: dict[str, str] = {}
@@ -145,6 +161,9 @@ def read_split(path: str | os.PathLike) -> dict[str, str]:
             out[str(k)] = v
         else:
             raise ValueError(f"{path}: entry {k!r} must be a list of ids or a split name")
+    bad = sorted({s for s in out.values() if id_problem(s) is not None})
+    if bad:  # split names become shard file names
+        raise ValueError(f"{path}: split name {bad[0][:60]!r} is not a safe file name")
     return out
 
 
@@ -245,8 +264,10 @@ def _preview(g, rec, path: Path) -> None:
 
 
 def _one_line(e: BaseException) -> str:
-    msg = str(e).strip().splitlines()
-    return f"{type(e).__name__}: {msg[0]}" if msg else type(e).__name__
+    from garmage.io.obj import FormatError
+
+    msg = one_line(e)
+    return msg if isinstance(e, FormatError) else f"{type(e).__name__}: {msg}"
 
 
 def _init_worker() -> None:
@@ -257,7 +278,9 @@ def _init_worker() -> None:
 
 def _run_shard(job: dict[str, Any]) -> dict[str, Any]:
     """Worker: rasterize the garments of one shard and write it. Returns items, failures and timings."""
+    from garmage.io import checked
     from garmage.io.obj import read_obj
+    from garmage.io.safe import child_path
     from garmage.shards import ShardWriter
 
     cfg = RasterizeConfig(**job["cfg"])
@@ -268,7 +291,10 @@ def _run_shard(job: dict[str, Any]) -> dict[str, Any]:
     try:
         for path in job["paths"]:
             try:
-                g = read_obj(path)
+                g = checked(read_obj(path), path)
+                if g.id != Path(path).stem:
+                    raise ValueError(f"{path}: garment id {g.id!r} (its sidecar's \"id\") differs from the file "
+                                     f"name; a canonical garment is raw/<id>.obj")
                 t0 = time.perf_counter()
                 rec = process_garment(g, cfg, timings)
                 t1 = time.perf_counter()
@@ -277,7 +303,7 @@ def _run_shard(job: dict[str, Any]) -> dict[str, Any]:
                 timings["write"] = timings.get("write", 0.0) + (t2 - t1)
                 figs = _checks(g, rec, g.id in job["check"])
                 if g.id in job["preview"]:
-                    _preview(g, rec, out / "previews" / f"{g.id}.png")
+                    _preview(g, rec, child_path(out / "previews", g.id, ".png"))
                 items.append({
                     "id": g.id, "split": job["split"], "shard": job["file"], "slot": slot,
                     "panels": len(g.panels), "stitches": int(len(g.stitches)), "caption": g.meta.caption,
@@ -285,7 +311,9 @@ def _run_shard(job: dict[str, Any]) -> dict[str, Any]:
                     "point_cloud_points": len(rec.point_cloud) if rec.point_cloud is not None else 0,
                     **figs,
                 })
-            except _ERRORS as e:
+            except Exception as e:  # a bad input, unless our own code raised a bug type (then: re-raise)
+                if is_own_bug(e):
+                    raise
                 failures.append((str(path), _one_line(e)))
         if writer.ids:
             info = writer.close()
@@ -345,7 +373,7 @@ def rasterize(cfg: RasterizeConfig, garments_dir: str | os.PathLike, out_dir: st
     preview = set(order[: cfg.previews])
     check = set(order[: cfg.roundtrip_checks])
     jobs = []
-    with staged_output(out_dir) as tmp:
+    with staged_output(out_dir, "rasterize") as tmp:
         for split in sorted(set(splits.values()), key=lambda s: (s not in ("train", "val", "test"), s)):
             ids = [g for g in order if splits[g] == split]
             for k, part in enumerate(chunk(ids, cfg.shard_size)):
@@ -374,6 +402,7 @@ def rasterize(cfg: RasterizeConfig, garments_dir: str | os.PathLike, out_dir: st
             if r["shard"] is not None:
                 shards.append({"file": job["file"], "split": job["split"], "ids": r["shard"]["ids"],
                                "bytes": r["shard"]["bytes"]})
+        check_failure_fraction("rasterize", len(files), failures, cfg.max_failure_fraction)
         done = {it["id"] for it in items}
         from garmage.io.atomic import atomic_write_json
 

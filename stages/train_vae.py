@@ -143,7 +143,7 @@ def train_vae(cfg: VAEStageConfig, garmages_dir: str | os.PathLike, out_dir: str
     data = EpochBatches(len(tr_img), bs, make_batch, seed=tc.seed)
     total = tc.epochs * len(data) if tc.epochs > 0 else tc.steps
     tcfg = replace(tc, batch_size=bs, warmup_steps=min(tc.warmup_steps, total // 4))
-    with staged_output(out_dir) as tmp:
+    with staged_output(out_dir, "train_vae") as tmp:
         res = train(model, loss, data, tcfg, out_dir=tmp, resume=False, on_metrics=on_metrics, device=device,
                     model_config={"model": mcfg.to_dict(), "model_class": "GarmageVAE", "stage": to_dict(cfg)})
         (tmp / "checkpoint.pt").unlink(missing_ok=True)

@@ -1,8 +1,16 @@
 """Process environment for the orchestration layer: where Prefect and MLflow keep their state.
 
-Everything lives under the repository's ignored ``.state/`` (or ``$GARMAGE_STATE``) unless the user set the
-variable already: a Prefect API URL, an MLflow tracking URI, ``PREFECT_HOME`` all win over these defaults.
-Imported (and applied) before Prefect itself, by ``tasks/__init__.py`` and ``flows/__init__.py``.
+The state folder (Prefect home, MLflow store, stage cache records) is, first match wins:
+
+1. ``$GARMAGE_STATE`` when set;
+2. ``<checkout>/.state`` (ignored by git) when the current folder is inside a checkout of this project —
+   the nearest folder at or above it holding both ``dvc.yaml`` and ``params.yaml``;
+3. otherwise a per-user folder: ``$XDG_STATE_HOME/garmagenet``, or ``~/.local/state/garmagenet``.
+
+So running the CLI from an arbitrary folder never litters it with ``.state/``. A Prefect API URL, an
+MLflow tracking URI or ``PREFECT_HOME`` the user set already win over these defaults. Nothing is created
+here: the folder is made when something is first written to it. Imported (and applied) before Prefect
+itself, by ``tasks/__init__.py`` and ``flows/__init__.py``.
 """
 
 from __future__ import annotations
@@ -11,8 +19,34 @@ import os
 from pathlib import Path
 
 
+def checkout_root(start: str | os.PathLike | None = None) -> Path | None:
+    """The nearest folder at or above ``start`` (default: the current folder) holding ``dvc.yaml`` and
+    ``params.yaml`` — a checkout of this pipeline — or None."""
+    try:
+        here = Path(start if start is not None else os.getcwd()).resolve()
+    except OSError:
+        return None
+    for d in (here, *here.parents):
+        if (d / "dvc.yaml").is_file() and (d / "params.yaml").is_file():
+            return d
+    return None
+
+
+def user_state_dir() -> Path:
+    """``$XDG_STATE_HOME/garmagenet`` (an absolute ``XDG_STATE_HOME`` only, as the XDG spec says), else
+    ``~/.local/state/garmagenet``."""
+    xdg = os.environ.get("XDG_STATE_HOME", "")
+    base = Path(xdg) if xdg and os.path.isabs(xdg) else Path.home() / ".local" / "state"
+    return base / "garmagenet"
+
+
 def state_dir() -> Path:
-    return Path(os.environ.get("GARMAGE_STATE", ".state")).resolve()
+    """The state folder (see the module docstring), absolute."""
+    env = os.environ.get("GARMAGE_STATE")
+    if env:
+        return Path(env).expanduser().resolve()
+    root = checkout_root()
+    return (root / ".state") if root is not None else user_state_dir()
 
 
 def configure() -> None:

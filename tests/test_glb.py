@@ -384,7 +384,7 @@ def test_corrupt_files_are_format_errors(tmp_path, make):
 
 
 def test_missing_file_is_format_error(tmp_path):
-    with pytest.raises(FormatError, match="cannot read"):
+    with pytest.raises(FormatError, match="no such file"):
         read_glb(tmp_path / "nope.glb")
 
 

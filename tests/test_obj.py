@@ -113,7 +113,7 @@ def test_sidecar_mismatch_is_an_error(tmp_path, two_panel_garment):
     with pytest.raises(FormatError, match="sidecar panels do not match"):
         read_obj(path)
     side.write_text("{not json")
-    with pytest.raises(FormatError, match="not a readable JSON sidecar"):
+    with pytest.raises(FormatError, match="not valid JSON"):
         read_obj(path)
 
 

@@ -12,7 +12,6 @@ file; :func:`load_garment` reads one file of any supported format, chosen by con
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Iterator
@@ -20,36 +19,39 @@ from typing import Iterator
 from garmage.garment import Garment
 from garmage.io.obj import FormatError
 
-__all__ = ["FormatError", "detect_format", "load_garment", "iter_source", "source_files"]
+__all__ = ["FormatError", "checked", "detect_format", "load_garment", "iter_source", "source_files"]
 
 
 def detect_format(path: str | os.PathLike) -> str:
-    """``obj``, ``glb``, ``garmentcode`` or ``sidecar`` for a garment file; raises FormatError otherwise."""
+    """``obj``, ``glb``, ``garmentcode`` or ``sidecar`` for a garment file; raises FormatError otherwise.
+
+    Only regular files within the size limit are opened (:mod:`garmage.io.safe`): a FIFO, a device or a
+    folder is refused without blocking."""
+    from garmage.io.safe import check_regular, load_json, read_bytes
+
     path = Path(path)
-    if not path.exists():
-        raise FormatError(f"{path}: no such file")
-    if path.is_dir():
-        raise FormatError(f"{path}: is a folder, expected a garment file")
+    check_regular(path)
     ext = path.suffix.lower()
     if ext == ".obj":
         return "obj"
     if ext in (".glb", ".gltf"):
         return "glb"
     if ext == ".json":
-        try:
-            with open(path, "rb") as f:
-                head = f.read(1 << 20)
-            d = json.loads(head) if len(head) < (1 << 20) else None
-        except (OSError, ValueError):
-            raise FormatError(f"{path}: not valid JSON") from None
+        d = load_json(path)
         if isinstance(d, dict) and d.get("format") == "garmage-sidecar":
             return "sidecar"
         return "garmentcode"
-    with open(path, "rb") as f:
-        magic = f.read(4)
-    if magic == b"glTF":
+    if read_bytes(path)[:4] == b"glTF":
         return "glb"
     raise FormatError(f"{path}: unknown garment format (expected .obj, .glb/.gltf or GarmentCode .json)")
+
+
+def checked(g: Garment, path: str | os.PathLike) -> Garment:
+    """``g`` after the checks every reader shares: coordinates within the physical range of
+    :func:`garmage.io.safe.limits` (the id is a safe file name by construction of :class:`Garment`)."""
+    from garmage.io.safe import check_coordinates
+
+    return check_coordinates(g, str(path))
 
 
 def load_garment(path: str | os.PathLike, *, edge_spacing: float = 0.01, min_angle: float = 25.0,
@@ -60,21 +62,21 @@ def load_garment(path: str | os.PathLike, *, edge_spacing: float = 0.01, min_ang
     if fmt == "obj":
         from garmage.io.obj import read_obj
 
-        return read_obj(path, max_panels=max_panels)
+        return checked(read_obj(path, max_panels=max_panels), path)
     if fmt == "sidecar":
         obj = path.with_suffix(".obj")
         if not obj.exists():
             raise FormatError(f"{path}: sidecar without its OBJ {obj.name}")
         from garmage.io.obj import read_obj
 
-        return read_obj(obj, max_panels=max_panels)
+        return checked(read_obj(obj, max_panels=max_panels), obj)
     if fmt == "glb":
         from garmage.io.glb import read_glb
 
-        return read_glb(path, max_panels=max_panels)
+        return checked(read_glb(path, max_panels=max_panels), path)
     from garmage.io.garmentcode import read_garmentcode
 
-    return read_garmentcode(path, spacing=edge_spacing, min_angle=min_angle, max_panels=max_panels)
+    return checked(read_garmentcode(path, spacing=edge_spacing, min_angle=min_angle, max_panels=max_panels), path)
 
 
 _PATTERNS = {"garmageset": ("*.obj",), "glb": ("*.glb", "*.gltf"), "garmentcode": ("*.json",)}
@@ -87,8 +89,8 @@ def source_files(source: str, root: str | os.PathLike) -> list[Path]:
         raise ValueError(f"unknown source {source!r}; expected one of {', '.join(_PATTERNS)}")
     if not root.exists():
         raise FormatError(f"{root}: no such file or folder")
-    if root.is_file():
-        return [root]
+    if not root.is_dir():
+        return [root]  # a file (or a FIFO/device, which the reader refuses with its own line)
     if source == "garmageset":
         from garmage.io.garmageset import garment_files
 
@@ -112,27 +114,37 @@ def read_source_file(source: str, path: str | os.PathLike, captions: dict[str, s
             g = g.with_meta(caption=cap)
         if not g.meta.source:
             g = g.with_meta(source=f"garmageset:{path.name}")
-        return g
+        return checked(g, path)
     if source == "glb":
         from garmage.io.glb import read_glb
 
-        return read_glb(path, max_panels=max_panels)
+        return checked(read_glb(path, max_panels=max_panels), path)
     from garmage.io.garmentcode import read_garmentcode
 
-    return read_garmentcode(path, spacing=edge_spacing, min_angle=min_angle, max_panels=max_panels)
+    return checked(read_garmentcode(path, spacing=edge_spacing, min_angle=min_angle, max_panels=max_panels), path)
 
 
 def source_captions(source: str, root: str | os.PathLike) -> dict[str, str]:
-    """``captions.csv`` of a GarmageSet folder (``{}`` for other sources or when absent)."""
+    """``captions.csv`` of a GarmageSet folder (``{}`` for other sources or when absent); bad lines skipped."""
+    return source_captions_checked(source, root)[0]
+
+
+def source_captions_checked(source: str, root: str | os.PathLike) -> tuple[dict[str, str], list[tuple[str, str]]]:
+    """``(captions, problems)`` of a GarmageSet folder's ``captions.csv`` (see
+    :func:`garmage.io.garmageset.read_captions_checked`); an unreadable file (a FIFO, over the size
+    limit) is one problem, not an error."""
     if source != "garmageset":
-        return {}
-    from garmage.io.garmageset import read_captions
+        return {}, []
+    from garmage.io.garmageset import read_captions_checked
 
     root = Path(root)
     for cand in (root / "captions.csv", root.parent / "captions.csv", root.parent.parent / "captions.csv"):
-        if cand.is_file():
-            return read_captions(cand)
-    return {}
+        if os.path.lexists(cand):
+            try:
+                return read_captions_checked(cand)
+            except FormatError as e:
+                return {}, [(str(cand), str(e))]
+    return {}, []
 
 
 def iter_source(source: str, root: str | os.PathLike, **kw) -> Iterator[tuple[Path, Garment | Exception]]:

@@ -102,6 +102,7 @@ from scipy.spatial.transform import Rotation
 
 from garmage.garment import Garment, GarmentError, GarmentMeta, Panel, dedupe_stitches
 from garmage.io.obj import FormatError
+from garmage.io.safe import read_bytes
 from garmage.mesh import signed_areas_2d
 
 __all__ = [
@@ -579,7 +580,7 @@ def _garment_id(path: Path) -> str:
 
 def _load_json(path: Path) -> Any:
     try:
-        raw = path.read_bytes()
+        raw = read_bytes(path)  # regular files only, size-limited (FormatError naming the file)
     except OSError as e:
         raise _bad(f"cannot read ({e.strerror or e})") from None
     try:

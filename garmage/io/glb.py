@@ -77,6 +77,7 @@ import numpy as np
 
 from garmage.garment import MIN_PANEL_AREA, Garment, GarmentError, GarmentMeta, Panel
 from garmage.io.obj import FormatError
+from garmage.io.safe import confined_path, read_bytes
 from garmage.mesh import compact, triangle_areas_2d, triangle_areas_3d
 
 try:  # optional at import time so that the message stays a FormatError if it is missing
@@ -123,10 +124,7 @@ class _File:
     def __init__(self, path: Path):
         self.path = path
         self.where = str(path)
-        try:
-            data = path.read_bytes()
-        except OSError as e:
-            raise FormatError(f"{path}: cannot read ({e.strerror or _one_line(e)})") from None
+        data = read_bytes(path)
         if pygltflib is None:  # pragma: no cover
             raise FormatError(f"{path}: reading glTF needs the 'pygltflib' package")
         self.gltf = self._parse(data)
@@ -189,11 +187,12 @@ class _File:
             except (binascii.Error, ValueError) as e:
                 raise FormatError(f"{p}: buffer {k} has a bad data URI ({_one_line(e)})") from None
         else:
-            ext = self.path.parent / unquote(uri)
+            ext = confined_path(self.path.parent, unquote(uri), f"{p}: buffer {k}")
             try:
-                data = ext.read_bytes()
-            except OSError as e:
-                raise FormatError(f"{p}: buffer {k} file {uri!r} cannot be read ({e.strerror})") from None
+                data = read_bytes(ext)
+            except FormatError as e:
+                why = str(e).removeprefix(f"{ext}: ")
+                raise FormatError(f"{p}: buffer {k} file {uri!r} cannot be read ({why})") from None
         length = b.byteLength or 0
         if len(data) < length:
             raise FormatError(f"{p}: truncated: buffer {k} holds {len(data)} of its {length} bytes")

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from garmage.garment import Garment, GarmentError, GarmentMeta, Panel, dedupe_stitches
+from garmage.garment import Garment, GarmentError, GarmentMeta, Panel
 from garmage.io.atomic import atomic_write_text
 from garmage.mesh import vertex_normals
 
@@ -128,7 +128,7 @@ def _fast_faces(bodies: list[str], nv: int, nvt: int) -> np.ndarray | None:
         return None
     try:
         arr = np.array(body.replace("/", " ").split(), dtype=np.int64)
-    except ValueError:
+    except (ValueError, OverflowError):
         return None
     if arr.size != len(bodies) * 3 * k:
         return None
@@ -149,11 +149,34 @@ def _fast_pairs(bodies: list[str], nv: int) -> np.ndarray | None:
         return None
     try:
         arr = np.array(body.split(), dtype=np.int64)
-    except ValueError:
+    except (ValueError, OverflowError):
         return None
     if arr.size != 2 * len(bodies) or arr.min() < 1 or arr.max() > nv:
         return None
     return arr.reshape(-1, 2) - 1
+
+
+def _check_stitch_pairs(pv: np.ndarray, text: str, path: str, line_of) -> None:
+    """FormatError naming the ``l`` line of the first self-stitch or repeated stitch (either order).
+
+    ``pv`` : (m, 2) int64 0-based vertex pairs in file order (polylines already split into pairs)."""
+    self_ = pv[:, 0] == pv[:, 1]
+    srt = np.sort(pv, axis=1)
+    _, first, inv = np.unique(srt, axis=0, return_index=True, return_inverse=True)
+    dup = first[inv.reshape(-1)] != np.arange(len(pv))
+    bad = self_ | dup
+    if not bad.any():
+        return
+    k = int(np.argmax(bad))
+    # map pair k back to its l line: pairs per line = tokens - 1
+    lines = [(m.start(), len(m.group(1).split())) for m in _L_RE.finditer(text)]
+    ends = np.cumsum([max(0, n - 1) for _, n in lines])
+    li = int(np.searchsorted(ends, k, side="right"))
+    lineno = line_of(lines[min(li, len(lines) - 1)][0])
+    i, j = (int(x) + 1 for x in pv[k])
+    if self_[k]:
+        raise FormatError(f"{path}:{lineno}: stitch joins vertex {i} to itself")
+    raise FormatError(f"{path}:{lineno}: duplicate stitch {i} {j} (the same pair is stitched twice)")
 
 
 def parse_obj(text: str, path: str, garment_id: str, meta: GarmentMeta | None = None,
@@ -254,6 +277,7 @@ def parse_obj(text: str, path: str, garment_id: str, meta: GarmentMeta | None = 
             pairs.extend(zip(idx[:-1], idx[1:]))
         pv = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     if len(pv):
+        _check_stitch_pairs(pv, text, path, line_of)
         if (owner[pv] < 0).any():
             bad = int(pv[owner[pv] < 0][0])
             raise FormatError(f"{path}: stitch names vertex {bad + 1}, which no face uses")
@@ -261,7 +285,7 @@ def parse_obj(text: str, path: str, garment_id: str, meta: GarmentMeta | None = 
     else:
         st = np.zeros((0, 2, 2), np.int64)
     try:
-        return Garment(garment_id, tuple(panels), dedupe_stitches(st), meta or GarmentMeta(), max_panels)
+        return Garment(garment_id, tuple(panels), st, meta or GarmentMeta(), max_panels)
     except GarmentError as e:
         raise FormatError(f"{path}: {e}") from None
 
@@ -270,14 +294,13 @@ def read_obj(path: str | os.PathLike, max_panels: int = 32) -> Garment:
     """Read a GarmageSet OBJ; a sidecar ``<stem>.json`` beside it supplies labels, warp and metadata."""
     from garmage.io import sidecar
 
+    from garmage.io.safe import read_text
+
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8", errors="replace")
-    except OSError as e:
-        raise FormatError(f"{path}: cannot read ({e.strerror})") from None
+    text = read_text(path, errors="replace")
     g = parse_obj(text, str(path), path.stem, max_panels=max_panels)
     side = path.with_suffix(".json")
-    if side.exists():
+    if os.path.lexists(side):
         g = sidecar.apply(g, sidecar.read(side), str(side))
     return g
 

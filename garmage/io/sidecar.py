@@ -12,7 +12,6 @@ an error.
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -46,21 +45,72 @@ def write(g: Garment, path: str | os.PathLike) -> None:
 
 
 def read(path: str | os.PathLike) -> dict[str, Any]:
+    """Read and schema-check a sidecar (see :func:`check`); FormatError with one line otherwise."""
     from garmage.io.obj import FormatError
+    from garmage.io.safe import load_json
 
-    try:
-        d = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as e:
-        raise FormatError(f"{path}: not a readable JSON sidecar ({e})") from None
+    d = load_json(path)
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         raise FormatError(f"{path}: not a garmage sidecar (missing \"format\": \"{FORMAT}\")")
+    check(d, str(path))
     return d
 
 
-def apply(g: Garment, d: dict[str, Any], path: str) -> Garment:
-    """Return ``g`` with labels, warp directions and metadata from sidecar dict ``d``."""
+def _type(x: Any) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", int: "a number",
+            float: "a number", type(None): "null"}.get(type(x), type(x).__name__)
+
+
+def check(d: dict[str, Any], path: str) -> None:
+    """The sidecar schema: FormatError naming the file and the first key of the wrong type.
+
+    ``id``, ``category``, ``caption``, ``source``: strings; ``attributes``: an object; ``version``: 1;
+    ``panels``: a list of objects, each with a string ``id``, optionally a string ``label`` and a ``warp``
+    of two finite numbers."""
+    import math
+
     from garmage.io.obj import FormatError
 
+    def bad(key: str, want: str, got: Any) -> None:
+        raise FormatError(f"{path}: sidecar {key} must be {want}, got {_type(got)}")
+
+    if "version" in d and d["version"] != VERSION:
+        raise FormatError(f"{path}: sidecar version {d['version']!r} is not supported (expected {VERSION})")
+    for key in ("id", "category", "caption", "source"):
+        if key in d and not isinstance(d[key], str):
+            bad(f'"{key}"', "a string", d[key])
+    if "attributes" in d and not isinstance(d["attributes"], dict):
+        bad('"attributes"', "an object", d["attributes"])
+    panels = d.get("panels", [])
+    if not isinstance(panels, list):
+        bad('"panels"', "a list", panels)
+    seen: set[str] = set()
+    for k, e in enumerate(panels):
+        where = f'"panels"[{k}]'
+        if not isinstance(e, dict):
+            bad(where, "an object", e)
+        if "id" not in e:
+            raise FormatError(f'{path}: sidecar {where} has no "id"')
+        if not isinstance(e["id"], str):
+            bad(f'{where}."id"', "a string", e["id"])
+        if e["id"] in seen:
+            raise FormatError(f'{path}: sidecar {where} repeats panel id {e["id"]!r}')
+        seen.add(e["id"])
+        if "label" in e and not isinstance(e["label"], str):
+            bad(f'{where}."label"', "a string", e["label"])
+        if "warp" in e:
+            w = e["warp"]
+            if not (isinstance(w, list) and len(w) == 2
+                    and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                            for x in w)):
+                raise FormatError(f'{path}: sidecar {where}."warp" must be a list of two finite numbers')
+
+
+def apply(g: Garment, d: dict[str, Any], path: str) -> Garment:
+    """Return ``g`` with labels, warp directions and metadata from sidecar dict ``d`` (schema-checked)."""
+    from garmage.io.obj import FormatError
+
+    check(d, path)
     by_id = {p["id"]: p for p in d.get("panels", [])}
     missing = [p.id for p in g.panels if p.id not in by_id]
     extra = sorted(set(by_id) - {p.id for p in g.panels})
