@@ -468,7 +468,7 @@ def test_bad_input_raises_one_line_format_error(tmp_path, case):
 
 
 def test_missing_file_and_bad_parameters(tmp_path):
-    with pytest.raises(FormatError, match="cannot read"):
+    with pytest.raises(FormatError, match="cannot read|no such file"):
         read_garmentcode(tmp_path / "nope.json")
     f = _write(tmp_path, {"front": _square(50.0)})
     with pytest.raises(ValueError, match="spacing"):

@@ -6,6 +6,10 @@
 * :mod:`garmage.io.glb` — GLB garments as the GarmageSet project page ships them.
 * :mod:`garmage.io.garmentcode` — GarmentCode JSON sewing-pattern specifications.
 
+* :mod:`garmage.io.safe` — what every reader goes through: regular files only (FIFOs and devices refused
+  without blocking), a size limit, one-line JSON errors (deep nesting included), safe garment ids,
+  glTF buffer URIs confined to the file's folder, coordinates within a physical range.
+
 :func:`iter_source` walks a source and yields ``(path, garment or error)`` so a batch can go on past a bad
 file; :func:`load_garment` reads one file of any supported format, chosen by content and extension.
 """

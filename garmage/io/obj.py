@@ -10,7 +10,9 @@ The GarmageSet convention, which this module reads and writes:
 
 Indices are written 1-based as the OBJ standard says (``f 1/1/1 2/2/2 3/3/3``, ``l 1 5``). The reader also
 accepts negative (relative) indices, ``f v``, ``f v/vt``, ``f v//vn`` and polygon faces (fan-triangulated),
-and ``l`` polylines with more than two vertices are read as consecutive pairs. When a file's faces use
+and ``l`` polylines with more than two vertices are read as consecutive pairs. A self-stitch (``l 5 5``) or
+a pair stitched twice (in either order) is a FormatError naming its line, as the data model's validation
+says (no stitch is dropped silently). When a file's faces use
 different ``v`` and ``vt`` indices, vertices are split per ``(v, vt)`` pair so that every panel vertex still
 has exactly one 3D and one 2D position.
 
