@@ -16,6 +16,7 @@ stages:
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
     - garmage/io/obj.py
+    - garmage/io/safe.py
     - garmage/io/sidecar.py
     - garmage/labels.py
     - garmage/mesh.py
@@ -44,6 +45,9 @@ stages:
     - ingest.n
     - ingest.seed
     - ingest.particle_distance
+    - ingest.max_file_mb
+    - ingest.max_coordinate_m
+    - ingest.max_failure_fraction
     outs:
     - data/garments
   rasterize:
@@ -63,6 +67,7 @@ stages:
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
     - garmage/io/obj.py
+    - garmage/io/safe.py
     - garmage/io/sidecar.py
     - garmage/labels.py
     - garmage/mesh.py
@@ -98,6 +103,7 @@ stages:
     - rasterize.previews
     - rasterize.roundtrip_checks
     - rasterize.seed
+    - rasterize.max_failure_fraction
     outs:
     - data/garmages
   train_vae:
@@ -117,6 +123,7 @@ stages:
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
     - garmage/io/obj.py
+    - garmage/io/safe.py
     - garmage/io/sidecar.py
     - garmage/labels.py
     - garmage/mesh.py
@@ -172,6 +179,7 @@ stages:
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
     - garmage/io/obj.py
+    - garmage/io/safe.py
     - garmage/io/sidecar.py
     - garmage/labels.py
     - garmage/mesh.py

@@ -169,7 +169,7 @@ def train_vae(cfg: VAEStageConfig, garmages_dir: str | os.PathLike, out_dir: str
         said.append(msg)
         (warn or (lambda m: print(f"train_vae: {m}", file=sys.stderr, flush=True)))(msg)
 
-    with staged_output(out_dir) as tmp:
+    with staged_output(out_dir, "train_vae") as tmp:
         res = train(model, loss, data, tcfg, out_dir=tmp, state_dir=state_dir, resume=state_dir is not None,
                     fingerprint=fp, on_metrics=on_metrics, warn=_warn, device=device,
                     model_config={"model": mcfg.to_dict(), "model_class": "GarmageVAE", "stage": to_dict(cfg)})
