@@ -63,6 +63,7 @@ train_vae:
     precision: auto               # bf16 only where native (CUDA bf16, AVX-512-BF16/AMX CPUs), else fp32
     seed: 0
     log_every: 10
+    checkpoint_every: 200        # resume state in .state/train/train_vae (a killed run resumes from it)
     max_seconds: 600.0           # clock guard only: a run it stops says so in one line (steps bind on 2 cores)
     progress: false
 

@@ -28,9 +28,10 @@ from typing import Any, Callable, Mapping
 
 from stages.deps import REPO, code_files
 
-#: Params that never change a stage's result (parallelism, progress bars, where it runs): left out of
+#: Params that never change a stage's result (parallelism, progress bars, where it runs, how often the
+#: resume state is saved): left out of
 #: the DVC params and of the Prefect cache key, at any depth of a section.
-VOLATILE = ("workers", "threads", "progress", "device")
+VOLATILE = ("workers", "threads", "progress", "device", "checkpoint_every")
 
 
 @dataclass(frozen=True)
