@@ -196,3 +196,77 @@ stages:
     - encode.max_panels
     outs:
     - data/tokens
+  train_jigsaw:
+    cmd: garmage stage train_jigsaw
+    deps:
+    - data/garmages
+    - checkpoints/vae
+    - garmage/__init__.py
+    - garmage/config.py
+    - garmage/curves.py
+    - garmage/decode.py
+    - garmage/frames.py
+    - garmage/garmage_image.py
+    - garmage/garment.py
+    - garmage/io/__init__.py
+    - garmage/io/atomic.py
+    - garmage/io/garmageset.py
+    - garmage/io/garmentcode.py
+    - garmage/io/glb.py
+    - garmage/io/obj.py
+    - garmage/io/sidecar.py
+    - garmage/labels.py
+    - garmage/mesh.py
+    - garmage/metrics.py
+    - garmage/modalities/__init__.py
+    - garmage/modalities/boundary.py
+    - garmage/modalities/pointcloud.py
+    - garmage/modalities/preview.py
+    - garmage/modalities/sketch.py
+    - garmage/sewing_metrics.py
+    - garmage/sewing_transfer.py
+    - garmage/shards.py
+    - garmage/stitch_codec.py
+    - garmage/triangulate.py
+    - models/__init__.py
+    - models/data.py
+    - models/jigsaw.py
+    - models/matching.py
+    - models/point_ops.py
+    - models/train.py
+    - models/vae.py
+    - stages/__init__.py
+    - stages/common.py
+    - stages/train_jigsaw.py
+    - stages/train_vae.py
+    params:
+    - train_jigsaw.size
+    - train_jigsaw.max_points
+    - train_jigsaw.augment
+    - train_jigsaw.val_garments
+    - train_jigsaw.test_garments
+    - train_jigsaw.spacing
+    - train_jigsaw.transfer_max_px
+    - train_jigsaw.tol
+    - train_jigsaw.cls_threshold
+    - train_jigsaw.match_method
+    - train_jigsaw.min_prob
+    - train_jigsaw.max_length
+    - train_jigsaw.baseline_grid
+    - train_jigsaw.train.steps
+    - train_jigsaw.train.batch_size
+    - train_jigsaw.train.lr
+    - train_jigsaw.train.weight_decay
+    - train_jigsaw.train.grad_clip
+    - train_jigsaw.train.warmup_steps
+    - train_jigsaw.train.min_lr_ratio
+    - train_jigsaw.train.seed
+    - train_jigsaw.train.precision
+    - train_jigsaw.train.val_every
+    - train_jigsaw.train.log_every
+    - train_jigsaw.train.max_seconds
+    outs:
+    - checkpoints/jigsaw
+    metrics:
+    - metrics/jigsaw.json:
+        cache: false

@@ -67,3 +67,34 @@ encode:
   threads: 0
   device: cpu
 
+
+train_jigsaw:
+  size: cpu                      # cpu | release (the authors' sizes) | tiny
+  max_points: 1000               # training garments subsampled to this many boundary points (inference: all)
+  augment: true                  # paper §5.2 augmentations (per-panel jitter, inward offsets, seam noise)
+  val_garments: 12               # val garments: selection loss + the baseline's threshold tuning
+  test_garments: 0               # 0 = the whole test split
+  spacing: 0.01                  # m, boundary points re-extracted from VAE round trips (as rasterize)
+  transfer_max_px: 3.0           # farthest a ground-truth label travels onto a re-extracted point
+  tol: 0.01                      # m, 3D tolerance of the point-level stitch P/R/F1
+  cls_threshold: 0.5             # release 0.5
+  match_method: hungarian        # hungarian (authors' evaluation) | argmax (release inference)
+  min_prob: 0.1
+  max_length: 0.12               # m, release inference; 0 = off
+  baseline_grid: [0.002, 0.004, 0.006, 0.008, 0.01, 0.015, 0.02, 0.03, 0.05]
+  threads: 0
+  device: cpu                    # cpu | cuda | cuda:N | auto
+  train:
+    steps: 60                    # ~2.5 s/step on the 2-core box: the whole stage fits its 4 min
+    batch_size: 2
+    lr: 0.001
+    weight_decay: 0.00001
+    grad_clip: 1.0
+    warmup_steps: 20
+    min_lr_ratio: 0.02
+    precision: auto
+    seed: 0
+    log_every: 5
+    val_every: 20                # selection: the weights of the lowest val loss are kept
+    max_seconds: 150.0           # clock guard
+    progress: false

@@ -163,6 +163,10 @@ STAGES: tuple[StageDef, ...] = (
     StageDef("encode", "stages.encode:encode", "stages.encode:EncodeConfig", "data/tokens",
              inputs={"vae_dir": "checkpoints/vae", "garmages_dir": "data/garmages"}, input_key="garmages_dir",
              doc="72-d panel tokens D + B + Z, padded, train-split statistics"),
+    StageDef("train_jigsaw", "stages.train_jigsaw:train_jigsaw", "stages.train_jigsaw:JigsawStageConfig",
+             "checkpoints/jigsaw", inputs={"garmages_dir": "data/garmages", "vae_dir": "checkpoints/vae"},
+             input_key="garmages_dir", metrics=("metrics/jigsaw.json",), stateful=True,
+             doc="GarmageJigsaw stitches; test on clean + VAE round trips vs the mutual-NN baseline"),
 )
 
 

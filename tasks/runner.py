@@ -42,6 +42,7 @@ def run_stage(name: str, params: Params, out: str | os.PathLike, *, log: bool = 
 
         call["state_dir"] = state_dir() / "train" / name
     report = spec.function()(cfg, out_dir=Path(out), **call)
+    _write_metrics(spec, Path(out), report)
     if log:
         logged = {**to_dict(cfg), **{k: str(v) for k, v in kw.items() if v is not None}}
         files = [Path(out) / MANIFEST, *map(Path, report.info.get("artifacts", []))]
@@ -53,6 +54,23 @@ def run_stage(name: str, params: Params, out: str | os.PathLike, *, log: bool = 
         if extra is not None:
             report.info["registered"] = extra
     return report
+
+
+def _write_metrics(spec: registry.StageDef, out: Path, report: StageReport) -> None:
+    """Write the stage's DVC metrics files (``report.info["metrics_files"]``: repository-relative path ->
+    JSON object) at the repository root — ``out`` minus the stage's own ``out`` path; beside ``out``
+    when the stage was sent elsewhere (``--out``)."""
+    import json
+
+    from garmage.io.atomic import atomic_write_json
+
+    files = report.info.get("metrics_files") or {}
+    parts = Path(spec.out).parts
+    root = out.parents[len(parts) - 1] if out.parts[-len(parts):] == parts else out.parent
+    for rel in spec.metrics:
+        if rel in files:
+            (root / rel).parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_json(root / rel, json.loads(json.dumps(files[rel], default=float)))
 
 
 def with_section(params: Params, section: str, **changes: Any) -> Params:
