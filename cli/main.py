@@ -6,6 +6,7 @@
 ``garmage dag``      print the DAG; ``--write`` regenerates ``dvc.yaml``, ``--check`` fails when it differs
 ``garmage params``   print a profile merged with the params file it extends
 ``garmage flow``     run the end-to-end Prefect flow once, or serve it on its cron schedule
+``garmage stitch``   predict the stitches of Garmage ``.npz`` files with the trained GarmageJigsaw
 
 Exit codes: 0 success; 1 a batch finished but some inputs failed (each reported on one stderr line);
 2 bad usage, bad params or an unreadable input (one stderr line, no traceback).
@@ -301,6 +302,58 @@ def cmd_flow(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_stitch(args: argparse.Namespace) -> int:
+    """``--input`` a Garmage ``.npz`` (or a folder of them) -> the same file(s) under ``--out`` with predicted
+    ``stitches (M, 2, 2)`` (panel–pixel domain) and ``stitch_prob (M,)``; stored stitches are ignored."""
+    import dataclasses
+    import time
+
+    from garmage.garmage_image import load_garmage, save_garmage
+    from stages.train_jigsaw import load_jigsaw, stitch_garmage
+
+    src, out = Path(args.input), Path(args.out)
+    if not src.exists():
+        _err(f"{src}: no such file or folder")
+        return 2
+    batch = src.is_dir()
+    files = sorted(src.glob("*.npz")) if batch else [src]
+    if not files:
+        _err(f"{src}: no .npz Garmages")
+        return 2
+    mdir = Path(args.model)
+    try:
+        model = load_jigsaw(mdir)
+    except (OSError, KeyError, ValueError, RuntimeError, json.JSONDecodeError) as e:
+        _err(f"{mdir}: cannot load the GarmageJigsaw checkpoint ({one_line(e)})")
+        return 2
+    from models.jigsaw import StitchDecodeConfig
+
+    decode = StitchDecodeConfig(cls_threshold=args.cls_threshold, method=args.method, min_prob=args.min_prob,
+                                max_length=args.max_length or None)
+    failed = written = stitches = 0
+    seconds = []
+    for f in files:
+        dst = out / f.name if batch else out
+        try:
+            g = load_garmage(f)
+            t = time.perf_counter()
+            st, prob, _ = stitch_garmage(model, g.images, g.bbox, decode, spacing=args.spacing,
+                                         threshold=args.threshold, device=args.device)
+            seconds.append(time.perf_counter() - t)
+            save_garmage(dst, dataclasses.replace(g, stitches=st), extra={"stitch_prob": prob})
+            written += 1
+            stitches += len(st)
+        except Exception as e:  # noqa: BLE001 — any unreadable input is one line, never a traceback
+            failed += 1
+            msg = one_line(e)
+            _err(f"stitch: {msg if str(f) in msg else f'{f}: {msg}'}")
+    if not batch and failed:
+        return 2
+    print(json.dumps({"out": str(out), "garmages": written, "failed": failed, "stitches": stitches,
+                      "seconds_per_garmage": round(float(np.mean(seconds)), 4) if seconds else None}))
+    return 1 if failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from stages.registry import STAGES
     ap = argparse.ArgumentParser(prog="garmage", description=__doc__.split("\n\n")[0])
@@ -366,6 +419,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", help="params file (default: params.yaml)")
     p.add_argument("--root", default=".", help="repository root holding data/ (default: .)")
     p.set_defaults(func=cmd_flow)
+
+    p = sub.add_parser("stitch", help="predict stitches of Garmage .npz files (GarmageJigsaw)")
+    p.add_argument("--input", required=True, help="a Garmage .npz (as garmage rasterize writes), or a folder of them")
+    p.add_argument("--out", required=True, help="output .npz (a folder when --input is one; same file names)")
+    p.add_argument("--model", default="checkpoints/jigsaw", help="train_jigsaw output folder (default: checkpoints/jigsaw)")
+    p.add_argument("--spacing", type=float, default=0.01, help="3D spacing of the boundary points, m (default 0.01)")
+    p.add_argument("--threshold", type=float, default=0.5, help="inside threshold of the boundary (default 0.5)")
+    p.add_argument("--cls-threshold", type=float, default=0.5, help="sewing-point probability threshold")
+    p.add_argument("--method", default="hungarian", choices=("hungarian", "argmax"))
+    p.add_argument("--min-prob", type=float, default=0.1, help="smallest stitch probability kept")
+    p.add_argument("--max-length", type=float, default=0.12, help="longest stitch kept, m (0 = off)")
+    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    p.set_defaults(func=cmd_stitch)
     return ap
 
 

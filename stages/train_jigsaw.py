@@ -447,3 +447,34 @@ def load_jigsaw(checkpoint_dir: str | os.PathLike):
     conf = json.loads((d / "config.json").read_text())
     model = GarmageJigsaw(JigsawConfig(**conf["model"]["model"]))
     return load_weights(model, d).eval()
+
+
+def stitch_garmage(model, images: np.ndarray, bbox: np.ndarray, decode=None, *, spacing: float = 0.01,
+                   threshold: float | None = None, device: str = "cpu") -> tuple[np.ndarray, np.ndarray, int]:
+    """Predict the stitches of one Garmage (any resolution; its stored stitches are not read).
+
+    images : (N, R, R, 4) float32 — normalised xyz + alpha; bbox : (N, 6) float64 — centre, half-extent.
+    threshold : inside threshold of the boundary extraction (default ``INSIDE = 0.5``: generated and
+        ground-truth Garmages alike).
+    Returns ``stitches (M, 2, 2) float32`` (panel–pixel domain), ``stitch_prob (M,) float32`` and the
+    number of boundary points.
+    """
+    from garmage.garmage_image import INSIDE
+    from garmage.modalities.boundary import extract_boundary_points
+    from models.jigsaw import StitchDecodeConfig, predict_stitches
+
+    images = np.asarray(images, np.float32)
+    bbox = np.asarray(bbox, np.float64)
+    if images.ndim != 4 or images.shape[-1] != 4 or images.shape[1] != images.shape[2]:
+        raise ValueError(f"images must be (N, R, R, 4), got {images.shape}")
+    if bbox.shape != (len(images), 6):
+        raise ValueError(f"bbox must be ({len(images)}, 6), got {bbox.shape}")
+    if not (np.isfinite(images).all() and np.isfinite(bbox).all()):
+        raise ValueError("images or bbox hold non-finite values")
+    g = SimpleNamespace(images=images, bbox=bbox, n_panels=len(images), resolution=images.shape[1])
+    bp = extract_boundary_points(g, spacing, threshold=INSIDE if threshold is None else threshold)
+    n = len(bp.xyz)
+    if n < 2:
+        return np.zeros((0, 2, 2), np.float32), np.zeros(0, np.float32), n
+    pred = predict_stitches(model, [bp], decode or StitchDecodeConfig(), batch_size=1, device=device)[0]
+    return pred.stitches.astype(np.float32), pred.stitch_prob.astype(np.float32), n

@@ -67,6 +67,8 @@ def test_dvc_repro_then_noop(tmp_path):
     p["rasterize"].update(resolution=32, point_cloud_points=256, sketch_views=1, previews=1)
     p["train_vae"]["size"] = "tiny"
     p["train_vae"]["train"].update(steps=20)
+    p["train_jigsaw"].update(size="tiny", max_points=300, val_garments=2, test_garments=2)
+    p["train_jigsaw"]["train"].update(steps=4, val_every=2)
     (proj / "params.yaml").write_text(yaml.safe_dump(p))
     _run(["git", "init", "-q"], proj)
     _run([str(BIN / "dvc"), "init", "-q"], proj)
@@ -76,6 +78,7 @@ def test_dvc_repro_then_noop(tmp_path):
     for st in ("ingest", "rasterize", "train_vae", "encode"):
         assert f"Running stage '{st}'" in r1.stdout
     _check_code_deps(proj, trace)
+    assert json.loads((proj / "metrics" / "jigsaw.json").read_text())["roundtrip"]["model"]["garments"] >= 1
     assert np.load(proj / "data" / "tokens" / "tokens.npz")["tokens"].shape[1:] == (32, 72)
     idx = json.loads((proj / "data" / "garmages" / "index.json").read_text())
     assert sum(len(s["ids"]) for s in idx["shards"]) == 6
