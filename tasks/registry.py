@@ -45,7 +45,7 @@ __all__ = ["REGISTERED_NAME", "RegisteredVersion", "log_vae", "promote", "metric
 
 REGISTERED_NAME = "garmage-vae"
 CANDIDATE, CHAMPION = "candidate", "champion"
-_LOWER = ("chamfer", "rmse", "mse", "mae", "loss", "error", "dist")
+_LOWER = ("chamfer", "rmse", "mse", "mae", "loss", "error", "dist", "amd")
 _HIGHER = ("iou", "acc", "precision", "recall", "f1")
 
 

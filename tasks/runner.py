@@ -26,8 +26,15 @@ def _register_vae(report: StageReport, params: Params, run_id: str) -> dict[str,
 
 
 #: stage name -> hook(report, params, mlflow run id) run inside the stage's MLflow run after it finished.
+def _register_jigsaw(report: StageReport, params: Params, run_id: str) -> dict[str, Any]:
+    from tasks.jigsaw_registry import register_jigsaw
+
+    return register_jigsaw(report, params, run_id)
+
+
 POST_HOOKS: dict[str, Callable[[StageReport, Params, str], dict[str, Any]]] = {
     "train_vae": _register_vae,
+    "train_jigsaw": _register_jigsaw,
 }
 
 
