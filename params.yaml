@@ -75,6 +75,7 @@ train_jigsaw:
   val_garments: 12               # val garments: selection loss + the baseline's threshold tuning
   test_garments: 0               # 0 = the whole test split
   spacing: 0.01                  # m, boundary points re-extracted from VAE round trips (as rasterize)
+  smooth_px: 2                   # loops smoothed over 5 boundary pixels first (decoded xyz noise inflates arc length 4x)
   transfer_max_px: 3.0           # farthest a ground-truth label travels onto a re-extracted point
   tol: 0.01                      # m, 3D tolerance of the point-level stitch P/R/F1
   cls_threshold: 0.5             # release 0.5

@@ -338,7 +338,7 @@ def cmd_stitch(args: argparse.Namespace) -> int:
             g = load_garmage(f)
             t = time.perf_counter()
             st, prob, _ = stitch_garmage(model, g.images, g.bbox, decode, spacing=args.spacing,
-                                         threshold=args.threshold, device=args.device)
+                                         threshold=args.threshold, smooth_px=args.smooth_px, device=args.device)
             seconds.append(time.perf_counter() - t)
             save_garmage(dst, dataclasses.replace(g, stitches=st), extra={"stitch_prob": prob})
             written += 1
@@ -426,6 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default="checkpoints/jigsaw", help="train_jigsaw output folder (default: checkpoints/jigsaw)")
     p.add_argument("--spacing", type=float, default=0.01, help="3D spacing of the boundary points, m (default 0.01)")
     p.add_argument("--threshold", type=float, default=0.5, help="inside threshold of the boundary (default 0.5)")
+    p.add_argument("--smooth-px", type=int, default=2, help="loop smoothing half-window, boundary pixels (0 = off)")
     p.add_argument("--cls-threshold", type=float, default=0.5, help="sewing-point probability threshold")
     p.add_argument("--method", default="hungarian", choices=("hungarian", "argmax"))
     p.add_argument("--min-prob", type=float, default=0.1, help="smallest stitch probability kept")

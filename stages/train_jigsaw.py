@@ -18,7 +18,7 @@ Each with the model and the geometric baseline (mutual 3D nearest neighbours acr
 :func:`garmage.sewing_metrics.mutual_nearest_stitches`, its distance threshold tuned on the ``val`` split of
 the same kind for stitch F1). Metrics (:mod:`garmage.sewing_metrics`): CP, CR, AMD (+ coverage), tACC/tP
 paper-compatible and strict panel P/R/F1, point-level stitch P/R/F1 at ``tol`` (3D). Inference time per
-garment and peak memory are measured on the round-trip pass.
+garment (clean inputs, prediction + decoding) and peak memory are measured.
 
 Outputs ``checkpoints/jigsaw/``::
 
@@ -69,6 +69,8 @@ class JigsawStageConfig:
     val_garments : val garments of the selection loss (and of the baseline's threshold tuning).
     test_garments : test garments evaluated (0 = all).
     spacing : 3D spacing (m) of the boundary points re-extracted from round-trip Garmages (as rasterize).
+    smooth_px : half-window (boundary pixels) of the loop smoothing before that resampling
+        (:func:`garmage.sewing_transfer.extract_smoothed_boundary_points`; 0 = off).
     transfer_max_px : farthest a ground-truth label travels onto a re-extracted point (pixels).
     tol : 3D tolerance (m) of the point-level stitch P/R/F1.
     cls_threshold, match_method, min_prob, max_length : :class:`models.jigsaw.StitchDecodeConfig`
@@ -85,6 +87,7 @@ class JigsawStageConfig:
     val_garments: int = 12
     test_garments: int = 0
     spacing: float = 0.01
+    smooth_px: int = 2
     transfer_max_px: float = 3.0
     tol: float = 0.01
     cls_threshold: float = 0.5
@@ -147,20 +150,22 @@ def load_split(garmages_dir: str | os.PathLike, split: str, ids: list[str] | Non
     return out
 
 
-def roundtrip_points(vae, images: np.ndarray, bbox: np.ndarray, *, silhouette_only: bool, spacing: float):
-    """Boundary points re-extracted (at ``INSIDE``) from the VAE reconstruction of one garment's panels.
+def roundtrip_points(vae, images: np.ndarray, bbox: np.ndarray, *, silhouette_only: bool, spacing: float,
+                     smooth_px: int = 2):
+    """Boundary points re-extracted (at ``INSIDE``, loops smoothed over ``smooth_px``) from the VAE
+    reconstruction of one garment's panels.
 
     images : (P, R, R, 4) float32; bbox : (P, 6) float64. Returns unlabelled ``BoundaryPoints``."""
     import torch
 
     from garmage.garmage_image import INSIDE
-    from garmage.modalities.boundary import extract_boundary_points
+    from garmage.sewing_transfer import extract_smoothed_boundary_points
 
     x = torch.from_numpy(np.ascontiguousarray(images.transpose(0, 3, 1, 2)))
     with torch.no_grad():
         rec = vae.reconstruct(x, silhouette_only=silhouette_only).numpy().transpose(0, 2, 3, 1)
     g = SimpleNamespace(images=np.ascontiguousarray(rec), bbox=bbox, n_panels=len(rec), resolution=rec.shape[1])
-    return extract_boundary_points(g, spacing, threshold=INSIDE)
+    return extract_smoothed_boundary_points(g, spacing, threshold=INSIDE, smooth_px=smooth_px)
 
 
 def noisy_garment(vae, g: dict[str, Any], kind: str, cfg: JigsawStageConfig) -> dict[str, np.ndarray]:
@@ -169,7 +174,8 @@ def noisy_garment(vae, g: dict[str, Any], kind: str, cfg: JigsawStageConfig) -> 
 
     if kind == "clean":
         return g["points"]
-    bp = roundtrip_points(vae, g["images"], g["bbox"], silhouette_only=kind == "silhouette", spacing=cfg.spacing)
+    bp = roundtrip_points(vae, g["images"], g["bbox"], silhouette_only=kind == "silhouette", spacing=cfg.spacing,
+                          smooth_px=cfg.smooth_px)
     sew, partner = transfer_sewing_labels(g["points"], bp, g["images"].shape[1], max_px=cfg.transfer_max_px)
     return {"xyz": bp.xyz, "uv": bp.uv, "panel": bp.panel, "loop": bp.loop, "sewing": sew, "partner": partner,
             "n_panels": np.int64(len(g["images"]))}
@@ -366,7 +372,7 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
             d, f1_val = tune_baseline(val_pts, cfg.baseline_grid, cfg.tol)
             base = aggregate_sewing_metrics(baseline_counts(test_pts, d, cfg.tol))
             mod = aggregate_sewing_metrics(model_counts(model, test_pts, cfg, device,
-                                                        timings if kind == "roundtrip" else None))
+                                                        timings if kind == "clean" else None))
             results[kind] = {"model": mod, "baseline": base, "baseline_max_dist_m": d,
                              "baseline_val_stitch_f1": f1_val,
                              "points_per_garment": float(np.mean([len(p["xyz"]) for p in test_pts])),
@@ -375,14 +381,12 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
         model.cpu()
         pts_n = np.array([n for n, _ in timings], np.float64)
         secs = np.array([s for _, s in timings], np.float64)
-        per_pt = float(np.polyfit(pts_n, secs, 1)[0]) if len(set(pts_n)) > 1 else float("nan")
         peak_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-        inference = {
+        inference = {  # clean inputs
             "seconds_per_garment": float(secs.mean()) if len(secs) else float("nan"),
             "seconds_per_garment_max": float(secs.max()) if len(secs) else float("nan"),
             "points_per_garment": float(pts_n.mean()) if len(pts_n) else float("nan"),
-            "seconds_at_1500_points": (float(secs.mean() + per_pt * (1500 - pts_n.mean()))
-                                       if math.isfinite(per_pt) else float("nan")),
+            "seconds_per_1000_points": float((secs / np.maximum(pts_n, 1)).mean() * 1000) if len(secs) else float("nan"),
             "device": str(device), "threads": int(torch.get_num_threads()),
         }
         if str(device).startswith("cuda"):
@@ -450,17 +454,18 @@ def load_jigsaw(checkpoint_dir: str | os.PathLike):
 
 
 def stitch_garmage(model, images: np.ndarray, bbox: np.ndarray, decode=None, *, spacing: float = 0.01,
-                   threshold: float | None = None, device: str = "cpu") -> tuple[np.ndarray, np.ndarray, int]:
+                   threshold: float | None = None, smooth_px: int = 2, device: str = "cpu") -> tuple[np.ndarray, np.ndarray, int]:
     """Predict the stitches of one Garmage (any resolution; its stored stitches are not read).
 
     images : (N, R, R, 4) float32 — normalised xyz + alpha; bbox : (N, 6) float64 — centre, half-extent.
     threshold : inside threshold of the boundary extraction (default ``INSIDE = 0.5``: generated and
         ground-truth Garmages alike).
+    smooth_px : loop smoothing before resampling (:func:`garmage.sewing_transfer.extract_smoothed_boundary_points`).
     Returns ``stitches (M, 2, 2) float32`` (panel–pixel domain), ``stitch_prob (M,) float32`` and the
     number of boundary points.
     """
     from garmage.garmage_image import INSIDE
-    from garmage.modalities.boundary import extract_boundary_points
+    from garmage.sewing_transfer import extract_smoothed_boundary_points
     from models.jigsaw import StitchDecodeConfig, predict_stitches
 
     images = np.asarray(images, np.float32)
@@ -472,7 +477,8 @@ def stitch_garmage(model, images: np.ndarray, bbox: np.ndarray, decode=None, *, 
     if not (np.isfinite(images).all() and np.isfinite(bbox).all()):
         raise ValueError("images or bbox hold non-finite values")
     g = SimpleNamespace(images=images, bbox=bbox, n_panels=len(images), resolution=images.shape[1])
-    bp = extract_boundary_points(g, spacing, threshold=INSIDE if threshold is None else threshold)
+    bp = extract_smoothed_boundary_points(g, spacing, threshold=INSIDE if threshold is None else threshold,
+                                          smooth_px=smooth_px)
     n = len(bp.xyz)
     if n < 2:
         return np.zeros((0, 2, 2), np.float32), np.zeros(0, np.float32), n

@@ -62,7 +62,8 @@ def log_jigsaw(model, metrics: Mapping[str, float], *, decode: Any = None, selec
                        TensorSpec(np.dtype(np.float64), (-1, 6), "bbox")]),
         outputs=Schema([TensorSpec(np.dtype(np.float32), (-1, 2, 2), "stitches"),
                         TensorSpec(np.dtype(np.float32), (-1,), "stitch_prob")]),
-        params=ParamSchema([ParamSpec("spacing", "double", 0.01), ParamSpec("threshold", "double", 0.5)]))
+        params=ParamSchema([ParamSpec("spacing", "double", 0.01), ParamSpec("threshold", "double", 0.5),
+                            ParamSpec("smooth_px", "long", 2)]))
     own_run = mlflow.active_run() is None
     with tempfile.TemporaryDirectory(prefix="garmage-jigsaw-") as tmp:
         wpath, cpath = Path(tmp) / "model.pt", Path(tmp) / "config.json"

@@ -35,6 +35,35 @@ def test_transfer_identity_shift_and_far():
     assert (par == -1).all()
 
 
+def test_smoothed_extraction_undoes_noise_inflation():
+    from types import SimpleNamespace
+
+    from garmage.modalities.boundary import extract_boundary_points
+    from garmage.sewing_transfer import extract_smoothed_boundary_points
+
+    R = 64
+    img = np.zeros((1, R, R, 4), np.float32)
+    img[0, 8:56, 8:56, 3] = 1.0
+    yy, xx = np.mgrid[0:R, 0:R] / (R - 1) * 2 - 1
+    img[0, ..., 0], img[0, ..., 1] = xx, -yy
+    img[0, 30, 30, 3] = 0.0                                        # a one-pixel hole: a 4-pixel loop
+    bbox = np.array([[0.0, 1.0, 0.0, 0.25, 0.25, 0.02]])
+    clean = SimpleNamespace(images=img, bbox=bbox, n_panels=1, resolution=R)
+    a = extract_boundary_points(clean, 0.01, threshold=0.5)
+    b = extract_smoothed_boundary_points(clean, 0.01, threshold=0.5, smooth_px=0, min_loop_px=0)
+    np.testing.assert_array_equal(a.xyz, b.xyz)
+    np.testing.assert_array_equal(a.loop, b.loop)
+    noisy = img.copy()
+    noisy[..., :3] += np.random.default_rng(0).normal(0, 0.05, noisy[..., :3].shape).astype(np.float32)
+    g = SimpleNamespace(images=noisy, bbox=bbox, n_panels=1, resolution=R)
+    n_clean = int(np.bincount(a.loop).max())                       # the outer loop: 4 x 0.373 m / 1 cm
+    assert abs(n_clean - 150) <= 3
+    raw = extract_boundary_points(g, 0.01, threshold=0.5)
+    sm = extract_smoothed_boundary_points(g, 0.01, threshold=0.5)
+    assert np.bincount(raw.loop).max() > 1.5 * n_clean                  # zig-zag noise inflates the arc length
+    assert len(np.unique(sm.loop)) == 1 and abs(len(sm.xyz) - n_clean) < 0.2 * n_clean   # speck dropped
+
+
 @pytest.fixture(scope="module")
 def tiny_corpus(tmp_path_factory):
     from models.train import TrainConfig

@@ -3,7 +3,8 @@
 Garmage arrays in — ``{"images": (N, R, R, 4) float32, "bbox": (N, 6) float64}`` (any resolution ``R``; the
 layout ``garmage rasterize`` writes) — predicted stitches out: ``{"stitches": (M, 2, 2) float32`` in the
 panel–pixel domain, ``"stitch_prob": (M,) float32}``. Boundary points are extracted at ``params["spacing"]``
-(m, default 0.01) and ``params["threshold"]`` (inside threshold, default 0.5). Its code (``models/``,
+(m, default 0.01), ``params["threshold"]`` (inside threshold, default 0.5) and ``params["smooth_px"]`` (loop
+smoothing, default 2; :func:`garmage.sewing_transfer.extract_smoothed_boundary_points`). Its code (``models/``,
 ``garmage/``) ships as the model's ``code_paths``.
 """
 
@@ -16,7 +17,7 @@ import mlflow
 import numpy as np
 import torch
 
-from garmage.modalities.boundary import extract_boundary_points
+from garmage.sewing_transfer import extract_smoothed_boundary_points
 from models.jigsaw import GarmageJigsaw, JigsawConfig, StitchDecodeConfig, predict_stitches
 
 
@@ -41,7 +42,9 @@ class GarmageJigsawPyfunc(mlflow.pyfunc.PythonModel):
             raise ValueError(f"garmage-jigsaw: expected images (N, R, R, 4) and bbox (N, 6), got {images.shape} "
                              f"and {bbox.shape}")
         g = SimpleNamespace(images=images, bbox=bbox, n_panels=len(images), resolution=images.shape[1])
-        bp = extract_boundary_points(g, float(params.get("spacing", 0.01)), threshold=float(params.get("threshold", 0.5)))
+        bp = extract_smoothed_boundary_points(g, float(params.get("spacing", 0.01)),
+                                              threshold=float(params.get("threshold", 0.5)),
+                                              smooth_px=int(params.get("smooth_px", 2)))
         if len(bp.xyz) < 2:
             return {"stitches": np.zeros((0, 2, 2), np.float32), "stitch_prob": np.zeros(0, np.float32)}
         pred = predict_stitches(self.model, [bp], self.decode, batch_size=1, device="cpu")[0]
