@@ -246,6 +246,7 @@ stages:
     - train_jigsaw.val_garments
     - train_jigsaw.test_garments
     - train_jigsaw.spacing
+    - train_jigsaw.smooth_px
     - train_jigsaw.transfer_max_px
     - train_jigsaw.tol
     - train_jigsaw.cls_threshold
