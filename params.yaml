@@ -82,7 +82,7 @@ train_jigsaw:
   match_method: hungarian        # hungarian (authors' evaluation) | argmax (release inference)
   min_prob: 0.1
   max_length: 0.12               # m, release inference; 0 = off
-  baseline_grid: [0.002, 0.004, 0.006, 0.008, 0.01, 0.015, 0.02, 0.03, 0.05]
+  baseline_grid: [0.002, 0.004, 0.006, 0.008, 0.01, 0.015, 0.02, 0.03, 0.05, 0.08, 0.12]  # m, tuned on val per input kind (stitch F1)
   threads: 0
   device: cpu                    # cpu | cuda | cuda:N | auto
   train:

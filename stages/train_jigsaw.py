@@ -94,7 +94,7 @@ class JigsawStageConfig:
     match_method: str = "hungarian"
     min_prob: float = 0.1
     max_length: float = 0.12
-    baseline_grid: tuple[float, ...] = (0.002, 0.004, 0.006, 0.008, 0.01, 0.015, 0.02, 0.03, 0.05)
+    baseline_grid: tuple[float, ...] = (0.002, 0.004, 0.006, 0.008, 0.01, 0.015, 0.02, 0.03, 0.05, 0.08, 0.12)
     threads: int = 0
     device: str = "cpu"
     train: TrainConfig = field(default_factory=_jigsaw_train_default)
