@@ -37,6 +37,7 @@ def test_scheduled_run_executes_on_local_server(tmp_path, two_panel_garment, pre
         "ingest": {"source": "garmageset", "input": str(src), "workers": 1},
         "rasterize": {"resolution": 32, "point_cloud_points": 256, "sketch_views": 1, "workers": 1},
         "train_vae": {"size": "tiny", "threads": 1, "train": {"steps": 10}},
+        "train_jigsaw": {"size": "tiny", "threads": 1, "max_points": 300, "train": {"steps": 4, "val_every": 2}},
         "schedule": {"name": "ci-nightly", "cron": "0 3 * * *"},
     }))
     d = build_deployment("params.yaml", str(tmp_path))
