@@ -26,8 +26,15 @@ def _register_vae(report: StageReport, params: Params, run_id: str) -> dict[str,
 
 
 #: stage name -> hook(report, params, mlflow run id) run inside the stage's MLflow run after it finished.
+def _register_jigsaw(report: StageReport, params: Params, run_id: str) -> dict[str, Any]:
+    from tasks.jigsaw_registry import register_jigsaw
+
+    return register_jigsaw(report, params, run_id)
+
+
 POST_HOOKS: dict[str, Callable[[StageReport, Params, str], dict[str, Any]]] = {
     "train_vae": _register_vae,
+    "train_jigsaw": _register_jigsaw,
 }
 
 
@@ -42,6 +49,7 @@ def run_stage(name: str, params: Params, out: str | os.PathLike, *, log: bool = 
 
         call["state_dir"] = state_dir() / "train" / name
     report = spec.function()(cfg, out_dir=Path(out), **call)
+    _write_metrics(spec, Path(out), report)
     if log:
         logged = {**to_dict(cfg), **{k: str(v) for k, v in kw.items() if v is not None}}
         files = [Path(out) / MANIFEST, *map(Path, report.info.get("artifacts", []))]
@@ -53,6 +61,23 @@ def run_stage(name: str, params: Params, out: str | os.PathLike, *, log: bool = 
         if extra is not None:
             report.info["registered"] = extra
     return report
+
+
+def _write_metrics(spec: registry.StageDef, out: Path, report: StageReport) -> None:
+    """Write the stage's DVC metrics files (``report.info["metrics_files"]``: repository-relative path ->
+    JSON object) at the repository root — ``out`` minus the stage's own ``out`` path; beside ``out``
+    when the stage was sent elsewhere (``--out``)."""
+    import json
+
+    from garmage.io.atomic import atomic_write_json
+
+    files = report.info.get("metrics_files") or {}
+    parts = Path(spec.out).parts
+    root = out.parents[len(parts) - 1] if out.parts[-len(parts):] == parts else out.parent
+    for rel in spec.metrics:
+        if rel in files:
+            (root / rel).parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_json(root / rel, json.loads(json.dumps(files[rel], default=float)))
 
 
 def with_section(params: Params, section: str, **changes: Any) -> Params:
