@@ -222,6 +222,7 @@ stages:
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
     - garmage/io/obj.py
+    - garmage/io/safe.py
     - garmage/io/sidecar.py
     - garmage/labels.py
     - garmage/mesh.py

@@ -78,7 +78,7 @@ train_jigsaw:
   max_points: 1000               # training garments subsampled to this many boundary points (inference: all)
   augment: true                  # paper §5.2 augmentations (per-panel jitter, inward offsets, seam noise)
   val_garments: 12               # val garments: selection loss + the baseline's threshold tuning
-  test_garments: 0               # 0 = the whole test split
+  test_garments: 10              # default run: 10 test garments x 3 input kinds (its 4 min share); 0 = the whole test split
   spacing: 0.01                  # m, boundary points re-extracted from VAE round trips (as rasterize)
   smooth_px: 2                   # loops smoothed over 5 boundary pixels first (decoded xyz noise inflates arc length 4x)
   transfer_max_px: 3.0           # farthest a ground-truth label travels onto a re-extracted point
@@ -102,5 +102,5 @@ train_jigsaw:
     seed: 0
     log_every: 5
     val_every: 20                # selection: the weights of the lowest val loss are kept
-    max_seconds: 150.0           # clock guard
+    max_seconds: 300.0           # clock guard only (steps bind on an idle 2-core machine)
     progress: false
