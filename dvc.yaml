@@ -196,3 +196,111 @@ stages:
     - encode.max_panels
     outs:
     - data/tokens
+  embed_text:
+    cmd: garmage stage embed_text
+    deps:
+    - data/garmages
+    - garmage/__init__.py
+    - garmage/config.py
+    - garmage/curves.py
+    - garmage/decode.py
+    - garmage/frames.py
+    - garmage/garmage_image.py
+    - garmage/garment.py
+    - garmage/io/__init__.py
+    - garmage/io/atomic.py
+    - garmage/io/garmageset.py
+    - garmage/io/garmentcode.py
+    - garmage/io/glb.py
+    - garmage/io/obj.py
+    - garmage/io/sidecar.py
+    - garmage/labels.py
+    - garmage/mesh.py
+    - garmage/metrics.py
+    - garmage/modalities/__init__.py
+    - garmage/modalities/boundary.py
+    - garmage/modalities/pointcloud.py
+    - garmage/modalities/preview.py
+    - garmage/modalities/sketch.py
+    - garmage/shards.py
+    - garmage/stitch_codec.py
+    - garmage/triangulate.py
+    - models/__init__.py
+    - models/data.py
+    - models/text.py
+    - models/train.py
+    - models/vae.py
+    - stages/__init__.py
+    - stages/common.py
+    - stages/embed_text.py
+    - stages/train_vae.py
+    params:
+    - embed_text.encoder
+    - embed_text.max_tokens
+    - embed_text.variants
+    - embed_text.drop_prob
+    - embed_text.seed
+    outs:
+    - data/text
+  train_dit:
+    cmd: garmage stage train_dit
+    deps:
+    - data/tokens
+    - data/text
+    - garmage/__init__.py
+    - garmage/config.py
+    - garmage/curves.py
+    - garmage/decode.py
+    - garmage/frames.py
+    - garmage/garmage_image.py
+    - garmage/garment.py
+    - garmage/io/__init__.py
+    - garmage/io/atomic.py
+    - garmage/io/garmageset.py
+    - garmage/io/garmentcode.py
+    - garmage/io/glb.py
+    - garmage/io/obj.py
+    - garmage/io/sidecar.py
+    - garmage/labels.py
+    - garmage/mesh.py
+    - garmage/metrics.py
+    - garmage/modalities/__init__.py
+    - garmage/modalities/boundary.py
+    - garmage/modalities/pointcloud.py
+    - garmage/modalities/preview.py
+    - garmage/modalities/sketch.py
+    - garmage/shards.py
+    - garmage/stitch_codec.py
+    - garmage/triangulate.py
+    - models/__init__.py
+    - models/data.py
+    - models/diffusion.py
+    - models/dit.py
+    - models/text.py
+    - models/train.py
+    - models/vae.py
+    - stages/__init__.py
+    - stages/common.py
+    - stages/embed_text.py
+    - stages/train_dit.py
+    - stages/train_vae.py
+    params:
+    - train_dit.size
+    - train_dit.prediction
+    - train_dit.geometry_weight
+    - train_dit.cond_drop
+    - train_dit.val_garments
+    - train_dit.train.steps
+    - train_dit.train.batch_size
+    - train_dit.train.lr
+    - train_dit.train.weight_decay
+    - train_dit.train.grad_clip
+    - train_dit.train.warmup_steps
+    - train_dit.train.seed
+    - train_dit.train.precision
+    - train_dit.train.ema_decay
+    - train_dit.train.val_every
+    - train_dit.train.log_every
+    - train_dit.train.max_seconds
+    outs:
+    - checkpoints/dit

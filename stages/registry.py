@@ -163,6 +163,13 @@ STAGES: tuple[StageDef, ...] = (
     StageDef("encode", "stages.encode:encode", "stages.encode:EncodeConfig", "data/tokens",
              inputs={"vae_dir": "checkpoints/vae", "garmages_dir": "data/garmages"}, input_key="garmages_dir",
              doc="72-d panel tokens D + B + Z, padded, train-split statistics"),
+    # -- generation (h-gen) --
+    StageDef("embed_text", "stages.embed_text:embed_text", "stages.embed_text:TextStageConfig", "data/text",
+             inputs={"garmages_dir": "data/garmages"}, input_key="garmages_dir",
+             doc="token-level caption embeddings (offline text encoder), with augmented variants"),
+    StageDef("train_dit", "stages.train_dit:train_dit", "stages.train_dit:DiTStageConfig", "checkpoints/dit",
+             inputs={"tokens_dir": "data/tokens", "text_dir": "data/text"}, input_key="tokens_dir", stateful=True,
+             doc="the text-conditioned garment DiT on the train split, val loss tracked"),
 )
 
 

@@ -67,13 +67,16 @@ def test_dvc_repro_then_noop(tmp_path):
     p["rasterize"].update(resolution=32, point_cloud_points=256, sketch_views=1, previews=1)
     p["train_vae"]["size"] = "tiny"
     p["train_vae"]["train"].update(steps=20)
+    p["embed_text"].update(variants=1)                                   # h-gen: generation stages, tiny
+    p["train_dit"]["size"] = "tiny"
+    p["train_dit"]["train"].update(steps=20, val_every=0, batch_size=4)
     (proj / "params.yaml").write_text(yaml.safe_dump(p))
     _run(["git", "init", "-q"], proj)
     _run([str(BIN / "dvc"), "init", "-q"], proj)
     _run([str(BIN / "dvc"), "config", "core.analytics", "false"], proj)
     trace = tmp_path / "trace"
     r1 = _run([str(BIN / "dvc"), "repro"], proj, GARMAGE_TRACE_IMPORTS=str(trace))
-    for st in ("ingest", "rasterize", "train_vae", "encode"):
+    for st in ("ingest", "rasterize", "train_vae", "encode", "embed_text", "train_dit"):
         assert f"Running stage '{st}'" in r1.stdout
     _check_code_deps(proj, trace)
     assert np.load(proj / "data" / "tokens" / "tokens.npz")["tokens"].shape[1:] == (32, 72)
