@@ -304,3 +304,55 @@ stages:
     - train_dit.train.max_seconds
     outs:
     - checkpoints/dit
+  generate:
+    cmd: garmage stage generate
+    deps:
+    - checkpoints/dit
+    - checkpoints/vae
+    - garmage/__init__.py
+    - garmage/config.py
+    - garmage/curves.py
+    - garmage/decode.py
+    - garmage/frames.py
+    - garmage/garmage_image.py
+    - garmage/garment.py
+    - garmage/io/__init__.py
+    - garmage/io/atomic.py
+    - garmage/io/garmageset.py
+    - garmage/io/garmentcode.py
+    - garmage/io/glb.py
+    - garmage/io/obj.py
+    - garmage/io/sidecar.py
+    - garmage/labels.py
+    - garmage/mesh.py
+    - garmage/metrics.py
+    - garmage/modalities/__init__.py
+    - garmage/modalities/boundary.py
+    - garmage/modalities/pointcloud.py
+    - garmage/modalities/preview.py
+    - garmage/modalities/sketch.py
+    - garmage/shards.py
+    - garmage/stitch_codec.py
+    - garmage/triangulate.py
+    - models/__init__.py
+    - models/data.py
+    - models/diffusion.py
+    - models/dit.py
+    - models/text.py
+    - models/train.py
+    - models/vae.py
+    - stages/__init__.py
+    - stages/common.py
+    - stages/embed_text.py
+    - stages/generate.py
+    - stages/train_dit.py
+    - stages/train_vae.py
+    params:
+    - generate.prompts
+    - generate.samples
+    - generate.seed
+    - generate.steps
+    - generate.guidance
+    - generate.sampler
+    outs:
+    - outputs/generate

@@ -99,3 +99,23 @@ train_dit:
     log_every: 10
     max_seconds: 240.0           # clock guard (the budget: train_dit <= 4 min on 2 cores)
     progress: false
+
+generate:
+  prompts:                       # at least 8 across the 5 categories; prompt i is seeded seed + i
+    - "dress, a-line, mini length, sleeveless"
+    - "dress, sheath, maxi length, long sleeves"
+    - "dress, fit-and-flare, knee length, short puff sleeves"
+    - "top, loose, hip length, long sleeves"
+    - "top, fitted, cropped, sleeveless"
+    - "skirt, a-line, mini length"
+    - "skirt, pencil, midi length"
+    - "pants, straight, full length"
+    - "pants, wide, shorts"
+    - "jacket, regular, hip length, long sleeves, zip front"
+  samples: 2
+  seed: 0
+  steps: 50                      # DDIM steps K
+  guidance: 2.0                  # classifier-free guidance scale
+  sampler: ddim
+  threads: 0
+  device: cpu

@@ -288,6 +288,46 @@ def cmd_ingest(args: argparse.Namespace) -> int:
     return 1 if report.failures else 0
 
 
+def cmd_generate(args: argparse.Namespace) -> int:
+    """Garments for one prompt: ``OUT/<garment>/{garmage.npz, tokens.npz, preview.png}`` + ``OUT/index.json``."""
+    prompt = (args.prompt or "").strip()
+    if not prompt:
+        _err("generate: --prompt is empty")
+        return 2
+    if args.n < 1:
+        _err(f"generate: --n must be >= 1, got {args.n}")
+        return 2
+    if not 1 <= args.steps <= 1000:
+        _err(f"generate: --steps must be in [1, 1000], got {args.steps}")
+        return 2
+    if args.guidance < 0:
+        _err(f"generate: --guidance must be >= 0, got {args.guidance}")
+        return 2
+    import torch
+
+    from garmage.io.atomic import atomic_write_json
+    from stages.generate import GarmentGenerator, write_outputs
+
+    torch.set_num_threads(args.threads) if args.threads else None
+    model = Path(args.model)
+    try:
+        gen = GarmentGenerator.from_dirs(model / "dit", model / "vae")
+        emb = gen.encode([prompt])
+    except (FileNotFoundError, KeyError, ValueError, OSError, ImportError) as e:
+        _err(f"generate: {one_line(e)}")
+        return 2
+    if bool(emb.truncated[0]):
+        _err(f"generate: the prompt is longer than the text encoder takes ({gen.encoder.max_tokens} tokens): "
+             f"truncated")
+    out = Path(args.out)
+    with torch.no_grad():
+        items = write_outputs(out, gen, [prompt], args.n, [args.seed], args.steps, args.guidance)
+    atomic_write_json(out / "index.json", {"garments": items, "steps": args.steps, "guidance": args.guidance,
+                                           "sampler": "ddim", "model": str(model)})
+    print(json.dumps({"out": str(out), "garments": len(items), "panels": [it["panels"] for it in items]}))
+    return 0
+
+
 def cmd_flow(args: argparse.Namespace) -> int:
     if args.action == "run":
         from flows.pipeline import garmage_pipeline
@@ -360,6 +400,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("params", help="print a profile merged with the params file it extends")
     p.add_argument("profile", help="e.g. profiles/paper.yaml (then: garmage params profiles/paper.yaml > params.yaml)")
     p.set_defaults(func=cmd_params)
+
+    p = sub.add_parser("generate", help="garments from a text prompt with the trained DiT + VAE")
+    p.add_argument("--prompt", required=True, help='e.g. "dress, a-line, mini length"')
+    p.add_argument("--n", type=int, default=4, help="garments to generate (default 4)")
+    p.add_argument("--seed", type=int, default=0, help="the same seed gives the same bytes (default 0)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--steps", type=int, default=50, help="DDIM steps K (default 50)")
+    p.add_argument("--guidance", type=float, default=2.0, help="classifier-free guidance scale (default 2)")
+    p.add_argument("--model", default="checkpoints", help="folder holding dit/ and vae/ (default: checkpoints)")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
+    p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("flow", help="run the end-to-end Prefect flow, or serve it on its schedule")
     p.add_argument("action", choices=("run", "serve"))

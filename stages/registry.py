@@ -170,6 +170,9 @@ STAGES: tuple[StageDef, ...] = (
     StageDef("train_dit", "stages.train_dit:train_dit", "stages.train_dit:DiTStageConfig", "checkpoints/dit",
              inputs={"tokens_dir": "data/tokens", "text_dir": "data/text"}, input_key="tokens_dir", stateful=True,
              doc="the text-conditioned garment DiT on the train split, val loss tracked"),
+    StageDef("generate", "stages.generate:generate", "stages.generate:GenerateConfig", "outputs/generate",
+             inputs={"dit_dir": "checkpoints/dit", "vae_dir": "checkpoints/vae"}, input_key="dit_dir",
+             doc="garments from the prompts of params: Garmage .npz, tokens, preview per garment + index.json"),
 )
 
 

@@ -63,18 +63,89 @@ def test_embed_text_cache(tiny_tokens):
     assert enc["encoder"] == "minilm" and enc["dim"] == 384
 
 
-def test_train_dit_loss_drops_and_checkpoint_loads(tiny_tokens, tmp_path):
-    from stages.train_dit import load_dit, train_dit
+@pytest.fixture(scope="module")
+def tiny_dit(tiny_tokens):
+    """A tiny DiT trained for 150 steps: ``root/ckpt/{dit,vae}``."""
+    import shutil
 
-    rep = train_dit(_dit_cfg(), tiny_tokens / "tokens", tiny_tokens / "text", tmp_path / "dit")
+    from stages.train_dit import train_dit
+
+    root = tiny_tokens
+    rep = train_dit(_dit_cfg(), root / "tokens", root / "text", root / "ckpt" / "dit")
+    shutil.copytree(root / "vae", root / "ckpt" / "vae")
+    return root, rep
+
+
+def test_train_dit_loss_drops_and_checkpoint_loads(tiny_dit):
+    from stages.train_dit import load_dit
+
+    root, rep = tiny_dit
     f = rep.figures
     assert f["steps"] == 150 and f["loss_drop_ratio"] >= 2.0, f
     assert np.isfinite(f["val_loss"]) and f["val_loss"] < f["train_loss_first"], f
-    out = tmp_path / "dit"
+    out = root / "ckpt" / "dit"
     for name in ("model.pt", "config.json", "generator.json", "stats.json", "text.json", "metrics.json"):
         assert (out / name).is_file(), name
     assert not (out / "checkpoint.pt").exists()
     model, gen, stats, text = load_dit(out)
     assert gen["max_panels"] == 4 and gen["clip"] > 0 and gen["latent_var"] > 0
     assert model.config.cond_dim == 384 and text["encoder"] == "minilm"
-    assert any("val_loss" in h for h in rep.info["history"]) or "val_loss" in rep.figures
+
+
+def test_generate_stage_writes_garmages_index_and_previews(tiny_dit, tmp_path):
+    from garmage.garment import LABELS
+    from garmage.garmage_image import load_garmage
+    from stages.generate import GenerateConfig, generate
+
+    root, _ = tiny_dit
+    cfg = GenerateConfig(prompts=("dress, a-line, mini length", "top, loose, long sleeves"), samples=2, steps=5,
+                         threads=1)
+    rep = generate(cfg, root / "ckpt" / "dit", root / "ckpt" / "vae", tmp_path / "gen")
+    idx = json.loads((tmp_path / "gen" / "index.json").read_text())
+    assert rep.figures["garments"] == 4 and len(idx["garments"]) == 4
+    it = idx["garments"][0]
+    assert it["prompt"] == "dress, a-line, mini length" and it["seed"] == 0 and idx["garments"][2]["seed"] == 1
+    for f in it["files"]:
+        assert (tmp_path / "gen" / f).is_file(), f
+    gm = load_garmage(tmp_path / "gen" / it["files"][0])
+    z = np.load(tmp_path / "gen" / it["files"][0])
+    assert set(z.files) >= {"dims", "bbox", "images", "labels", "stitches", "meta"}
+    assert 1 <= gm.n_panels <= 4 and gm.images.shape[1:] == (16, 16, 4) and gm.stitches.shape == (0, 2, 2)
+    assert (gm.labels == LABELS.index("unknown")).all() and gm.category == "dresses"
+    assert (gm.bbox[:, 3:] > 0).all() and (gm.dims > 0).all()
+    meta = json.loads(str(z["meta"]))
+    assert meta["prompt"] == it["prompt"] and meta["seed"] == 0 and meta["caption"] == it["prompt"]
+    t = np.load(tmp_path / "gen" / it["files"][1])
+    assert t["tokens"].shape == (4, 72) and t["keep"].sum() == gm.n_panels
+
+
+def test_generate_cli_same_seed_same_bytes_and_bad_input(tiny_dit, tmp_path, capsys):
+    from cli.main import main
+
+    root, _ = tiny_dit
+    model = str(root / "ckpt")
+    base = ["generate", "--prompt", "dress, a-line, mini length", "--n", "2", "--steps", "4", "--model", model]
+    assert main([*base, "--seed", "3", "--out", str(tmp_path / "a")]) == 0
+    assert main([*base, "--seed", "3", "--out", str(tmp_path / "b")]) == 0
+    assert main([*base, "--seed", "4", "--out", str(tmp_path / "c")]) == 0
+    a = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
+    assert len(a) == 7 and (tmp_path / "a" / "index.json").is_file()
+    for rel in a:
+        assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
+    ga = np.load(next((tmp_path / "a").rglob("tokens.npz")))["tokens"]
+    gc = np.load(next((tmp_path / "c").rglob("tokens.npz")))["tokens"]
+    assert np.abs(ga - gc).max() > 1e-3                                    # another seed, another garment
+    capsys.readouterr()
+    for bad in (["--prompt", "  "], ["--n", "0"], ["--model", str(tmp_path / "nothing")]):
+        argv = [*base, "--out", str(tmp_path / "x"), "--seed", "0"]
+        k = argv.index(bad[0])
+        argv[k + 1] = bad[1]
+        assert main(argv) == 2, bad
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("garmage: generate:"), err
+    long = ", ".join(["dress"] + [f"tag{i} long words here" for i in range(40)])
+    argv = [*base, "--out", str(tmp_path / "long"), "--seed", "0"]
+    argv[argv.index("--prompt") + 1] = long
+    assert main(argv) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "truncated" in err[0]

@@ -1,0 +1,338 @@
+"""The ``generate`` stage and the generator behind it: prompts -> Garmages, decoded with the VAE.
+
+:class:`GarmentGenerator` bundles what a generated garment needs — the DiT (``checkpoints/dit/``), its token
+statistics and sampling settings (``generator.json``), the text encoder of ``embed_text`` (``text.json``)
+and the VAE decoder (``checkpoints/vae/``). :meth:`GarmentGenerator.generate` turns prompts into
+garments: encode the prompts, sample tokens (DDIM with classifier-free guidance, seeded), drop the empty
+slots (:func:`models.dit.keep_mask`), decode each kept latent into a geometry image.
+
+The ``generate`` stage runs it for the prompts of its params (``samples`` each; prompt ``i`` seeded
+``seed + i``) and writes ``outputs/generate/``::
+
+    index.json                 every garment: id, prompt, seed, sample, panels, files, truncated
+    <garment>/garmage.npz      the Garmage, exactly as ``garmage rasterize`` writes it (dims, bbox, images,
+                               labels = unknown, stitches empty, uv_center, warp_angle, meta with caption,
+                               prompt, seed, sample)
+    <garment>/tokens.npz       tokens (N, 72) normalised, raw (N, 72), keep (N,) bool
+    <garment>/preview.png      decoded points from the front and the side + the flat panels laid out by D
+    manifest.json
+
+``garmage generate --prompt ... --n 4 --seed 0 --out DIR`` (:mod:`cli.main`) writes the same for one prompt.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from garmage.config import ConfigError, check_device, to_dict
+from garmage.io.atomic import atomic_path, atomic_write_json
+from stages.common import StageReport, staged_output, write_manifest
+
+#: The default prompts: every one of the 5 categories, lengths and sleeves the captions carry.
+DEFAULT_PROMPTS = (
+    "dress, a-line, mini length, sleeveless",
+    "dress, sheath, maxi length, long sleeves",
+    "dress, fit-and-flare, knee length, short puff sleeves",
+    "top, loose, hip length, long sleeves",
+    "top, fitted, cropped, sleeveless",
+    "skirt, a-line, mini length",
+    "skirt, pencil, midi length",
+    "pants, straight, full length",
+    "pants, wide, shorts",
+    "jacket, regular, hip length, long sleeves, zip front",
+)
+
+#: The first caption tag -> the category (the synthetic corpus' singular names, see garmage.synthetic).
+CATEGORY_OF_TAG = {"top": "tops", "dress": "dresses", "skirt": "skirts", "pants": "pants", "jacket": "outerwear",
+                   "tops": "tops", "dresses": "dresses", "skirts": "skirts", "outerwear": "outerwear",
+                   "coat": "outerwear"}
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """Generate garments from prompts (``outputs/generate/``).
+
+    prompts : the prompts (default :data:`DEFAULT_PROMPTS`: 10 across the 5 categories).
+    samples : garments per prompt.
+    seed : prompt ``i`` is sampled with seed ``seed + i``.
+    steps : DDIM steps K; guidance : classifier-free guidance scale (1 = plain conditional).
+    sampler : ``ddim`` or ``ddpm``.
+    """
+
+    prompts: tuple[str, ...] = DEFAULT_PROMPTS
+    samples: int = 2
+    seed: int = 0
+    steps: int = 50
+    guidance: float = 2.0
+    sampler: str = "ddim"
+    threads: int = 0
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "prompts", tuple(str(p) for p in self.prompts))
+        if not self.prompts or any(not p.strip() for p in self.prompts):
+            raise ConfigError("generate.prompts: must list at least one non-empty prompt")
+        if self.samples < 1:
+            raise ConfigError(f"generate.samples: must be >= 1, got {self.samples}")
+        if not 1 <= self.steps <= 1000:
+            raise ConfigError(f"generate.steps: must be in [1, 1000], got {self.steps}")
+        if self.guidance < 0:
+            raise ConfigError(f"generate.guidance: must be >= 0, got {self.guidance}")
+        if self.sampler not in ("ddim", "ddpm"):
+            raise ConfigError(f"generate.sampler: must be ddim or ddpm, got {self.sampler!r}")
+        check_device(self.device, "generate")
+
+
+def category_of(prompt: str) -> str:
+    """The category a prompt names by its first tag (``"unknown"`` when none)."""
+    tag = prompt.split(",")[0].strip().lower()
+    return CATEGORY_OF_TAG.get(tag, "unknown")
+
+
+def slug(text: str, n: int = 40) -> str:
+    s = re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-")
+    return s[:n].rstrip("-") or "prompt"
+
+
+class GarmentGenerator:
+    """DiT + token statistics + text encoder + VAE decoder: prompts in, Garmage arrays out.
+
+    Build with :meth:`from_dirs`; ``encoder`` may be passed in to share one text encoder.
+    """
+
+    def __init__(self, model, gen: dict[str, Any], stats, text: dict[str, Any], vae, encoder=None):
+        self.model, self.gen, self.stats, self.text, self.vae = model.eval(), gen, stats, text, vae.eval()
+        self._encoder = encoder
+
+    @classmethod
+    def from_dirs(cls, dit_dir: str | os.PathLike, vae_dir: str | os.PathLike, encoder=None) -> "GarmentGenerator":
+        from stages.train_dit import load_dit
+        from stages.train_vae import load_vae
+
+        if not (Path(vae_dir) / "model.pt").is_file() or not (Path(vae_dir) / "config.json").is_file():
+            raise FileNotFoundError(f"{Path(vae_dir) / 'model.pt'}: missing (not a train_vae checkpoint folder)")
+        model, gen, stats, text = load_dit(dit_dir)
+        return cls(model, gen, stats, text, load_vae(vae_dir), encoder)
+
+    @property
+    def encoder(self):
+        if self._encoder is None:
+            from models.text import TextEncoderConfig, load_text_encoder
+
+            os.environ.setdefault("HF_HUB_DISABLE_PROGRESS_BARS", "1")     # one stderr line per problem, no bars
+            try:
+                import transformers
+
+                transformers.logging.disable_progress_bar()
+                transformers.logging.set_verbosity_error()
+            except (ImportError, AttributeError):
+                pass
+            keys = ("encoder", "max_tokens", "clip_weights", "clip_model", "device")
+            self._encoder = load_text_encoder(TextEncoderConfig(**{k: self.text[k] for k in keys if k in self.text}))
+        return self._encoder
+
+    def encode(self, prompts: Sequence[str]):
+        """:class:`models.text.TextEmbedding` of the prompts (``truncated`` flags the ones cut)."""
+        return self.encoder.encode(list(prompts))
+
+    def sample_tokens(self, cond, cond_mask, n: int, *, seed: int, steps: int = 50, guidance: float = 2.0,
+                      sampler: str = "ddim", model=None):
+        """(n, N, 72) normalised tokens for conditions (n or 1, L, C); one generator seeded ``seed``."""
+        import torch
+
+        from models.diffusion import Diffusion, DiffusionConfig
+
+        d = Diffusion(DiffusionConfig(**self.gen["diffusion"]))
+        return d.sample(model or self.model, n, cond=cond, cond_mask=cond_mask, steps=steps, guidance=guidance,
+                        sampler=sampler, generator=torch.Generator().manual_seed(int(seed)),
+                        n_panels=int(self.gen["max_panels"]), token_dim=int(self.gen["token_dim"]),
+                        clip=float(self.gen["clip"]))
+
+    def to_garments(self, tokens) -> list[dict[str, np.ndarray]]:
+        """Normalised tokens (n, N, 72) -> per garment ``dims (P, 2)``, ``bbox (P, 6)``, ``images (P, R, R, 4)``,
+        ``keep (N,)`` bool, ``raw (N, 72)``, ``tokens (N, 72)``. A garment keeps at least one panel (its
+        slot of largest latent variance) so that every sample decodes to something."""
+        import torch
+
+        from models.dit import keep_mask, split_tokens
+        from models.vae import postprocess
+
+        raw = self.stats.denormalise(tokens.double()).float()                          # (n, N, 72)
+        keep = keep_mask(tokens.double(), self.stats, latent_var=float(self.gen["latent_var"]))  # (n, N)
+        var = raw[..., 8:].var(-1, unbiased=False)
+        none = torch.nonzero(~keep.any(1))[:, 0]                                       # garments with no panel
+        keep[none, var[none].argmax(-1)] = True
+        parts = split_tokens(raw)
+        flat = parts["latent"][keep]                                                   # (P, 64)
+        with torch.no_grad():
+            imgs = torch.cat([postprocess(self.vae.decode(flat[i:i + 256])) for i in range(0, len(flat), 256)]) \
+                if len(flat) else torch.zeros(0, 4, 1, 1)
+        imgs = imgs.permute(0, 2, 3, 1).contiguous().numpy()                           # (P, R, R, 4)
+        counts = keep.sum(1).tolist()
+        out, k = [], 0
+        for g in range(len(tokens)):
+            sel = keep[g]
+            c = int(counts[g])
+            half = parts["bbox_half"][g][sel].abs().clamp_min(1e-4)
+            out.append({"dims": parts["dims"][g][sel].abs().clamp_min(1e-3).double().numpy(),
+                        "bbox": torch.cat([parts["bbox_center"][g][sel], half], -1).double().numpy(),
+                        "images": imgs[k:k + c].astype(np.float32), "keep": sel.numpy(),
+                        "raw": raw[g].numpy(), "tokens": tokens[g].float().numpy()})
+            k += c
+        return out
+
+    def generate(self, prompts: Sequence[str], *, seed: int, steps: int = 50, guidance: float = 2.0,
+                 sampler: str = "ddim") -> tuple[list[dict[str, np.ndarray]], np.ndarray]:
+        """One garment per prompt (duplicates allowed: ``[p] * n``), one generator seeded ``seed``.
+        Returns the garments (see :meth:`to_garments`) and the prompts' ``truncated`` flags (len(prompts),)."""
+        emb = self.encode(prompts)
+        toks = self.sample_tokens(emb.tokens, emb.mask, len(prompts), seed=seed, steps=steps, guidance=guidance,
+                                  sampler=sampler)
+        return self.to_garments(toks), emb.truncated.numpy()
+
+
+def garmage_of(g: dict[str, np.ndarray], gid: str, prompt: str, seed: int, sample: int, **meta: Any):
+    """A generated garment as a :class:`garmage.garmage_image.Garmage` plus its ``meta`` JSON (prompt, seed)."""
+    from garmage.garment import LABELS
+    from garmage.garmage_image import Garmage
+
+    P = len(g["images"])
+    gm = Garmage(id=gid, dims=g["dims"], bbox=g["bbox"], images=g["images"],
+                 labels=np.full(P, LABELS.index("unknown"), np.int64), stitches=np.zeros((0, 2, 2), np.float32),
+                 uv_center=np.zeros((P, 2)), warp_angle=np.zeros(P),
+                 panel_ids=tuple(f"panel_{i}" for i in range(P)), caption=prompt, category=category_of(prompt))
+    m = json.loads(str(gm.arrays()["meta"]))
+    m.update(prompt=prompt, seed=int(seed), sample=int(sample), generator="garmage-dit", **meta)
+    return gm, np.array(json.dumps(m, sort_keys=True))
+
+
+def preview_image(g: dict[str, np.ndarray], title: str = "", size: int = 300, px_per_m: float = 220.0) -> np.ndarray:
+    """(H, W, 3) uint8 BGR: the decoded points from the front and the side, and below them the flat panels
+    (alpha silhouettes coloured per panel) each drawn at its 2D size D, packed in rows."""
+    import cv2
+
+    from garmage.decode import image_points
+    from garmage.garmage_image import INSIDE, inside
+    from garmage.modalities.preview import palette, project_points
+
+    P = len(g["images"])
+    pal = palette(max(P, 1))
+    pts = [image_points(g["images"][i], g["bbox"][i], threshold=INSIDE) for i in range(P)]
+    allp = np.concatenate(pts) if pts else np.zeros((0, 3))
+    cols = np.concatenate([np.repeat(pal[i][None], len(p), 0) for i, p in enumerate(pts)]) if pts else \
+        np.zeros((0, 3), np.uint8)
+    top = project_points(allp, cols, size=size, views=("front", "side"), radius=2)
+    W = top.shape[1]
+    tiles = []
+    for i in range(P):
+        h, w = (np.clip(g["dims"][i], 0.02, 2.5) * px_per_m).astype(int)
+        m = inside(g["images"][i][..., 3], INSIDE).astype(np.uint8)
+        m = cv2.resize(m, (max(int(w), 2), max(int(h), 2)), interpolation=cv2.INTER_NEAREST).astype(bool)
+        t = np.full((*m.shape, 3), 255, np.uint8)
+        t[m] = pal[i]
+        cv2.rectangle(t, (0, 0), (t.shape[1] - 1, t.shape[0] - 1), (200, 200, 200), 1)
+        tiles.append(t[:, : W - 8] if t.shape[1] > W - 8 else t)
+    rows, row, x = [], [], 0
+    for t in tiles:
+        if row and x + t.shape[1] + 4 > W:
+            rows.append(row)
+            row, x = [], 0
+        row.append(t)
+        x += t.shape[1] + 4
+    if row:
+        rows.append(row)
+    strips = []
+    for r in rows:
+        hh = max(t.shape[0] for t in r)
+        s = np.full((hh + 4, W, 3), 255, np.uint8)
+        x = 4
+        for t in r:
+            s[2:2 + t.shape[0], x:x + t.shape[1]] = t
+            x += t.shape[1] + 4
+        strips.append(s)
+    head = np.full((18, W, 3), 255, np.uint8)
+    cv2.putText(head, title[:90], (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.concatenate([head, top, *strips])
+
+
+def save_npz(path: Path, arrays: dict[str, np.ndarray], compress: bool = True) -> Path:
+    """An ``.npz`` (``np.load``-readable, no pickle) whose bytes depend on the arrays only: members in name
+    order with a fixed timestamp (``np.savez`` stamps the current time, so the same arrays would differ)."""
+    import zipfile
+
+    with atomic_path(path) as tmp:
+        with zipfile.ZipFile(tmp, "w", allowZip64=True) as zf:
+            for k in sorted(arrays):
+                info = zipfile.ZipInfo(k + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+                info.compress_type = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+                info.external_attr = 0o644 << 16
+                with zf.open(info, "w", force_zip64=True) as f:
+                    np.lib.format.write_array(f, np.asanyarray(arrays[k]), allow_pickle=False)
+    return path
+
+
+def write_garment(folder: Path, g: dict[str, np.ndarray], gid: str, prompt: str, seed: int, sample: int,
+                  **meta: Any) -> list[str]:
+    """``folder/<gid>/`` with garmage.npz, tokens.npz and preview.png; returns the relative file names."""
+    from garmage.modalities.preview import write_png
+
+    d = folder / gid
+    d.mkdir(parents=True, exist_ok=True)
+    gm, m = garmage_of(g, gid, prompt, seed, sample, **meta)
+    save_npz(d / "garmage.npz", {**gm.arrays(), "meta": m})             # the arrays of save_garmage
+    save_npz(d / "tokens.npz", {"tokens": g["tokens"], "raw": g["raw"], "keep": g["keep"]}, compress=False)
+    write_png(d / "preview.png", preview_image(g, f"{prompt} (seed {seed}, #{sample})"))
+    return [f"{gid}/garmage.npz", f"{gid}/tokens.npz", f"{gid}/preview.png"]
+
+
+def write_outputs(folder: Path, generator: GarmentGenerator, prompts: Sequence[str], samples: int, seeds: Sequence[int],
+                  steps: int, guidance: float, sampler: str = "ddim") -> list[dict[str, Any]]:
+    """Generate ``samples`` garments per prompt (prompt ``i`` seeded ``seeds[i]``) into ``folder``; the
+    ``index.json`` entries."""
+    items = []
+    for i, (p, s) in enumerate(zip(prompts, seeds)):
+        gs, trunc = generator.generate([p] * samples, seed=s, steps=steps, guidance=guidance, sampler=sampler)
+        for k, g in enumerate(gs):
+            gid = f"{i:02d}-{slug(p)}-s{s}-{k}" if len(prompts) > 1 else f"{slug(p)}-s{s}-{k}"
+            files = write_garment(folder, g, gid, p, s, k, steps=steps, guidance=guidance, sampler=sampler)
+            items.append({"id": gid, "prompt": p, "category": category_of(p), "seed": int(s), "sample": k,
+                          "panels": int(len(g["images"])), "truncated": bool(trunc[k]), "files": files})
+    return items
+
+
+def generate(cfg: GenerateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.PathLike,
+             out_dir: str | os.PathLike) -> StageReport:
+    """Generate ``samples`` garments for each prompt of ``cfg``; see the module docstring."""
+    import torch
+
+    from stages.train_vae import set_threads
+
+    t0 = time.perf_counter()
+    set_threads(cfg.threads)
+    gen = GarmentGenerator.from_dirs(dit_dir, vae_dir)
+    with staged_output(out_dir) as tmp:
+        t1 = time.perf_counter()
+        with torch.no_grad():
+            items = write_outputs(tmp, gen, cfg.prompts, cfg.samples, [cfg.seed + i for i in range(len(cfg.prompts))],
+                                  cfg.steps, cfg.guidance, cfg.sampler)
+        gen_s = time.perf_counter() - t1
+        atomic_write_json(tmp / "index.json", {"garments": items, "steps": cfg.steps, "guidance": cfg.guidance,
+                                               "sampler": cfg.sampler, "dit": str(dit_dir), "vae": str(vae_dir)})
+        figures = {"garments": float(len(items)), "prompts": float(len(cfg.prompts)),
+                   "panels_mean": float(np.mean([it["panels"] for it in items])),
+                   "truncated_prompts": float(sum(it["truncated"] for it in items) / cfg.samples),
+                   "seconds_per_garment": gen_s / max(len(items), 1)}
+        write_manifest(tmp, "generate", {"dit": str(dit_dir), "vae": str(vae_dir), **to_dict(cfg)}, figures,
+                       [{"id": it["id"], "prompt": it["prompt"], "panels": it["panels"]} for it in items], [])
+    figures["seconds"] = time.perf_counter() - t0
+    out = Path(out_dir)
+    return StageReport("generate", out, figures, [], {
+        "artifacts": [str(out / f) for it in items[:4] for f in it["files"] if f.endswith(".png")]})
