@@ -356,3 +356,65 @@ stages:
     - generate.sampler
     outs:
     - outputs/generate
+  evaluate:
+    cmd: garmage stage evaluate
+    deps:
+    - checkpoints/dit
+    - checkpoints/vae
+    - data/garmages
+    - garmage/__init__.py
+    - garmage/config.py
+    - garmage/curves.py
+    - garmage/decode.py
+    - garmage/frames.py
+    - garmage/garmage_image.py
+    - garmage/garment.py
+    - garmage/generation_metrics.py
+    - garmage/io/__init__.py
+    - garmage/io/atomic.py
+    - garmage/io/garmageset.py
+    - garmage/io/garmentcode.py
+    - garmage/io/glb.py
+    - garmage/io/obj.py
+    - garmage/io/sidecar.py
+    - garmage/labels.py
+    - garmage/mesh.py
+    - garmage/metrics.py
+    - garmage/modalities/__init__.py
+    - garmage/modalities/boundary.py
+    - garmage/modalities/pointcloud.py
+    - garmage/modalities/preview.py
+    - garmage/modalities/sketch.py
+    - garmage/shards.py
+    - garmage/stitch_codec.py
+    - garmage/triangulate.py
+    - models/__init__.py
+    - models/data.py
+    - models/diffusion.py
+    - models/dit.py
+    - models/text.py
+    - models/train.py
+    - models/vae.py
+    - stages/__init__.py
+    - stages/common.py
+    - stages/embed_text.py
+    - stages/evaluate.py
+    - stages/generate.py
+    - stages/train_dit.py
+    - stages/train_vae.py
+    params:
+    - evaluate.points
+    - evaluate.grid
+    - evaluate.nn_points
+    - evaluate.repeats
+    - evaluate.steps
+    - evaluate.guidance
+    - evaluate.cond_samples
+    - evaluate.min_reference
+    - evaluate.seed
+    - evaluate.metrics_path
+    outs:
+    - outputs/evaluate
+    metrics:
+    - metrics/generation.json:
+        cache: false

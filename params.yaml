@@ -119,3 +119,17 @@ generate:
   sampler: ddim
   threads: 0
   device: cpu
+
+evaluate:
+  points: 2000                   # per garment, split evenly across panels (release: 2,000)
+  grid: 28                       # JSD occupancy grid (release: 28^3)
+  nn_points: 256                 # per garment in the nearest-training-garment search (category accuracy)
+  repeats: 3                     # candidate sets per method (mean +- std)
+  steps: 25                      # DDIM steps of the evaluated samples
+  guidance: 2.0
+  cond_samples: 4                # garments per prompt in the length / sleeve checks
+  min_reference: 64
+  seed: 0
+  metrics_path: metrics/generation.json
+  threads: 0
+  device: cpu

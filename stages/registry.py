@@ -173,6 +173,10 @@ STAGES: tuple[StageDef, ...] = (
     StageDef("generate", "stages.generate:generate", "stages.generate:GenerateConfig", "outputs/generate",
              inputs={"dit_dir": "checkpoints/dit", "vae_dir": "checkpoints/vae"}, input_key="dit_dir",
              doc="garments from the prompts of params: Garmage .npz, tokens, preview per garment + index.json"),
+    StageDef("evaluate", "stages.evaluate:evaluate", "stages.evaluate:EvaluateConfig", "outputs/evaluate",
+             inputs={"dit_dir": "checkpoints/dit", "vae_dir": "checkpoints/vae", "garmages_dir": "data/garmages"},
+             input_key="dit_dir", metrics=("metrics/generation.json",),
+             doc="MMD / COV / JSD vs val + test against 3 baselines; category, length, sleeve conditioning"),
 )
 
 

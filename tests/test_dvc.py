@@ -71,13 +71,14 @@ def test_dvc_repro_then_noop(tmp_path):
     p["train_dit"]["size"] = "tiny"
     p["train_dit"]["train"].update(steps=20, val_every=0, batch_size=4)
     p["generate"].update(prompts=p["generate"]["prompts"][:2], samples=1, steps=3)
+    p["evaluate"].update(points=64, nn_points=32, repeats=1, steps=2, cond_samples=1)
     (proj / "params.yaml").write_text(yaml.safe_dump(p))
     _run(["git", "init", "-q"], proj)
     _run([str(BIN / "dvc"), "init", "-q"], proj)
     _run([str(BIN / "dvc"), "config", "core.analytics", "false"], proj)
     trace = tmp_path / "trace"
     r1 = _run([str(BIN / "dvc"), "repro"], proj, GARMAGE_TRACE_IMPORTS=str(trace))
-    for st in ("ingest", "rasterize", "train_vae", "encode", "embed_text", "train_dit", "generate"):
+    for st in ("ingest", "rasterize", "train_vae", "encode", "embed_text", "train_dit", "generate", "evaluate"):
         assert f"Running stage '{st}'" in r1.stdout
     _check_code_deps(proj, trace)
     assert np.load(proj / "data" / "tokens" / "tokens.npz")["tokens"].shape[1:] == (32, 72)

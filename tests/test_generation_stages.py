@@ -149,3 +149,23 @@ def test_generate_cli_same_seed_same_bytes_and_bad_input(tiny_dit, tmp_path, cap
     assert main(argv) == 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "truncated" in err[0]
+
+
+def test_evaluate_stage_writes_metrics(tiny_dit, tmp_path):
+    from stages.evaluate import EvaluateConfig, evaluate
+
+    root, _ = tiny_dit
+    mp = tmp_path / "metrics" / "generation.json"
+    cfg = EvaluateConfig(points=64, nn_points=32, repeats=2, steps=2, cond_samples=1, threads=1,
+                         metrics_path=str(mp))
+    rep = evaluate(cfg, root / "ckpt" / "dit", root / "ckpt" / "vae", root / "garmages", tmp_path / "ev")
+    m = json.loads(mp.read_text())
+    for meth in ("dit", "train_copy", "panel_shuffle", "untrained"):
+        assert np.isfinite(m[f"{meth}_mmd"]) and m[f"{meth}_mmd"] >= 0 and m[f"{meth}_mmd_std"] >= 0
+        assert 0 <= m[f"{meth}_cov"] <= 100 and 0 <= m[f"{meth}_jsd"] <= 1
+    for lab in ("guided", "unguided"):
+        assert 0 <= m[f"category_accuracy_{lab}"] <= 1 and 0 < m[f"category_chance_{lab}"] <= 1
+    report = json.loads((tmp_path / "ev" / "report.json").read_text())
+    assert set(report["targets"]) >= {"beats_panel_shuffle", "beats_untrained", "cov_within_10_of_train_copy"}
+    assert report["reference"]["warnings"] and m["reference_garments"] < 64     # the tiny set says so
+    assert rep.figures["seconds"] > 0

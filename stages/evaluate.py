@@ -1,0 +1,239 @@
+"""The ``evaluate`` stage: generated garments against a held-out reference set, and the conditioning checks.
+
+Protocol (the release's, :mod:`garmage.generation_metrics`): ``points`` surface points per decoded garment
+split evenly across its panels; Chamfer (squared distances) MMD (reported ×1e-3, i.e. in 1e-3 m²) and
+COV (%); JSD on a ``grid³`` occupancy grid over the reference box. The reference set is every ``val`` +
+``test`` garment of ``data/garmages/`` (ground-truth Garmages); each candidate set has as many garments as
+the reference and is drawn ``repeats`` times (mean ± std):
+
+* ``dit`` — the trained DiT, one garment per reference caption (seed ``seed + repeat``), decoded by the VAE;
+* ``train_copy`` — random training garments;
+* ``panel_shuffle`` — a random count (a random training garment's) of random training panels;
+* ``untrained`` — the same DiT architecture, freshly initialised, sampled the same way.
+
+Conditioning, with guidance (``guidance``) and without (``1``): category accuracy (the category of the
+generated garment's nearest training garment by Chamfer equals the prompt's; chance = the accuracy of
+guessing from the training categories' frequencies), length ordering (Spearman of hem height against
+mini > knee > midi > maxi over dress and skirt prompts) and sleeve presence (sleeveless vs long sleeves
+classified by arm span, threshold = the midpoint of the training garments' medians).
+
+Writes ``metrics/generation.json`` (DVC metrics, outside the output) and ``outputs/evaluate/``
+(``report.json`` with everything, ``manifest.json``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from garmage.config import ConfigError, check_device, to_dict
+from garmage.io.atomic import atomic_write_json
+from stages.common import StageReport, staged_output, write_manifest
+
+LENGTHS = ("mini", "knee", "midi", "maxi")
+
+
+@dataclass(frozen=True)
+class EvaluateConfig:
+    """Generation metrics (``metrics/generation.json``).
+
+    points : points per garment (release: 2,000). grid : JSD occupancy grid (release: 28).
+    nn_points : points per garment for the nearest-training-garment search of the category accuracy.
+    repeats : candidate sets drawn per method. steps, guidance : sampling of the DiT.
+    cond_samples : garments per prompt of the length and sleeve checks. min_reference : fewer reference
+    garments than this is said in the report (the split decides how many there are).
+    metrics_path : where the DVC metrics go (repository-relative).
+    """
+
+    points: int = 2000
+    grid: int = 28
+    nn_points: int = 256
+    repeats: int = 3
+    steps: int = 25
+    guidance: float = 2.0
+    cond_samples: int = 4
+    min_reference: int = 64
+    seed: int = 0
+    metrics_path: str = "metrics/generation.json"
+    threads: int = 0
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        for k in ("points", "grid", "nn_points", "repeats", "steps", "cond_samples"):
+            if getattr(self, k) < 1:
+                raise ConfigError(f"evaluate.{k}: must be >= 1, got {getattr(self, k)}")
+        check_device(self.device, "evaluate")
+
+
+def _garments(garmages_dir: str | os.PathLike, splits: tuple[str, ...]) -> list[dict[str, Any]]:
+    """Ground-truth garments of some splits: per-panel points (TOUCHED pixels), category, caption."""
+    from garmage.decode import image_points
+    from garmage.garmage_image import TOUCHED
+    from garmage.shards import GarmageDataset
+
+    ds = GarmageDataset(garmages_dir)
+    out = []
+    for split in splits:
+        for gid, arr in ds.iter_arrays(split, names=["images", "bbox", "meta"]):
+            meta = json.loads(str(arr["meta"]))
+            panels = [image_points(im, bb, threshold=TOUCHED) for im, bb in zip(arr["images"], arr["bbox"])]
+            out.append({"id": gid, "panels": panels, "category": meta.get("category", "unknown"),
+                        "caption": meta.get("caption", "")})
+    return out
+
+
+def _generated_panels(g: dict[str, np.ndarray]) -> list[np.ndarray]:
+    from garmage.decode import image_points
+    from garmage.garmage_image import INSIDE
+
+    return [image_points(im, bb, threshold=INSIDE) for im, bb in zip(g["images"], g["bbox"])]
+
+
+def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.PathLike,
+             garmages_dir: str | os.PathLike, out_dir: str | os.PathLike) -> StageReport:
+    """Score the DiT against the baselines and check its conditioning; see the module docstring."""
+    import torch
+
+    from garmage import generation_metrics as gm
+    from models.dit import GarmentDiT
+    from stages.generate import GarmentGenerator, category_of
+    from stages.train_vae import set_threads
+
+    t0 = time.perf_counter()
+    set_threads(cfg.threads)
+    gen = GarmentGenerator.from_dirs(dit_dir, vae_dir)
+    torch.manual_seed(cfg.seed)
+    untrained = GarmentDiT(gen.model.config).eval()
+    train = _garments(garmages_dir, ("train",))
+    ref = _garments(garmages_dir, ("val", "test"))
+    if not ref:
+        ref = train[-max(1, len(train) // 10):]
+    if not train:
+        raise ValueError(f"{garmages_dir}: no training garments")
+    n = len(ref)
+    rng = np.random.default_rng(cfg.seed)
+    P = cfg.points
+    ref_pts = [gm.panel_points(r["panels"], P, rng) for r in ref]
+    allref = np.concatenate(ref_pts)
+    lo, hi = allref.min(0), allref.max(0)
+    pad = 0.05 * (hi - lo)
+    lo, hi = lo - pad, hi + pad
+    ref_occ = gm.occupancy(ref_pts, lo, hi, cfg.grid)
+    captions = [r["caption"] or r["category"] for r in ref]
+    all_panels = [p for t in train for p in t["panels"] if len(p)]
+    t_gen = 0.0
+
+    def sample(model, prompts, seed, guidance):
+        nonlocal t_gen
+        t = time.perf_counter()
+        emb = gen.encode(prompts)
+        with torch.no_grad():
+            toks = gen.sample_tokens(emb.tokens, emb.mask, len(prompts), seed=seed, steps=cfg.steps,
+                                     guidance=guidance, model=model)
+            gs = gen.to_garments(toks)
+        t_gen += time.perf_counter() - t
+        return gs
+
+    sets: dict[str, list[list[np.ndarray]]] = {"dit": [], "train_copy": [], "panel_shuffle": [], "untrained": []}
+    dit_rep0: list[dict[str, np.ndarray]] = []
+    for r in range(cfg.repeats):
+        rr = np.random.default_rng([cfg.seed, r])
+        gs = sample(gen.model, captions, cfg.seed + r, cfg.guidance)
+        if r == 0:
+            dit_rep0 = gs
+        sets["dit"].append([gm.panel_points(_generated_panels(g), P, rr) for g in gs])
+        sets["untrained"].append([gm.panel_points(_generated_panels(g), P, rr)
+                                  for g in sample(untrained, captions, cfg.seed + r, cfg.guidance)])
+        sets["train_copy"].append([gm.panel_points(train[i]["panels"], P, rr) for i in rr.integers(0, len(train), n)])
+        counts = [len(train[i]["panels"]) for i in rr.integers(0, len(train), n)]
+        sets["panel_shuffle"].append([gm.panel_points([all_panels[j] for j in rr.integers(0, len(all_panels), k)], P, rr)
+                                      for k in counts])
+    t_metric = time.perf_counter()
+    table: dict[str, dict[str, float]] = {}
+    for name, reps in sets.items():
+        vals = {"mmd": [], "cov": [], "jsd": []}
+        for cand in reps:
+            ok = [c if len(c) else np.zeros((1, 3)) for c in cand]      # an empty garment: one point at 0
+            mmd, cov = gm.mmd_cov(gm.chamfer_matrix(ok, ref_pts))
+            vals["mmd"].append(mmd * 1e3)
+            vals["cov"].append(cov * 100)
+            vals["jsd"].append(gm.jsd(gm.occupancy(ok, lo, hi, cfg.grid), ref_occ))
+        table[name] = {f"{k}{s}": float(f(v)) for k, v in vals.items() for s, f in (("", np.mean), ("_std", np.std))}
+    metric_s = time.perf_counter() - t_metric
+
+    # -- conditioning ------------------------------------------------------------------------------
+    nn_rng = np.random.default_rng(cfg.seed + 7)
+    train_nn = [gm.panel_points(t["panels"], cfg.nn_points, nn_rng) for t in train]
+    train_cat = np.array([t["category"] for t in train])
+    prompt_cat = np.array([category_of(c) if category_of(c) != "unknown" else r["category"]
+                           for c, r in zip(captions, ref)])
+    cats, freq = np.unique(train_cat, return_counts=True)
+    q = dict(zip(cats, freq / freq.sum()))
+    chance = float(np.mean([q.get(c, 0.0) for c in prompt_cat]))
+    train_full = [np.concatenate([p for p in t["panels"] if len(p)] or [np.zeros((0, 3))]) for t in train]
+    spans = {k: [gm.arm_span(p) for p, t in zip(train_full, train) if t["category"] in ("tops", "dresses")
+                 and k in t["caption"]] for k in ("sleeveless", "long sleeves")}
+    have_sleeves = all(len(v) for v in spans.values())
+    thr = float(0.5 * (np.median(spans["sleeveless"]) + np.median(spans["long sleeves"]))) if have_sleeves else float("nan")
+    cond: dict[str, dict[str, float]] = {}
+    for label, gscale in (("guided", cfg.guidance), ("unguided", 1.0)):
+        gs = dit_rep0 if gscale == cfg.guidance else sample(gen.model, captions, cfg.seed, gscale)
+        pts = [gm.panel_points(_generated_panels(g), cfg.nn_points, nn_rng) for g in gs]
+        nearest = gm.chamfer_matrix([p if len(p) else np.zeros((1, 3)) for p in pts], train_nn).argmin(1)
+        acc = float(np.mean(train_cat[nearest] == prompt_cat))
+        lp = [f"{c}, a-line, {L} length" for c in ("dress", "skirt") for L in LENGTHS]
+        lg = sample(gen.model, [p for p in lp for _ in range(cfg.cond_samples)], cfg.seed + 100, gscale)
+        hem = [gm.hem_height(np.concatenate(_generated_panels(g) or [np.zeros((0, 3))])) for g in lg]
+        order = [3 - LENGTHS.index(L) for c in ("dress", "skirt") for L in LENGTHS for _ in range(cfg.cond_samples)]
+        rho_all = gm.spearman(order, hem)
+        per = np.array(hem).reshape(2, len(LENGTHS), cfg.cond_samples)
+        rho_med = float(np.nanmean([gm.spearman([3, 2, 1, 0], np.nanmedian(per[c], 1)) for c in range(2)]))
+        sp = [f"{c}, {s}" for c in ("top, regular, hip length", "dress, sheath, knee length")
+              for s in ("sleeveless", "long sleeves")]
+        sg = sample(gen.model, [p for p in sp for _ in range(cfg.cond_samples)], cfg.seed + 200, gscale)
+        span = np.array([gm.arm_span(np.concatenate(_generated_panels(g) or [np.zeros((0, 3))])) for g in sg])
+        truth = np.array([s == "long sleeves" for c in range(2) for s in ("sleeveless", "long sleeves")
+                          for _ in range(cfg.cond_samples)])
+        sleeve_acc = float(np.mean((span > thr) == truth)) if have_sleeves else float("nan")
+        cond[label] = {"category_accuracy": acc, "category_chance": chance, "length_spearman": rho_all,
+                       "length_spearman_medians": rho_med, "sleeve_accuracy": sleeve_acc,
+                       "hem_height_m": {L: float(np.nanmean(per[:, i])) for i, L in enumerate(LENGTHS)},
+                       "arm_span_m": {"sleeveless": float(np.nanmean(span[~truth])),
+                                      "long_sleeves": float(np.nanmean(span[truth]))}}
+    d, c_, u, tc = table["dit"], table["panel_shuffle"], table["untrained"], table["train_copy"]
+    targets = {
+        "beats_panel_shuffle": bool(d["mmd"] < c_["mmd"] and d["cov"] > c_["cov"] and d["jsd"] < c_["jsd"]),
+        "beats_untrained": bool(d["mmd"] < u["mmd"] and d["cov"] > u["cov"] and d["jsd"] < u["jsd"]),
+        "cov_within_10_of_train_copy": bool(d["cov"] >= tc["cov"] - 10.0),
+        "category_accuracy_0.85": bool(cond["guided"]["category_accuracy"] >= 0.85),
+        "length_spearman_0.8": bool(cond["guided"]["length_spearman"] >= 0.8),
+        "sleeve_accuracy_0.85": bool(cond["guided"]["sleeve_accuracy"] >= 0.85),
+    }
+    metrics = {
+        **{f"{m}_{k}": v for m, row in table.items() for k, v in row.items()},
+        **{f"{k}_{lab}": v for lab, row in cond.items() for k, v in row.items() if isinstance(v, float)},
+        "reference_garments": float(n), "points": float(P), "repeats": float(cfg.repeats),
+        "targets_met": float(sum(targets.values())), "targets": float(len(targets)),
+    }
+    said = []
+    if n < cfg.min_reference:
+        said.append(f"the reference set (val + test) holds {n} garments, fewer than {cfg.min_reference}")
+    report = {"methods": table, "conditioning": cond, "targets": targets, "reference": {
+        "garments": n, "splits": ["val", "test"], "dataset": str(garmages_dir),
+        "sleeve_threshold_m": thr, "warnings": said}, "config": to_dict(cfg)}
+    mp = Path(cfg.metrics_path)
+    mp.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(mp, metrics)
+    with staged_output(out_dir) as tmp:
+        atomic_write_json(tmp / "report.json", report)
+        write_manifest(tmp, "evaluate", {"dit": str(dit_dir), "vae": str(vae_dir), "input": str(garmages_dir),
+                                         **to_dict(cfg)}, metrics, [], [], extra={"warnings": said})
+    figures = {k: v for k, v in metrics.items()}
+    figures.update({"seconds": time.perf_counter() - t0, "generation_seconds": t_gen, "metric_seconds": metric_s})
+    return StageReport("evaluate", Path(out_dir), figures, [], {"report": report})
