@@ -236,4 +236,9 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
                                          **to_dict(cfg)}, metrics, [], [], extra={"warnings": said})
     figures = {k: v for k, v in metrics.items()}
     figures.update({"seconds": time.perf_counter() - t0, "generation_seconds": t_gen, "metric_seconds": metric_s})
-    return StageReport("evaluate", Path(out_dir), figures, [], {"report": report})
+    from stages.train_vae import dataset_fingerprint
+
+    ref_key = {"dataset": dataset_fingerprint(garmages_dir), "splits": "val+test", "garments": n, "points": P,
+               "repeats": cfg.repeats, "grid": cfg.grid, "steps": cfg.steps, "guidance": cfg.guidance, "seed": cfg.seed}
+    return StageReport("evaluate", Path(out_dir), figures, [], {
+        "report": report, "dit_dir": str(dit_dir), "vae_dir": str(vae_dir), "reference": ref_key})

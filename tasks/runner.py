@@ -25,9 +25,21 @@ def _register_vae(report: StageReport, params: Params, run_id: str) -> dict[str,
     return register_vae(report, params, run_id)
 
 
+def _register_generator(report: StageReport, params: Params, run_id: str) -> dict[str, Any]:
+    import dataclasses
+
+    from tasks.registry import log_generator
+
+    info = report.info
+    v = log_generator(info["dit_dir"], info["vae_dir"], {"mmd_chamfer": report.figures["dit_mmd"]},
+                      reference=info.get("reference", {}))
+    return dataclasses.asdict(v)
+
+
 #: stage name -> hook(report, params, mlflow run id) run inside the stage's MLflow run after it finished.
 POST_HOOKS: dict[str, Callable[[StageReport, Params, str], dict[str, Any]]] = {
     "train_vae": _register_vae,
+    "evaluate": _register_generator,
 }
 
 

@@ -169,3 +169,30 @@ def test_evaluate_stage_writes_metrics(tiny_dit, tmp_path):
     assert set(report["targets"]) >= {"beats_panel_shuffle", "beats_untrained", "cov_within_10_of_train_copy"}
     assert report["reference"]["warnings"] and m["reference_garments"] < 64     # the tiny set says so
     assert rep.figures["seconds"] > 0
+
+
+def test_generator_pyfunc_champion_gate(tiny_dit, tmp_path, monkeypatch):
+    """garmage-generator: logged from code, champion moves only on a better MMD of the same reference."""
+    import mlflow
+    import pandas as pd
+
+    from tasks.registry import CHAMPION, GENERATOR_NAME, log_generator
+
+    root, _ = tiny_dit
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    mlflow.set_experiment(experiment_id=mlflow.create_experiment("gen", artifact_location=(tmp_path / "art").as_uri()))
+    ref = {"dataset": "abc", "garments": 40}
+    dit, vae = root / "ckpt" / "dit", root / "ckpt" / "vae"
+    v1 = log_generator(dit, vae, {"mmd_chamfer": 5.0}, reference=ref)
+    v2 = log_generator(dit, vae, {"mmd_chamfer": 6.0}, reference=ref)
+    v3 = log_generator(dit, vae, {"mmd_chamfer": 1.0}, reference={"dataset": "other", "garments": 40})
+    assert v1.promoted and not v2.promoted and not v3.promoted and v3.champion_version == v1.version
+    m = mlflow.pyfunc.load_model(f"models:/{GENERATOR_NAME}@{CHAMPION}")
+    out = m.predict(pd.DataFrame({"prompt": ["dress, a-line, mini length", "top, loose"], "seed": [0, 1],
+                                  "n": [2, 1], "steps": [3, 3]}))
+    assert len(out) == 3 and list(out["sample"]) == [0, 1, 0]
+    imgs = out["images"].iloc[0]
+    assert imgs.ndim == 4 and imgs.shape[1:] == (16, 16, 4) and out["bbox"].iloc[0].shape == (len(imgs), 6)
+    again = m.predict(pd.DataFrame({"prompt": ["dress, a-line, mini length"], "seed": [0], "n": [2], "steps": [3]}))
+    assert np.array_equal(again["images"].iloc[1], out["images"].iloc[1])          # same seed, same garment
