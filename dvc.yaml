@@ -412,7 +412,6 @@ stages:
     - evaluate.cond_samples
     - evaluate.min_reference
     - evaluate.seed
-    - evaluate.metrics_path
     outs:
     - outputs/evaluate
     metrics:

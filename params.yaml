@@ -130,6 +130,5 @@ evaluate:
   cond_samples: 4                # garments per prompt in the length / sleeve checks
   min_reference: 64
   seed: 0
-  metrics_path: metrics/generation.json
   threads: 0
   device: cpu

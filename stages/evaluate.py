@@ -17,8 +17,9 @@ guessing from the training categories' frequencies), length ordering (Spearman o
 mini > knee > midi > maxi over dress and skirt prompts) and sleeve presence (sleeveless vs long sleeves
 classified by arm span, threshold = the midpoint of the training garments' medians).
 
-Writes ``metrics/generation.json`` (DVC metrics, outside the output) and ``outputs/evaluate/``
-(``report.json`` with everything, ``manifest.json``).
+Writes ``outputs/evaluate/``: ``generation.json`` (the flat metrics; the runner copies it to the DVC
+metrics file ``metrics/generation.json`` of the registry entry), ``report.json`` (everything, nested) and
+``manifest.json``.
 """
 
 from __future__ import annotations
@@ -48,7 +49,6 @@ class EvaluateConfig:
     repeats : candidate sets drawn per method. steps, guidance : sampling of the DiT.
     cond_samples : garments per prompt of the length and sleeve checks. min_reference : fewer reference
     garments than this is said in the report (the split decides how many there are).
-    metrics_path : where the DVC metrics go (repository-relative).
     """
 
     points: int = 2000
@@ -60,7 +60,6 @@ class EvaluateConfig:
     cond_samples: int = 4
     min_reference: int = 64
     seed: int = 0
-    metrics_path: str = "metrics/generation.json"
     threads: int = 0
     device: str = "cpu"
 
@@ -227,11 +226,9 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
     report = {"methods": table, "conditioning": cond, "targets": targets, "reference": {
         "garments": n, "splits": ["val", "test"], "dataset": str(garmages_dir),
         "sleeve_threshold_m": thr, "warnings": said}, "config": to_dict(cfg)}
-    mp = Path(cfg.metrics_path)
-    mp.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(mp, metrics)
     with staged_output(out_dir) as tmp:
         atomic_write_json(tmp / "report.json", report)
+        atomic_write_json(tmp / "generation.json", metrics)      # the runner copies it to metrics/
         write_manifest(tmp, "evaluate", {"dit": str(dit_dir), "vae": str(vae_dir), "input": str(garmages_dir),
                                          **to_dict(cfg)}, metrics, [], [], extra={"warnings": said})
     figures = {k: v for k, v in metrics.items()}

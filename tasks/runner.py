@@ -54,6 +54,7 @@ def run_stage(name: str, params: Params, out: str | os.PathLike, *, log: bool = 
 
         call["state_dir"] = state_dir() / "train" / name
     report = spec.function()(cfg, out_dir=Path(out), **call)
+    _place_metrics(spec, Path(out))
     if log:
         logged = {**to_dict(cfg), **{k: str(v) for k, v in kw.items() if v is not None}}
         files = [Path(out) / MANIFEST, *map(Path, report.info.get("artifacts", []))]
@@ -65,6 +66,25 @@ def run_stage(name: str, params: Params, out: str | os.PathLike, *, log: bool = 
         if extra is not None:
             report.info["registered"] = extra
     return report
+
+
+def _place_metrics(spec: registry.StageDef, out: Path) -> None:
+    """Copy ``out/<name>`` of each of the stage's DVC metrics files to its repository path: the repository is
+    the folder ``out`` sits in as ``spec.out`` (``garmage stage`` / the flow); an ``--out`` elsewhere keeps
+    them in ``out`` only."""
+    import shutil
+
+    parts, tail = out.resolve().parts, Path(spec.out).parts
+    if not spec.metrics or len(parts) < len(tail) or tuple(parts[-len(tail):]) != tail:
+        return
+    root = Path(*parts[: -len(tail)])
+    for m in spec.metrics:
+        src = out / Path(m).name
+        if src.is_file():
+            (root / m).parent.mkdir(parents=True, exist_ok=True)
+            tmp = (root / m).with_name(f".{Path(m).name}.tmp")
+            shutil.copyfile(src, tmp)
+            os.replace(tmp, root / m)
 
 
 def with_section(params: Params, section: str, **changes: Any) -> Params:

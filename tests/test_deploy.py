@@ -37,6 +37,10 @@ def test_scheduled_run_executes_on_local_server(tmp_path, two_panel_garment, pre
         "ingest": {"source": "garmageset", "input": str(src), "workers": 1},
         "rasterize": {"resolution": 32, "point_cloud_points": 256, "sketch_views": 1, "workers": 1},
         "train_vae": {"size": "tiny", "threads": 1, "train": {"steps": 10}},
+        "embed_text": {"variants": 1, "threads": 1},                      # h-gen: generation stages, tiny
+        "train_dit": {"size": "tiny", "threads": 1, "train": {"steps": 10, "val_every": 0, "batch_size": 2}},
+        "generate": {"prompts": ["dress, mini length"], "samples": 1, "steps": 2, "threads": 1},
+        "evaluate": {"points": 32, "nn_points": 16, "repeats": 1, "steps": 2, "cond_samples": 1, "threads": 1},
         "schedule": {"name": "ci-nightly", "cron": "0 3 * * *"},
     }))
     d = build_deployment("params.yaml", str(tmp_path))

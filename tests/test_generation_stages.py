@@ -155,9 +155,8 @@ def test_evaluate_stage_writes_metrics(tiny_dit, tmp_path):
     from stages.evaluate import EvaluateConfig, evaluate
 
     root, _ = tiny_dit
-    mp = tmp_path / "metrics" / "generation.json"
-    cfg = EvaluateConfig(points=64, nn_points=32, repeats=2, steps=2, cond_samples=1, threads=1,
-                         metrics_path=str(mp))
+    mp = tmp_path / "ev" / "generation.json"
+    cfg = EvaluateConfig(points=64, nn_points=32, repeats=2, steps=2, cond_samples=1, threads=1)
     rep = evaluate(cfg, root / "ckpt" / "dit", root / "ckpt" / "vae", root / "garmages", tmp_path / "ev")
     m = json.loads(mp.read_text())
     for meth in ("dit", "train_copy", "panel_shuffle", "untrained"):
