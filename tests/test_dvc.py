@@ -82,6 +82,8 @@ def test_dvc_repro_then_noop(tmp_path):
         assert f"Running stage '{st}'" in r1.stdout
     _check_code_deps(proj, trace)
     assert np.load(proj / "data" / "tokens" / "tokens.npz")["tokens"].shape[1:] == (32, 72)
+    gen = json.loads((proj / "metrics" / "generation.json").read_text())              # h-gen: DVC metrics
+    assert np.isfinite(gen["dit_mmd"]) and (proj / "outputs" / "generate" / "index.json").is_file()
     idx = json.loads((proj / "data" / "garmages" / "index.json").read_text())
     assert sum(len(s["ids"]) for s in idx["shards"]) == 6
     man = json.loads((proj / "data" / "garments" / "manifest.json").read_text())
