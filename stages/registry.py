@@ -168,6 +168,20 @@ STAGES: tuple[StageDef, ...] = (
              "checkpoints/jigsaw", inputs={"garmages_dir": "data/garmages", "vae_dir": "checkpoints/vae"},
              input_key="garmages_dir", metrics=("metrics/jigsaw.json",), stateful=True,
              doc="GarmageJigsaw stitches; test on clean + VAE round trips vs the mutual-NN baseline"),
+    # -- generation (h-gen) --
+    StageDef("embed_text", "stages.embed_text:embed_text", "stages.embed_text:TextStageConfig", "data/text",
+             inputs={"garmages_dir": "data/garmages"}, input_key="garmages_dir",
+             doc="token-level caption embeddings (offline text encoder), with augmented variants"),
+    StageDef("train_dit", "stages.train_dit:train_dit", "stages.train_dit:DiTStageConfig", "checkpoints/dit",
+             inputs={"tokens_dir": "data/tokens", "text_dir": "data/text"}, input_key="tokens_dir", stateful=True,
+             doc="the text-conditioned garment DiT on the train split, val loss tracked"),
+    StageDef("generate", "stages.generate:generate", "stages.generate:GenerateConfig", "outputs/generate",
+             inputs={"dit_dir": "checkpoints/dit", "vae_dir": "checkpoints/vae"}, input_key="dit_dir",
+             doc="garments from the prompts of params: Garmage .npz, tokens, preview per garment + index.json"),
+    StageDef("evaluate", "stages.evaluate:evaluate", "stages.evaluate:EvaluateConfig", "outputs/evaluate",
+             inputs={"dit_dir": "checkpoints/dit", "vae_dir": "checkpoints/vae", "garmages_dir": "data/garmages"},
+             input_key="dit_dir", metrics=("metrics/generation.json",),
+             doc="MMD / COV / JSD vs val + test against 3 baselines; category, length, sleeve conditioning"),
 )
 
 

@@ -25,6 +25,17 @@ def _register_vae(report: StageReport, params: Params, run_id: str) -> dict[str,
     return register_vae(report, params, run_id)
 
 
+def _register_generator(report: StageReport, params: Params, run_id: str) -> dict[str, Any]:
+    import dataclasses
+
+    from tasks.registry import log_generator
+
+    info = report.info
+    v = log_generator(info["dit_dir"], info["vae_dir"], {"mmd_chamfer": report.figures["dit_mmd"]},
+                      reference=info.get("reference", {}))
+    return dataclasses.asdict(v)
+
+
 #: stage name -> hook(report, params, mlflow run id) run inside the stage's MLflow run after it finished.
 def _register_jigsaw(report: StageReport, params: Params, run_id: str) -> dict[str, Any]:
     from tasks.jigsaw_registry import register_jigsaw
@@ -35,6 +46,7 @@ def _register_jigsaw(report: StageReport, params: Params, run_id: str) -> dict[s
 POST_HOOKS: dict[str, Callable[[StageReport, Params, str], dict[str, Any]]] = {
     "train_vae": _register_vae,
     "train_jigsaw": _register_jigsaw,
+    "evaluate": _register_generator,
 }
 
 
@@ -50,6 +62,7 @@ def run_stage(name: str, params: Params, out: str | os.PathLike, *, log: bool = 
         call["state_dir"] = state_dir() / "train" / name
     report = spec.function()(cfg, out_dir=Path(out), **call)
     _write_metrics(spec, Path(out), report)
+    _place_metrics(spec, Path(out))
     if log:
         logged = {**to_dict(cfg), **{k: str(v) for k, v in kw.items() if v is not None}}
         files = [Path(out) / MANIFEST, *map(Path, report.info.get("artifacts", []))]
@@ -78,6 +91,23 @@ def _write_metrics(spec: registry.StageDef, out: Path, report: StageReport) -> N
         if rel in files:
             (root / rel).parent.mkdir(parents=True, exist_ok=True)
             atomic_write_json(root / rel, json.loads(json.dumps(files[rel], default=float)))
+def _place_metrics(spec: registry.StageDef, out: Path) -> None:
+    """Copy ``out/<name>`` of each of the stage's DVC metrics files to its repository path: the repository is
+    the folder ``out`` sits in as ``spec.out`` (``garmage stage`` / the flow); an ``--out`` elsewhere keeps
+    them in ``out`` only."""
+    import shutil
+
+    parts, tail = out.resolve().parts, Path(spec.out).parts
+    if not spec.metrics or len(parts) < len(tail) or tuple(parts[-len(tail):]) != tail:
+        return
+    root = Path(*parts[: -len(tail)])
+    for m in spec.metrics:
+        src = out / Path(m).name
+        if src.is_file():
+            (root / m).parent.mkdir(parents=True, exist_ok=True)
+            tmp = (root / m).with_name(f".{Path(m).name}.tmp")
+            shutil.copyfile(src, tmp)
+            os.replace(tmp, root / m)
 
 
 def with_section(params: Params, section: str, **changes: Any) -> Params:

@@ -69,17 +69,24 @@ def test_dvc_repro_then_noop(tmp_path):
     p["train_vae"]["train"].update(steps=20)
     p["train_jigsaw"].update(size="tiny", max_points=300, val_garments=2, test_garments=2)
     p["train_jigsaw"]["train"].update(steps=4, val_every=2)
+    p["embed_text"].update(variants=1)                                   # h-gen: generation stages, tiny
+    p["train_dit"]["size"] = "tiny"
+    p["train_dit"]["train"].update(steps=20, val_every=0, batch_size=4)
+    p["generate"].update(prompts=p["generate"]["prompts"][:2], samples=1, steps=3)
+    p["evaluate"].update(points=64, nn_points=32, repeats=1, steps=2, cond_samples=1)
     (proj / "params.yaml").write_text(yaml.safe_dump(p))
     _run(["git", "init", "-q"], proj)
     _run([str(BIN / "dvc"), "init", "-q"], proj)
     _run([str(BIN / "dvc"), "config", "core.analytics", "false"], proj)
     trace = tmp_path / "trace"
     r1 = _run([str(BIN / "dvc"), "repro"], proj, GARMAGE_TRACE_IMPORTS=str(trace))
-    for st in ("ingest", "rasterize", "train_vae", "encode"):
+    for st in ("ingest", "rasterize", "train_vae", "encode", "embed_text", "train_dit", "generate", "evaluate"):
         assert f"Running stage '{st}'" in r1.stdout
     _check_code_deps(proj, trace)
     assert json.loads((proj / "metrics" / "jigsaw.json").read_text())["roundtrip"]["model"]["garments"] >= 1
     assert np.load(proj / "data" / "tokens" / "tokens.npz")["tokens"].shape[1:] == (32, 72)
+    gen = json.loads((proj / "metrics" / "generation.json").read_text())              # h-gen: DVC metrics
+    assert np.isfinite(gen["dit_mmd"]) and (proj / "outputs" / "generate" / "index.json").is_file()
     idx = json.loads((proj / "data" / "garmages" / "index.json").read_text())
     assert sum(len(s["ids"]) for s in idx["shards"]) == 6
     man = json.loads((proj / "data" / "garments" / "manifest.json").read_text())
