@@ -202,7 +202,7 @@ def test_keep_mask_known_cases():
 
 
 def test_split_tokens_matches_encode_layout():
-    from garmage.stages.train_vae import TOKEN_LAYOUT as STAGE_LAYOUT
+    from stages.encode import TOKEN_LAYOUT as STAGE_LAYOUT
 
     from models.dit import TOKEN_LAYOUT, split_tokens
 
