@@ -64,7 +64,7 @@ def child(kind: str, root: str, batch: int, window: int) -> dict:
         try:
             from stages.train_vae import load_panels
         except ImportError:
-            from garmage.stages.train_vae import load_panels
+            from stages.train_vae import load_panels
         from models.train import EpochBatches
 
         img, half, _ = load_panels(root, "train")

@@ -5,7 +5,7 @@ condition), the adaLN-Zero block with cross-attention, the final layer, the mode
 ``initialize_weights()``, the size registry, then the padding rule :func:`keep_mask`.
 
 A garment is ``N = 32`` tokens of 72 values, the layout of the ``encode`` stage
-(``garmage.stages.train_vae.TOKEN_LAYOUT``)::
+(``stages.encode.TOKEN_LAYOUT``)::
 
     [0:2] D = (h, w) 2D panel size   [2:5] bbox centre   [5:8] bbox half-extents   [8:72] Z, the VAE latent
 
