@@ -152,7 +152,10 @@ def interpolate(query: Tensor, points: Tensor, feats: Tensor, k: int = 3, query_
     """Inverse-squared-distance interpolation of ``feats (B, N, F)`` at ``query (B, S, C)`` from its ``k``
     nearest ``points (B, N, C)`` of the same group (PointNet++ feature propagation). A query with no
     neighbour in its group gets zeros. Returns ``(B, S, F)``."""
-    idx, d2, valid = knn(query, points, k, query_group, group, mask)
-    w = torch.where(valid, 1.0 / (d2.clamp_min(0.0) + eps), torch.zeros_like(d2))   # (B, S, k)
+    idx, _, valid = knn(query, points, k, query_group, group, mask)
+    # exact squared distances to the k chosen neighbours (the expanded |a|^2 + |b|^2 - 2ab form used to rank
+    # them cancels catastrophically near 0, so a query on a point would not get its own feature back)
+    d2 = ((query.unsqueeze(-2) - gather(points, idx)) ** 2).sum(-1)                 # (B, S, k)
+    w = torch.where(valid, 1.0 / (d2 + eps), torch.zeros_like(d2))                   # (B, S, k)
     w = w / w.sum(-1, keepdim=True).clamp_min(eps)
     return (gather(feats, idx) * w.unsqueeze(-1).to(feats.dtype)).sum(-2)            # (B, S, F)
