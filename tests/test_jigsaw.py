@@ -194,8 +194,8 @@ def test_tiny_model_trains_through_the_loop(garments):
     assert len(data) == 1
     b0, b1 = next(iter(data(0))), next(iter(data(1)))
     assert torch.equal(next(iter(data(0))).xyz, b0.xyz) and not torch.equal(b0.xyz, b1.xyz)   # per-epoch draws
-    res = train(model, JigsawLoss(), data, TrainConfig(steps=30, batch_size=3, lr=5e-3, grad_clip=1.0,
-                                                       warmup_steps=5, progress=False))
+    res = train(model, JigsawLoss(), data, TrainConfig(steps=40, batch_size=3, lr=5e-3, grad_clip=1.0,
+                                                       warmup_steps=5, precision="fp32", progress=False))
     h = res.history
     first = np.mean([x["loss"] for x in h[:3]])
     last = np.mean([x["loss"] for x in h[-3:]])
