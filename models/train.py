@@ -85,7 +85,9 @@ CHECKPOINT_FORMAT = 2
 #: values of these resumes. ``max_seconds`` is exempt too unless ``time_schedule`` is on (then it sets the
 #: LR); a clock-cut run can thus be resumed with a larger budget.
 RESUME_EXEMPT = ("progress", "log_every", "checkpoint_every")
-_PROBE_STEPS = 3            # timed steps (after the first) that estimate the steps the clock allows
+_PROBE_STEPS = 20           # timed steps (after the first) that estimate the steps the clock allows, or fewer
+_PROBE_FRACTION = 0.02      # (at least 3) once they took this fraction of max_seconds: 3 steps alone were too
+                            # few (a busy start estimated 112 steps for a VAE run that then made 1363)
 _CLOCK_BINDS = 0.8          # the warmup is capped when the estimate is below this fraction of the plan
 
 
@@ -858,7 +860,8 @@ def train(model: nn.Module, loss_fn: Callable[[nn.Module, Any], Mapping[str, Ten
                 now = time.perf_counter()
                 if probe is None:
                     probe = (step, now)
-                elif step - probe[0] >= _PROBE_STEPS:
+                elif step - probe[0] >= _PROBE_STEPS or (
+                        step - probe[0] >= 3 and now - probe[1] >= _PROBE_FRACTION * cfg.max_seconds):
                     rate = (now - probe[1]) / (step - probe[0])
                     est = step + max(cfg.max_seconds - clock(), 0.0) / max(rate, 1e-12)
                     est = dd.bcast([est], device)[0]
