@@ -14,16 +14,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import tempfile
 from pathlib import Path
 from typing import Any, Mapping
 
-import mlflow
 import numpy as np
 import torch
 
-from tasks.registry import RegisteredVersion, _requirements, metric_direction, promote, reference_key
+from tasks.registry import RegisteredVersion, _requirements, metric_direction, register_in_run
 
 JIGSAW_PYFUNC = Path(__file__).resolve().parent / "pyfunc" / "jigsaw_model.py"
 _REPO = Path(__file__).resolve().parents[1]
@@ -64,33 +62,17 @@ def log_jigsaw(model, metrics: Mapping[str, float], *, decode: Any = None, selec
                         TensorSpec(np.dtype(np.float32), (-1,), "stitch_prob")]),
         params=ParamSchema([ParamSpec("spacing", "double", 0.01), ParamSpec("threshold", "double", 0.5),
                             ParamSpec("smooth_px", "long", 2)]))
-    own_run = mlflow.active_run() is None
     with tempfile.TemporaryDirectory(prefix="garmage-jigsaw-") as tmp:
         wpath, cpath = Path(tmp) / "model.pt", Path(tmp) / "config.json"
         torch.save({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, wpath)
         cpath.write_text(json.dumps({"model": model.config.to_dict(), "model_class": "GarmageJigsaw",
                                      "decode": dec}, indent=2) + "\n")
-        run = mlflow.start_run(run_name="train_jigsaw", tags={"stage": "train_jigsaw"}) if own_run \
-            else mlflow.active_run()
-        try:
-            if own_run:
-                mlflow.log_metrics({k: float(v) for k, v in metrics.items() if math.isfinite(float(v))})
-            info = mlflow.pyfunc.log_model(
-                name="jigsaw_model", python_model=str(JIGSAW_PYFUNC),
-                artifacts={"weights": str(wpath), "config": str(cpath)},
-                code_paths=[str(_REPO / "models"), str(_REPO / "garmage")], signature=signature,
-                pip_requirements=_requirements(), registered_model_name=name,
-            )
-            run_id = run.info.run_id
-        finally:
-            if own_run:
-                mlflow.end_run()
-    version = str(info.registered_model_version)
-    value = float(metrics[selection_metric])
-    promoted, champ, reason = promote(version, value, selection_metric, name=name, reference=reference)
-    return RegisteredVersion(name=name, version=version, run_id=run_id, model_uri=info.model_uri,
-                             metric=selection_metric, value=value, promoted=promoted, champion_version=champ,
-                             reason=reason, reference=reference_key(reference or {}, selection_metric))
+        return register_in_run(
+            "train_jigsaw", name, metrics, selection_metric, reference,
+            log_model=dict(name="jigsaw_model", python_model=str(JIGSAW_PYFUNC),
+                           artifacts={"weights": str(wpath), "config": str(cpath)},
+                           code_paths=[str(_REPO / "models"), str(_REPO / "garmage")], signature=signature,
+                           pip_requirements=_requirements()))
 
 
 def register_jigsaw(report, params: Any, run_id: str) -> dict[str, Any]:
