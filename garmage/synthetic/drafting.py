@@ -1044,8 +1044,21 @@ class PantsSpec:
     waistband: float = 0.04
     cuff: float = 0.0
     crotch_drop_max: float = 0.16
+    crotch_clearance: float = 0.004
     pockets: bool = False        # patch pockets on the back legs
     smooth_rows: float = 7.0
+
+
+def crotch_height(body: Body, s: PantsSpec) -> float:
+    """The trousers' crotch point: the highest height below the body's crotch where the thighs dilated by
+    ``s.crotch_clearance`` no longer reach the sagittal plane (at most ``s.crotch_drop_max`` below it)."""
+    hs = body.heights
+    tight = body.dilated("leg_r", s.crotch_clearance)
+    xt = (body.leg_c[:, 0][:, None] + tight * np.sin(body.thetas)[None, :]).min(axis=1)
+    zone = np.flatnonzero((hs < body.y_crotch) & (hs > body.y_crotch - s.crotch_drop_max) & (xt < 0.0))
+    if len(zone) == 0:
+        return body.y_crotch - 0.02
+    return float(min(hs[zone.min()], body.y_crotch - 0.02))
 
 
 def leg_tube(body: Body, s: PantsSpec) -> Tube:
@@ -1064,17 +1077,25 @@ def leg_tube(body: Body, s: PantsSpec) -> Tube:
     r = np.maximum(r, body.dilated("leg_r", 0.0045))
     r = shapes.smooth(r, 2.0, 0.8)
     r = np.maximum(r, body.dilated("leg_r", 0.0045))
-    # Below the crotch point the cloth of each leg keeps off the sagittal plane: the crotch point is where
-    # the thighs have separated enough for two layers of cloth with clearance (they touch above it).
+    # The crotch. Where the thighs touch (below the body's crotch) the two legs' cloth cannot pass between
+    # them: each leg's section is closed by the sagittal plane there (the wall, a seam line on x = 0). At
+    # the inner side the cloth hugs the thigh at ``crotch_clearance`` (the ease grows away from it), so the
+    # wall shrinks continuously to the crotch point where the thighs have separated by twice that: the
+    # crotch seam ends in a round U instead of a long fork. Below it the cloth keeps off the plane by half
+    # of the thigh's remaining gap.
     th = body.thetas
     sn = np.sin(th)
     cx = body.leg_c[:, 0]
-    xmin = (cx[:, None] + body.leg_r * sn[None, :]).min(axis=1)
-    below = np.flatnonzero((hs < body.y_crotch) & (xmin < 0.0065))
-    h_i = float(hs[below.min()] if len(below) else body.y_crotch)
-    h_i = min(max(h_i, body.y_crotch - s.crotch_drop_max), body.y_crotch - 0.02)
-    gap = np.clip(0.5 * xmin, 0.0015, None)
-    rows = hs < h_i
+    tight = body.dilated("leg_r", s.crotch_clearance)
+    xt = (cx[:, None] + tight * sn[None, :]).min(axis=1)  # innermost x of the tight section per row
+    h_c = crotch_height(body, s)
+    w = np.clip((body.y_crotch + 0.02 - hs) / 0.03, 0.0, 1.0) * np.clip((hs - (h_c - 0.12)) / 0.06, 0.0, 1.0)
+    w = smoothstep(w)
+    inner = np.clip(-sn, 0.0, None)  # 1 at the innermost direction, 0 on the front/back/outer half
+    hug = tight + 0.06 * (1.0 - inner)[None, :] ** 1.5
+    r = np.where(sn[None, :] < 0, np.minimum(r, hug + (1.0 - w)[:, None] * 1.0), r)
+    gap = 0.5 * np.clip(xt, 0.0, None)
+    rows = hs < h_c
     neg = sn < -1e-6
     lim = np.where(neg[None, :], (gap[:, None] - cx[:, None]) / np.where(neg, sn, -1.0)[None, :], np.inf)
     r = np.where(rows[:, None] & neg[None, :], np.minimum(r, np.maximum(lim, 0.01)), r)

@@ -87,6 +87,7 @@ class Tube(Surface):
         th = np.linspace(np.pi + 1e-7, 2 * np.pi - 1e-7, n)  # the -x half, from back (pi) through -x (1.5 pi) to front
         tf = np.zeros(len(h))
         tb = np.zeros(len(h))
+        refine = []
         for k, hk in enumerate(h):
             raw = bilinear_periodic(self.r, self.h0, self.dh, th, np.full(n, hk))
             cx, _ = self.center(hk)
@@ -99,22 +100,35 @@ class Tube(Surface):
             if on.any():
                 idx = np.flatnonzero(on)
                 i0, i1 = idx[0], idx[-1]
-                # refine the crossings linearly
-                tb[k] = _cross(th, raw - lim, i0 - 1, i0) if i0 > 0 else th[0]
-                tf[k] = _cross(th, raw - lim, i1, i1 + 1) if i1 < n - 1 else th[-1]
+                # refine the crossings by bisection (the limit -cx / sin grows without bound towards the
+                # front and back, so linear interpolation between samples misplaces them)
+                tb[k] = th[0]
+                tf[k] = th[-1]
+                if i0 > 0:
+                    refine.append((k, 1, th[i0 - 1], th[i0], hk, cx))
+                if i1 < n - 1:
+                    refine.append((k, 0, th[i1 + 1], th[i1], hk, cx))
             else:
                 x = cx + raw * s
                 j = int(np.argmin(x))
                 tb[k] = tf[k] = th[j]
+        if refine:
+            k, which, off, on, hk, cx = (np.array(c) for c in zip(*refine))
+            ang = self._bisect(off.astype(float), on.astype(float), hk, cx)
+            tb[k[which == 1]] = ang[which == 1]
+            tf[k[which == 0]] = ang[which == 0]
         return tf - 2 * np.pi, tb
 
-
-def _cross(th: np.ndarray, f: np.ndarray, i: int, j: int) -> float:
-    fi, fj = f[i], f[j]
-    if fi == fj:
-        return float(th[i])
-    t = fi / (fi - fj)
-    return float(th[i] + t * (th[j] - th[i]))
+    def _bisect(self, off: np.ndarray, on: np.ndarray, h: np.ndarray, cx: np.ndarray, steps: int = 30) -> np.ndarray:
+        """Angles between ``off`` (section clear of the plane) and ``on`` (reaching it) where the unclipped
+        section at heights ``h`` (centre x ``cx``) meets the sagittal plane x = 0; all ``(m,)``."""
+        for _ in range(steps):
+            mid = 0.5 * (off + on)
+            r = bilinear_periodic(self.r, self.h0, self.dh, mid, h)
+            hit = cx + r * np.sin(mid) <= 0.0
+            on = np.where(hit, mid, on)
+            off = np.where(hit, off, mid)
+        return 0.5 * (off + on)
 
 
 def smoothstep(x: np.ndarray) -> np.ndarray:
