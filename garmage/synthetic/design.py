@@ -76,6 +76,8 @@ SINGULAR = {"tops": "top", "dresses": "dress", "skirts": "skirt", "pants": "pant
 #: Chance of a patch pocket pair and of side panels per category.
 _POCKETS = {"tops": 0.3, "dresses": 0.4, "skirts": 0.5, "pants": 0.6, "outerwear": 0.7, "other": 0.6}
 _SIDE_PANELS = {"tops": 0.55, "dresses": 0.55, "outerwear": 0.6, "other": 0.6}
+#: Share of those pockets that are in-seam pockets (two bags per side hanging inside a side seam).
+_INSEAM = {"skirts": 0.5, "pants": 0.6, "dresses": 0.5}
 
 
 def sample_category(rng: np.random.Generator) -> str:
@@ -98,7 +100,9 @@ def sample_design(category: str, rng: np.random.Generator) -> dict[str, Any]:
     if category == "other":
         a["sleeve_length"], a["sleeve_type"] = "sleeveless", "none"
     w = rng.random(2)
-    a["pockets"] = "patch" if w[0] < _POCKETS[category] else "none"
+    a["pockets"] = "none"
+    if w[0] < _POCKETS[category]:  # in-seam pockets (bags in a side seam) where the garment has side seams
+        a["pockets"] = "in-seam" if w[0] < _INSEAM.get(category, 0.0) * _POCKETS[category] else "patch"
     if category in _SIDE_PANELS:
         a["side_panels"] = bool(w[1] < _SIDE_PANELS[category])
     if category in ("tops", "dresses", "outerwear", "other"):
@@ -226,6 +230,6 @@ def caption(a: dict[str, Any]) -> str:
         parts.append("hem band")
     if a.get("side_panels"):
         parts.append("side panels")
-    if a.get("pockets") == "patch":
-        parts.append("patch pockets")
+    if a.get("pockets") in ("patch", "in-seam"):
+        parts.append(f"{a['pockets']} pockets")
     return ", ".join(parts)

@@ -64,7 +64,7 @@ def mirror_mesh(m: PanelMesh, new_id: str, keymap: dict[str, str], label: str | 
     spec = PanelSpec(new_id, label or m.spec.label, m.spec.surface, [])
     usages = [(keymap.get(k, k), v) for k, v in m.usages]
     return PanelMesh(spec, m.chart * np.array([-1.0, 1.0]), m.xyz * np.array([-1.0, 1.0, 1.0]),
-                     m.faces[:, ::-1].copy(), [], usages)
+                     m.faces[:, ::-1].copy(), [], usages, m.segments)
 
 
 class Draft:
@@ -631,6 +631,7 @@ class SkirtSpec:
     front_split: bool = False    # skirt part of an open/buttoned garment: split at centre front
     split_gap: float = 0.0
     pockets: bool = False
+    inseam_pockets: bool = False  # pocket bags in the gore seams nearest the sides
 
 
 def _ep(e: Edge, t: Tube) -> np.ndarray:
@@ -662,20 +663,62 @@ def skirt(d: Draft, tube: Tube, s: SkirtSpec, chain: list[Edge] | None = None) -
     seam_at: dict[float, Seam] = {}
     hem_h = s.hem
 
+    # in-seam pockets: in the two gore seams nearest the sides (one each side), if they reach the hips
+    bounds = sorted({round(a, 7) for a in starts + ends})
+    pocket_at: dict[float, float] = {}
+    if s.inseam_pockets:
+        for sgn in (1.0, -1.0):
+            cand = [a for a in bounds if math.cos(a) < 0.45 and math.sin(a) * sgn > 0.85]
+            if cand:
+                a = min(cand, key=lambda x: abs(math.sin(x) - sgn))
+                pocket_at[round(a % TWO_PI, 7)] = sgn
+    seam_parts: dict[float, list[Seam]] = {}
+    bag_at: dict[float, tuple] = {}
+
     def side(th: float, top_h: float, key: str) -> Seam:
         kk = round(th, 7)
         if kk not in seam_at:
             seam_at[kk] = d.seam(key, t, line(th, top_h, th, hem_h))
+            h_top = top_h - 0.045
+            h_bot = h_top - 0.15
+            if round(th % TWO_PI, 7) in pocket_at and h_bot > hem_h + 0.06:
+                from garmage.synthetic.extras import split_seam
+
+                parts = split_seam(d, t, seam_at[kk], h_top, h_bot, key)
+                seam_parts[kk] = list(parts)
+                bag_at[kk] = (parts[1], parts[2], pocket_at[round(th % TWO_PI, 7)])
         return seam_at[kk]
+
+    def down(th: float, shift: float = 0.0) -> list[Edge]:
+        """The gore to the right of the seam at ``th`` uses it downwards (its left edge)."""
+        kk = round(th, 7)
+        if kk not in seam_parts:
+            sm = seam_at[kk]
+            return [F(sm.alias(t, (shift, 0.0)) if shift else sm)]
+        o1, oa, ob, o2 = seam_parts[kk]
+        al = (lambda x: x.alias(t, (shift, 0.0))) if shift else (lambda x: x)
+        return [F(al(o1)), F(al(oa)), F(al(o2))]
+
+    def up(th: float, shift: float = 0.0) -> list[Edge]:
+        """The gore to the left of the seam uses it upwards (its right edge), the opening's other key."""
+        kk = round(th, 7)
+        if kk not in seam_parts:
+            sm = seam_at[kk]
+            return [R(sm.alias(t, (shift, 0.0)) if shift else sm)]
+        o1, oa, ob, o2 = seam_parts[kk]
+        al = (lambda x: x.alias(t, (shift, 0.0))) if shift else (lambda x: x)
+        return [R(al(o2)), R(al(ob)), R(al(o1))]
 
     hems, labels = [], []
     for k, g in enumerate(groups):
         a0, a1 = starts[k], ends[k]
-        left = side(a0, tops_h[k], f"sk_side{k}")
+        side(a0, tops_h[k], f"sk_side{k}")
+        left = down(a0)
         if closed and k == len(groups) - 1:
-            right = seam_at[round(starts[0], 7)].alias(t, (TWO_PI, 0.0))
+            right = up(starts[0], TWO_PI)
         else:
-            right = side(a1, float(_ep(g[-1], t)[-1, 1]), f"sk_side{k + 1}")
+            side(a1, float(_ep(g[-1], t)[-1, 1]), f"sk_side{k + 1}")
+            right = up(a1)
         hm = d.seam(f"sk_hem{k}", t, line(a0, hem_h, a1, hem_h))
         hems.append(F(hm))
         c = 0.5 * (a0 + a1)
@@ -683,7 +726,7 @@ def skirt(d: Draft, tube: Tube, s: SkirtSpec, chain: list[Edge] | None = None) -
         lab = "skirt_pant_front" if abs(cc) < 0.9 else ("skirt_pant_back" if abs(abs(cc) - PI) < 0.9
                                                          else "skirt_pant_side")
         labels.append(lab)
-        edges = [F(left), F(hm), R(right)] + [_flip(e) for e in reversed(g)]
+        edges = left + [F(hm)] + right + [_flip(e) for e in reversed(g)]
         inner, pockets = [], []
         if s.pockets:  # patch pockets at the front hips, on whichever gore holds them whole
             from garmage.synthetic.extras import pocket_seam
@@ -705,6 +748,15 @@ def skirt(d: Draft, tube: Tube, s: SkirtSpec, chain: list[Edge] | None = None) -
 
             patch_pocket(d, t, sw, pid)
             res["pockets"] = res.get("pockets", 0) + 1
+    for kk, (oa, ob, sgn) in sorted(bag_at.items()):
+        from garmage.synthetic.extras import inseam_pocket
+
+        th = float(oa.params[t.name][0, 0])
+        hh = float(oa.params[t.name][0, 1])
+        r = float(t.radius(np.array([th]), np.array([hh]))[0])
+        # the bags lie towards the front: theta decreasing on the +x side, increasing on the -x side
+        inseam_pocket(d, t, oa, ob, -sgn, 0.11 / max(r, 0.08), f"pocket_in_{'L' if sgn > 0 else 'R'}")
+        res["pockets"] = res.get("pockets", 0) + 2
     res["hems"] = hems
     res["labels"] = labels
     res["tops"] = [e for g in groups for e in g]
@@ -1046,6 +1098,7 @@ class PantsSpec:
     crotch_drop_max: float = 0.16
     crotch_clearance: float = 0.004
     pockets: bool = False        # patch pockets on the back legs
+    inseam_pockets: bool = False  # pocket bags in the outseams
     smooth_rows: float = 7.0
 
 
@@ -1140,7 +1193,18 @@ def pants(d: Draft, s: PantsSpec) -> dict[str, object]:
     hf = d.seam("phem_f_L", t, line(th_hem, hem, HALF, hem))
     hb = d.seam("phem_b_L", t, line(HALF, hem, th_hem + TWO_PI, hem))
     insb = ins.alias(t, (TWO_PI, 0.0))
-    mf = d.add(PanelSpec("pant_front_L", "skirt_pant_front", t, [F(hf), F(out), F(wf), F(cf), F(ins)]))
+    out_f, out_b = [F(out)], [R(out)]
+    bags = None
+    if s.inseam_pockets:  # pocket bags in the outseam below the waist, lying inside the front leg
+        h_top = hw - 0.05
+        h_bot = h_top - 0.16
+        if h_bot > max(h_i, hem) + 0.05:
+            from garmage.synthetic.extras import split_seam
+
+            o1, oa, ob, o2 = split_seam(d, t, out, h_top, h_bot, "outseam")
+            out_f, out_b = [F(o1), F(oa), F(o2)], [R(o2), R(ob), R(o1)]
+            bags = (oa, ob)
+    mf = d.add(PanelSpec("pant_front_L", "skirt_pant_front", t, [F(hf)] + out_f + [F(wf), F(cf), F(ins)]))
     inner, pk = [], None
     if s.pockets:  # a patch pocket on the seat of each back leg
         from garmage.synthetic.extras import pocket_seam
@@ -1154,9 +1218,14 @@ def pants(d: Draft, s: PantsSpec) -> dict[str, object]:
         if h_bot > max(h_i, hem) + 0.04 and HALF + 0.15 < c - w and c + w < c_b - 0.2:
             pk = pocket_seam(d, t, "pocket_L", c - w, c + w, h_top, h_bot)
             inner.append(pk)
-    mb = d.add(PanelSpec("pant_back_L", "skirt_pant_back", t, [F(hb), R(insb), R(cb), R(wb), R(out)],
+    mb = d.add(PanelSpec("pant_back_L", "skirt_pant_back", t, [F(hb), R(insb), R(cb), R(wb)] + out_b,
                          interior=inner))
     made = [mf, mb]
+    if bags is not None:
+        from garmage.synthetic.extras import inseam_pocket
+
+        r = float(t.radius(np.array([HALF]), np.array([hw - 0.1]))[0])
+        made += inseam_pocket(d, t, bags[0], bags[1], -1.0, 0.11 / max(r, 0.08), "pocket_in_L")
     if pk is not None:
         from garmage.synthetic.extras import patch_pocket
 

@@ -1,4 +1,5 @@
-"""Pieces that lie on top of others: lapels on an open front (patch pockets could follow the same idea)."""
+"""Pieces that lie on top of or under others: lapels on an open front, patch pockets, hoods, and in-seam
+pocket bags hanging inside a garment from the opening of a side seam."""
 
 from __future__ import annotations
 
@@ -122,3 +123,65 @@ def hood(d: Draft, tube, bod, rng, lift: float = 0.008) -> int:
     keymap = {k: ("hood_cb" if k == "hood_cb" else "neck_b2" if k == "neck_b1" else _rkey(k)) for k, _ in m.usages}
     d.add_mirror(m, "hood_R", keymap)
     return 2
+
+
+def split_seam(d: Draft, t, seam: Seam, h_top: float, h_bot: float, key: str) -> tuple[Seam, Seam, Seam, Seam]:
+    """Split a vertical seam of ``t`` (constant ``a``, running up or down) at the heights ``h_top > h_bot``
+    for an in-seam pocket: ``(first, opening_a, opening_b, last)`` in the seam's direction, each resampled
+    at the particle distance. The two openings are the same points under two keys: each side of
+    the host seam is sewn to its own pocket bag there instead of to the other side."""
+    from garmage.synthetic.panels import sample_curve
+
+    P = seam.params[t.name]
+    a = float(P[0, 0])
+    b0, b1 = float(P[0, 1]), float(P[-1, 1])
+    sgn = 1.0 if b0 > b1 else -1.0  # +1: the seam runs downwards
+    hi, lo = (h_top, h_bot) if sgn > 0 else (h_bot, h_top)
+    up = sample_curve(f"{key}_up", t, line(a, b0, a, hi), d.pd)
+    op = sample_curve(f"{key}_open_a", t, line(a, hi, a, lo), d.pd, min_segments=4)
+    dn = sample_curve(f"{key}_dn", t, line(a, lo, a, b1), d.pd)
+    up.xyz[0], dn.xyz[-1] = seam.xyz[0], seam.xyz[-1]
+    ob = Seam(f"{key}_open_b", op.xyz, {k: v.copy() for k, v in op.params.items()})
+    return up, op, ob, dn
+
+
+def inseam_pocket(d: Draft, t, op_a: Seam, op_b: Seam, toward: float, width: float, pid: str,
+                  depth: tuple[float, float] = (0.006, 0.003)) -> list:
+    """An in-seam pocket: two bags (label ``pocket``) hanging inside the garment from the opening of a
+    vertical seam of ``t``, towards ``a`` decreasing (``toward = -1``) or increasing (+1) by ``width``
+    (parameter units). Bag A is sewn to ``op_a`` (one side of the host seam), bag B to ``op_b`` (the other
+    side), and the bags to each other round their free edge. Each lies on ``t`` pushed inwards (towards
+    the body) by up to ``depth`` metres (A deeper than B; 0 on the outline, so the shared edge coincides).
+    Returns the two meshes."""
+    from garmage.synthetic.panels import polyline, sample_curve
+
+    P = op_a.params[t.name]
+    a0 = float(P[0, 0])
+    h0, h1 = float(P[0, 1]), float(P[-1, 1])
+    hi, lo = max(h0, h1), min(h0, h1)
+    a1 = a0 + toward * width
+    la, ha = min(a0, a1), max(a0, a1)
+    wa, wb = 0.3 * abs(a1 - a0), 0.3 * (hi - lo)
+
+    def bump_fn(lift):
+        def bump(a, b):
+            a = np.asarray(a, float)
+            b = np.asarray(b, float)
+            return -lift * smoothstep((a - la) / wa) * smoothstep((ha - a) / wa) * smoothstep((b - lo) / wb) \
+                * smoothstep((hi - b) / wb)
+        return bump
+
+    sa = Offset(f"bag_{pid}_a", t, bump_fn(depth[0]))
+    sb = Offset(f"bag_{pid}_b", t, bump_fn(depth[1]))
+    # the free edge: from the opening's end round the bag back to its start (a rounded U)
+    r = 0.35
+    pts = [(a0, h1), (a0 + (a1 - a0) * (1 - r), h1), (a1, h1 + (h0 - h1) * r * 0.5),
+           (a1, h0 - (h0 - h1) * r * 0.5), (a0 + (a1 - a0) * (1 - r), h0), (a0, h0)]
+    free = sample_curve(f"{pid}_bag", sa, polyline(pts), d.pd, min_segments=6)
+    free.xyz[0], free.xyz[-1] = op_a.xyz[-1], op_a.xyz[0]
+    free.params[sb.name] = free.params[sa.name].copy()
+    op_a.params[sa.name] = op_a.params[t.name].copy()
+    op_b.params[sb.name] = op_b.params[t.name].copy()
+    ma = d.add(PanelSpec(f"{pid}_a", "pocket", sa, [F(op_a), F(free)]))
+    mb = d.add(PanelSpec(f"{pid}_b", "pocket", sb, [F(op_b), F(free)]))
+    return [ma, mb]

@@ -230,10 +230,11 @@ def build_dresses(d: Draft, a: dict[str, Any], rng) -> None:
     half = gores // 2
     splits = [-HALF + PI * k / half for k in range(1, half)] + [HALF + PI * k / half for k in range(1, half)]
     bod, res = _upper(d, b, a, rng, tube, waist, outer=False, hem_splits=splits)
-    sk = SkirtSpec(top=waist, hem=hem, gores=gores, ruffle=ruffle, pockets=a.get("pockets") == "patch")
+    sk = SkirtSpec(top=waist, hem=hem, gores=gores, ruffle=ruffle, pockets=a.get("pockets") == "patch",
+                   inseam_pockets=a.get("pockets") == "in-seam")
     r = skirt(d, tube, sk, chain=res["hem_chain"])
     a["gores"] = len(r["labels"])
-    a["pockets"] = "patch" if (r.get("pockets", 0) or bod.pockets) else "none"
+    a["pockets"] = _built_pockets(d) if (r.get("pockets", 0) or bod.pockets) else "none"
 
 
 def build_skirts(d: Draft, a: dict[str, Any], rng) -> None:
@@ -261,10 +262,10 @@ def build_skirts(d: Draft, a: dict[str, Any], rng) -> None:
         prof.fold2 = (hem, _multiple(n, int(rng.integers(16, 26))), _j(rng, 0.015, 0.025), th0)
     tube = torso_tube(b, prof)
     sk = SkirtSpec(top=top, hem=hem, gores=int(a.get("gores", 2)), waistband=wb, ruffle=ruffle, hem_band=hb,
-                   pockets=a.get("pockets") == "patch")
+                   pockets=a.get("pockets") == "patch", inseam_pockets=a.get("pockets") == "in-seam")
     r = skirt(d, tube, sk)
     a["gores"] = len(r["labels"])
-    a["pockets"] = "patch" if r.get("pockets", 0) else "none"
+    a["pockets"] = _built_pockets(d)
 
 
 def build_pants(d: Draft, a: dict[str, Any], rng) -> None:
@@ -278,10 +279,18 @@ def build_pants(d: Draft, a: dict[str, Any], rng) -> None:
         flare = 0.0
     s = PantsSpec(waist=_waist(b, a), hem=hem, ease_hip=_j(rng, 0.01, 0.018), ease_leg=ease * _j(rng, 0.9, 1.2),
                   slope=slope, flare=flare, waistband=_j(rng, 0.03, 0.045) if a.get("waistband") else 0.0,
-                  cuff=_j(rng, 0.03, 0.05) if a.get("cuffs") else 0.0, pockets=a.get("pockets") == "patch")
-    n0 = len(d.meshes)
+                  cuff=_j(rng, 0.03, 0.05) if a.get("cuffs") else 0.0, pockets=a.get("pockets") == "patch",
+                  inseam_pockets=a.get("pockets") == "in-seam")
     pants(d, s)
-    a["pockets"] = "patch" if any(m.spec.label == "pocket" for m in d.meshes[n0:]) else "none"
+    a["pockets"] = _built_pockets(d)
+
+
+def _built_pockets(d: Draft) -> str:
+    """What the drafted panels hold: "in-seam" (pocket bags), "patch" or "none" (captions say only that)."""
+    ids = [m.spec.id for m in d.meshes if m.spec.label == "pocket"]
+    if any(i.startswith("pocket_in") for i in ids):
+        return "in-seam"
+    return "patch" if ids else "none"
 
 
 def build_other(d: Draft, a: dict[str, Any], rng) -> None:

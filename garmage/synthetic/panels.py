@@ -129,6 +129,7 @@ class PanelMesh:
     faces: np.ndarray     # (f, 3)
     refs: list[tuple[str, int, int]]  # (seam key, sample index, vertex index) per seam usage
     usages: list[tuple[str, list[int]]]  # (seam key, vertex per sample) per edge / interior seam
+    segments: np.ndarray | None = None  # (s, 2) outline + interior seam segments over the first vertices
 
 
 # ----------------------------------------------------------------------------------------- chart
@@ -358,7 +359,7 @@ def build_panel(spec: PanelSpec, pd: float, min_angle: float = 28.0) -> PanelMes
         xyz = np.r_[all_x, ex3]
     else:
         xyz = all_x
-    return PanelMesh(spec, V, xyz, F, [], usages)
+    return PanelMesh(spec, V, xyz, F, [], usages, seg)
 
 
 # ----------------------------------------------------------------------------------------- garment
@@ -523,6 +524,66 @@ def _seam_length_error(m: PanelMesh, uv: np.ndarray) -> float:
     return float(e.max()) if len(e) else 0.0
 
 
+def _locate(uv: np.ndarray, faces: np.ndarray, q: np.ndarray, k: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """The triangle of the 2D mesh ``(uv, faces)`` holding each query point ``q : (m, 2)`` and the point's
+    barycentric coordinates: ``(m,)`` face indices and ``(m, 3)`` weights. Candidates are the ``k``
+    triangles with the nearest centroids; a point in none of them takes the best (clamped) candidate."""
+    from scipy.spatial import cKDTree
+
+    P = uv[faces]  # (f, 3, 2)
+    k = min(k, len(faces))
+    _, cand = cKDTree(P.mean(axis=1)).query(q, k=k)
+    cand = cand.reshape(len(q), k)
+    A, B, C = P[cand, 0], P[cand, 1], P[cand, 2]  # (m, k, 2)
+    v0, v1, v2 = B - A, C - A, q[:, None, :] - A
+    den = v0[..., 0] * v1[..., 1] - v1[..., 0] * v0[..., 1]
+    den = np.where(np.abs(den) < 1e-30, 1e-30, den)
+    b1 = (v2[..., 0] * v1[..., 1] - v1[..., 0] * v2[..., 1]) / den
+    b2 = (v0[..., 0] * v2[..., 1] - v2[..., 0] * v0[..., 1]) / den
+    bary = np.stack([1.0 - b1 - b2, b1, b2], axis=-1)  # (m, k, 3)
+    j = np.argmax(bary.min(axis=-1), axis=1)
+    w = np.clip(bary[np.arange(len(q)), j], 0.0, None)
+    return cand[np.arange(len(q)), j], w / w.sum(axis=1, keepdims=True)
+
+
+def _remesh(m: PanelMesh, uv: np.ndarray, pd: float, min_angle: float = 28.0) -> tuple[np.ndarray, np.ndarray] | None:
+    """Re-triangulate a flattened piece in its pattern plane (the quality gate).
+
+    The seam points (outline and interior seams, the first vertices) stay, in 2D and 3D; Triangle meshes
+    the pattern outline with the same angle and area bounds as the chart, and each new interior vertex
+    takes the 3D position of its point on the old piece (barycentric in the old 2D triangle holding it),
+    so the piece keeps its drape and its flattening. Returns ``(uv, xyz)`` and sets ``m.faces`` / ``m.xyz``,
+    or None (mesh unchanged) where the flattened outline cannot be meshed (e.g. it touches itself).
+    """
+    if m.segments is None or len(m.segments) == 0:
+        return None
+    nf = int(m.segments.max()) + 1
+    max_area = 1.5 * math.sqrt(3.0) / 4.0 * 0.92 * pd * pd
+    try:
+        _check_pslg(uv[:nf], m.segments, m.spec.id, pd)
+        tri = triangulate(uv[:nf], m.segments, min_angle=min_angle, max_area=max_area, scale=pd,
+                          keep_segments="all", where=f"panel {m.spec.id}")
+    except (DraftError, TriangulationError):
+        return None
+    V, F = tri.vertices, tri.faces
+    if np.sign(np.median(signed_areas_2d(uv, m.faces))) < 0:
+        F = F[:, ::-1].copy()  # keep the piece's orientation (mirrored pieces are clockwise)
+    new = V[nf:]
+    xyz = m.xyz[:nf]
+    if len(new):
+        fi, w = _locate(uv, m.faces, new)
+        xyz = np.r_[xyz, np.einsum("mk,mkd->md", w, m.xyz[m.faces[fi]])]
+    m.faces, m.xyz = F, xyz
+    return V, xyz
+
+
+def _bad_triangles(uv: np.ndarray, faces: np.ndarray, min_angle: float = 5.0, min_area: float = 0.5e-6) -> int:
+    from garmage.synthetic.checks import triangle_quality
+
+    ang, ar = triangle_quality(uv, faces)
+    return int(((ang < min_angle) | (ar < min_area)).sum())
+
+
 def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: float, body,
              clearance: float = 0.003, arap_iters: int = 12, gap: float = 0.05,
              boundary_weight: float = 15.0, seam_tolerance: float = 0.008) -> Garment:
@@ -551,6 +612,13 @@ def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: fl
         flipped = _flip_slivers(uv, m.faces)  # slivers the flattening made: better diagonals
         if _same_boundary(m.faces, flipped):
             m.faces = flipped
+        if _bad_triangles(uv, m.faces):  # the quality gate: re-mesh the pattern piece in its own plane
+            old = (m.faces, m.xyz)
+            out = _remesh(m, uv, pd)
+            if out is not None and _bad_triangles(out[0], m.faces) < _bad_triangles(uv, old[0]):
+                uv = out[0]
+            else:
+                m.faces, m.xyz = old
         uv = uv - [uv[:, 0].min() - x_cursor, uv[:, 1].min()]
         x_cursor = uv[:, 0].max() + gap
         panels.append(Panel(m.spec.id, m.spec.label, uv, m.xyz, m.faces, np.array([0.0, 1.0])))
