@@ -337,7 +337,7 @@ QUALITY_SEED = 8642  # used by no other test or benchmark
 
 def test_quality_targets_on_unseen_seed():
     """Per-garment p95 |2D/3D area ratio - 1| <= 0.15, median ratio ~1 and (almost) no sliver triangles on
-    one garment per non-trouser category drawn by the design sampler. Trousers: see the xfail below."""
+    one garment per non-trouser category drawn by the design sampler (trousers: the next test)."""
     from garmage.synthetic.checks import quality
 
     p95 = []
@@ -350,10 +350,53 @@ def test_quality_targets_on_unseen_seed():
     assert np.median(p95) <= 0.11, p95
 
 
-@pytest.mark.xfail(strict=True, reason="trouser crotch: the leg panels follow the thigh contact wall below "
-                                       "the crotch and mesh it as slivers (known, not fixed)")
 def test_quality_targets_on_trousers():
+    """The crotch closes in a round U (no sliver fork): trousers meet every quality target."""
     from garmage.synthetic.checks import quality, quality_violations
 
     q = quality(generate_garment(5, QUALITY_SEED, category="pants"))
     assert not quality_violations(q), q
+    assert q["bad_triangles"] == 0 and q["ratio_dev_p95"] <= 0.13, q
+
+
+def test_inseam_pockets_hang_in_the_side_seams():
+    """In-seam pockets: two bags per side, one sewn to each side of the seam's opening, the bags sewn to
+    each other; the host panels are no longer stitched to each other along the opening."""
+    for cat, des in (("pants", {"pockets": "in-seam", "length": "full"}),
+                     ("skirts", {"pockets": "in-seam", "gores": 2, "length": "knee"})):
+        g = draft(cat, des, seed=4716)
+        ids = [p.id for p in g.panels]
+        bags = sorted(p.id for p in g.panels if p.label == "pocket")
+        assert bags == ["pocket_in_L_a", "pocket_in_L_b", "pocket_in_R_a", "pocket_in_R_b"], (cat, bags)
+        assert "in-seam pockets" in g.meta.caption and "patch" not in g.meta.caption
+        for side in "LR":
+            a, b = _stitch_partners(g, f"pocket_in_{side}_a"), _stitch_partners(g, f"pocket_in_{side}_b")
+            assert f"pocket_in_{side}_b" in a and f"pocket_in_{side}_a" in b
+            host_a = [q for q in a if not q.startswith("pocket")]
+            host_b = [q for q in b if not q.startswith("pocket")]
+            assert len(host_a) == 1 and len(host_b) == 1 and host_a != host_b, (host_a, host_b)
+            # the bags lie inside the garment: closer to the body than the host cloth over them
+            from scipy.spatial import cKDTree
+
+            from garmage.synthetic.body import get_body
+
+            bag = g.panels[ids.index(f"pocket_in_{side}_a")].xyz
+            host = np.concatenate([g.panels[ids.index(h)].xyz for h in host_a + host_b])
+            _, k = cKDTree(host).query(bag)
+            sd = get_body().signed_distance(np.r_[bag, host[k]])
+            assert np.median(sd[:len(bag)]) < np.median(sd[len(bag):]) - 0.001, cat
+        _ok(g)
+
+
+def test_quality_gate_leaves_no_slivers():
+    """Darted and many-gored designs used to leave sliver triangles (dart tips closed by the flattening,
+    a dart mouth 0.5 mm from a gore split); every triangle now has a 2D angle >= 5 deg and area >= 0.5 mm^2."""
+    from garmage.synthetic.checks import quality
+
+    g = draft("dresses", {"darts": True, "princess_seams": False, "waistline": "dropped", "gores": 12,
+                          "silhouette": "sheath", "length": "knee", "sleeve_length": "sleeveless",
+                          "neckline": "scoop", "opening": "none"}, seed=4717)
+    assert g.meta.attributes["darts"] and any(int(a) == int(b) for (a, _), (b, _) in g.stitches)
+    q = quality(g)
+    assert q["bad_triangles"] == 0 and q["min_angle_deg"] >= 5.0 and q["min_area_mm2"] >= 0.5, q
+    _ok(g)

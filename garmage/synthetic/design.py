@@ -143,6 +143,8 @@ def normalise(a: dict[str, Any]) -> dict[str, Any]:
         a["opening"] = "zip" if a.get("opening") == "buttoned" else a.get("opening", "none")
     if a.get("collar") in ("rib", "stand") and a.get("opening") in ("open",):
         a["collar"] = "none"
+    if a.get("collar") in ("rib", "stand") and a.get("neckline") in ("boat", "square"):
+        a["collar"] = "none"  # a band cannot rise from a neckline that wide (its rulings would cross)
     if a.get("collar") == "hood" and a.get("neckline") == "strapless":
         a["collar"] = "none"
     if a.get("collar") == "lapel":

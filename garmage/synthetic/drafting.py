@@ -23,6 +23,7 @@ Garment regions and their panels:
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -123,6 +124,7 @@ class TorsoProfile:
     fold_phase: float = 0.0
     fold_sharp: float = 1.0
     fold2: tuple | None = None       # (start height, count, depth): ruffle tier flutes
+    bridge: bool = True              # span the profile's hollows between the waist and the shoulders
 
 
 def torso_tube(body: Body, p: TorsoProfile, name: str = "torso") -> Tube:
@@ -138,6 +140,8 @@ def torso_tube(body: Body, p: TorsoProfile, name: str = "torso") -> Tube:
     bottom = row(max(p.bottom - 0.02, 0.0))
     hang_from = p.hang_from if p.hang_from is not None else b.y_bust
     hang_to = p.hang_to if p.hang_to is not None else (p.waist if p.waist is not None else p.bottom)
+    if p.bridge:
+        r = shapes.bridge(r, row(b.y_waist), row(b.y_shoulder))
     if p.hang_slope < 50:
         r = shapes.hang(r, row(hang_from), row(max(hang_to - 0.02, 0.0)), p.hang_slope, DH)
     if p.skirt_from is not None:
@@ -157,7 +161,7 @@ def torso_tube(body: Body, p: TorsoProfile, name: str = "torso") -> Tube:
     if p.fold2 is not None:
         h2, n2, d2, ph2 = p.fold2
         r = shapes.folds(r, row(h2), bottom, int(n2), float(d2), ph2, 0.05, DH)
-    r = shapes.smooth(r, 1.5, 0.8)
+    r = shapes.smooth(r, float(os.environ.get("SR", 1.5)), float(os.environ.get("SC", 0.8)))
     r = np.maximum(r, body.dilated("torso_r", 0.0045))
     # symmetric to the bit: average theta and -theta
     T = r.shape[1]
@@ -356,7 +360,10 @@ class Bodice:
     def _hem_edges(self, key: str, th0: float, th1: float, darts: list[float]) -> tuple[list[Edge], list[Seam], list[Dart]]:
         """Hem pieces from th0 to th1 split at gore boundaries and dart mouths, with the dart legs inserted."""
         lo, hi = min(th0, th1), max(th0, th1)
-        sp = sorted({round(x, 9) for x in list(self.s.hem_splits) + list(darts) if lo + 0.02 < x < hi - 0.02})
+        splits = sorted({round(x, 9) for x in self.s.hem_splits if lo + 0.02 < x < hi - 0.02})
+        # a dart mouth next to a gore split moves onto it (a sliver of hem between them would be left)
+        darts = [next((q for q in splits if abs(q - x) < 0.08), round(x, 9)) for x in darts if lo + 0.02 < x < hi - 0.02]
+        sp = sorted(set(splits) | set(darts))
         hems = self.hem_seams(key, th0, th1, sp)
         edges, dl = [], []
         top = min(self.d.body.y_bust - 0.03, self.hem + 0.13)

@@ -92,7 +92,7 @@ def _sleeve_spec(b: Body, a: dict[str, Any], rng, outer: bool = False) -> Sleeve
     if st == "fitted":
         sp.ease, sp.taper = 0.011 + (0.01 if outer else 0.0), 0.02
     elif st == "puff":
-        sp.puff, sp.folds, sp.fold_depth = _j(rng, 0.012, 0.022), int(rng.integers(9, 14)), 0.005
+        sp.puff, sp.folds, sp.fold_depth = _j(rng, 0.008, 0.015), int(rng.integers(9, 14)), 0.004
     elif st == "bell":
         sp.flare = _j(rng, 0.12, 0.22)
         sp.folds, sp.fold_depth = int(rng.integers(6, 9)), 0.012
@@ -163,7 +163,11 @@ def build_tops(d: Draft, a: dict[str, Any], rng) -> None:
     bod, res = _upper(d, b, a, rng, tube, hem, outer=False)
     a["pockets"] = "patch" if bod.pockets else "none"
     if a.get("hem_band"):
-        band(d, tube, res["hem_chain"], -_j(rng, 0.04, 0.07), "hem_band", "hem", a.get("opening") != "open")
+        hb = _j(rng, 0.04, 0.07)
+        if hem - hb < b.y_crotch + 0.02:
+            a["hem_band"] = False  # a band hanging below the crotch would have to bridge the legs
+        else:
+            band(d, tube, res["hem_chain"], -hb, "hem_band", "hem", a.get("opening") != "open")
 
 
 def build_outerwear(d: Draft, a: dict[str, Any], rng) -> None:

@@ -577,6 +577,45 @@ def _remesh(m: PanelMesh, uv: np.ndarray, pd: float, min_angle: float = 28.0) ->
     return V, xyz
 
 
+def _open_darts(m: PanelMesh, uv: np.ndarray, min_angle: float = 7.0) -> bool:
+    """Open every dart of the flattened piece to a wedge of at least ``min_angle`` degrees (in place).
+
+    A dart is a seam used by two outline edges of the same piece (its legs, meeting at the tip). Where the
+    piece's surface has no cone to take up (the legs close in 3D over a developable region), the flattening
+    closes the wedge to a sliver at the tip; each pair of leg points is moved apart symmetrically, about
+    their midpoint, to the wedge's minimum width at its distance from the tip. Both legs keep equal 2D
+    lengths. Returns whether any point moved."""
+    seen: dict[str, list[int]] = {}
+    moved = False
+    half = math.tan(math.radians(min_angle) / 2)
+    for key, verts in m.usages:
+        if key not in seen:
+            seen[key] = verts
+            continue
+        la, lb = np.asarray(seen[key]), np.asarray(verts)
+        if len(la) != len(lb) or len(la) < 3 or la[-1] != lb[-1]:
+            continue
+        tip = uv[la[-1]]
+        A, B = uv[la[:-1]], uv[lb[:-1]]
+        mid = 0.5 * (A + B)
+        axis = mid[0] - tip
+        axis = axis / max(float(np.linalg.norm(axis)), 1e-12)
+        dist = (mid - tip) @ axis
+        sep = B - A
+        w = np.linalg.norm(sep, axis=1)
+        perp = np.array([-axis[1], axis[0]])
+        sgn = np.sign(sep @ perp)
+        sgn = np.where(sgn == 0, 1.0, sgn)
+        need = 2.0 * half * np.clip(dist, 0.0, None)
+        small = w < need
+        if small.any():
+            d = np.where(small[:, None], sgn[:, None] * perp[None, :] * (0.5 * need)[:, None], 0.5 * sep)
+            uv[la[:-1][small]] = (mid - d)[small]
+            uv[lb[:-1][small]] = (mid + d)[small]
+            moved = True
+    return moved
+
+
 def _bad_triangles(uv: np.ndarray, faces: np.ndarray, min_angle: float = 5.0, min_area: float = 0.5e-6) -> int:
     from garmage.synthetic.checks import triangle_quality
 
@@ -612,13 +651,16 @@ def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: fl
         flipped = _flip_slivers(uv, m.faces)  # slivers the flattening made: better diagonals
         if _same_boundary(m.faces, flipped):
             m.faces = flipped
-        if _bad_triangles(uv, m.faces):  # the quality gate: re-mesh the pattern piece in its own plane
+        uv0 = uv.copy()
+        opened = _open_darts(m, uv)
+        if opened or _bad_triangles(uv, m.faces):  # the quality gate: re-mesh the pattern piece in its plane
             old = (m.faces, m.xyz)
             out = _remesh(m, uv, pd)
-            if out is not None and _bad_triangles(out[0], m.faces) < _bad_triangles(uv, old[0]):
+            if out is not None and _bad_triangles(out[0], m.faces) < max(_bad_triangles(uv0, old[0]), 1):
                 uv = out[0]
             else:
                 m.faces, m.xyz = old
+                uv = uv0
         uv = uv - [uv[:, 0].min() - x_cursor, uv[:, 1].min()]
         x_cursor = uv[:, 0].max() + gap
         panels.append(Panel(m.spec.id, m.spec.label, uv, m.xyz, m.faces, np.array([0.0, 1.0])))

@@ -101,3 +101,28 @@ def smooth(r: np.ndarray, rows: float = 1.0, cols: float = 1.0) -> np.ndarray:
     if cols > 0:
         out = gaussian_filter1d(out, cols, axis=1, mode="wrap")
     return out
+
+
+def bridge(r: np.ndarray, row_lo: int, row_hi: int) -> np.ndarray:
+    """Between rows ``row_lo`` and ``row_hi`` every column's profile ``r(row)`` becomes its concave
+    envelope (the smallest concave function above it): cloth held at the top and bottom of the range
+    spans the hollows between (under and above the bust, between the shoulder blades and the waist)
+    instead of following them, which leaves the piece closer to developable."""
+    out = r.copy()
+    lo, hi = max(int(row_lo), 0), min(int(row_hi), len(r) - 1)
+    if hi - lo < 2:
+        return out
+    x = np.arange(lo, hi + 1, dtype=np.float64)
+    for j in range(r.shape[1]):
+        y = r[lo:hi + 1, j]
+        hull = [0]
+        for i in range(1, len(x)):  # upper hull, monotone chain
+            while len(hull) >= 2:
+                a, b = hull[-2], hull[-1]
+                if (x[b] - x[a]) * (y[i] - y[a]) - (y[b] - y[a]) * (x[i] - x[a]) >= 0:
+                    hull.pop()
+                else:
+                    break
+            hull.append(i)
+        out[lo:hi + 1, j] = np.interp(x, x[hull], y[hull])
+    return out
