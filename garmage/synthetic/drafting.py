@@ -23,7 +23,6 @@ Garment regions and their panels:
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -161,7 +160,7 @@ def torso_tube(body: Body, p: TorsoProfile, name: str = "torso") -> Tube:
     if p.fold2 is not None:
         h2, n2, d2, ph2 = p.fold2
         r = shapes.folds(r, row(h2), bottom, int(n2), float(d2), ph2, 0.05, DH)
-    r = shapes.smooth(r, float(os.environ.get("SR", 1.5)), float(os.environ.get("SC", 0.8)))
+    r = shapes.smooth(r, 1.5, 0.8)
     r = np.maximum(r, body.dilated("torso_r", 0.0045))
     # symmetric to the bit: average theta and -theta
     T = r.shape[1]
