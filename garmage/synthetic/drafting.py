@@ -124,6 +124,7 @@ class TorsoProfile:
     fold_sharp: float = 1.0
     fold2: tuple | None = None       # (start height, count, depth): ruffle tier flutes
     bridge: bool = True              # span the profile's hollows between the waist and the shoulders
+    straight_below: float | None = None  # a hem band's top: the cloth hangs straight below it
 
 
 def torso_tube(body: Body, p: TorsoProfile, name: str = "torso") -> Tube:
@@ -161,6 +162,8 @@ def torso_tube(body: Body, p: TorsoProfile, name: str = "torso") -> Tube:
         h2, n2, d2, ph2 = p.fold2
         r = shapes.folds(r, row(h2), bottom, int(n2), float(d2), ph2, 0.05, DH)
     r = shapes.smooth(r, 1.5, 0.8)
+    if p.straight_below is not None:  # a band sewn to the hem hangs straight down from it (developable)
+        r = shapes.hang(r, row(p.straight_below), row(max(p.straight_below - 0.12, 0.0)), 0.0, DH)
     r = np.maximum(r, body.dilated("torso_r", 0.0045))
     # symmetric to the bit: average theta and -theta
     T = r.shape[1]

@@ -92,7 +92,7 @@ def _sleeve_spec(b: Body, a: dict[str, Any], rng, outer: bool = False) -> Sleeve
     if st == "fitted":
         sp.ease, sp.taper = 0.011 + (0.01 if outer else 0.0), 0.02
     elif st == "puff":
-        sp.puff, sp.folds, sp.fold_depth = _j(rng, 0.008, 0.015), int(rng.integers(9, 14)), 0.004
+        sp.puff, sp.folds, sp.fold_depth = _j(rng, 0.004, 0.008), int(rng.integers(9, 14)), 0.006
     elif st == "bell":
         sp.flare = _j(rng, 0.12, 0.22)
         sp.folds, sp.fold_depth = int(rng.integers(6, 9)), 0.012
@@ -156,7 +156,8 @@ def build_tops(d: Draft, a: dict[str, Any], rng) -> None:
     hem = _heights(b, a)
     eu, eb, ew, eh, slope = _FIT[a.get("silhouette", "regular")]
     prof = TorsoProfile(top=b.y_neck, bottom=hem - 0.08, ease_upper=eu, ease_bust=eb, ease_waist=ew,
-                        ease_hip=eh, hang_slope=slope, hang_to=hem - 0.08)
+                        ease_hip=eh, hang_slope=slope, hang_to=hem - 0.08,
+                        straight_below=hem if a.get("hem_band") else None)
     tube = torso_tube(b, prof)
     darts = a.get("darts") and hem > b.y_waist - 0.02
     a["darts"] = bool(darts)
@@ -176,7 +177,8 @@ def build_outerwear(d: Draft, a: dict[str, Any], rng) -> None:
     eu, eb, ew, eh, slope = _FIT[a.get("silhouette", "regular")]
     bump = 0.012
     prof = TorsoProfile(top=b.y_neck, bottom=hem - 0.08, ease_upper=eu + bump, ease_bust=eb + bump,
-                        ease_waist=ew + bump, ease_hip=eh + bump, hang_slope=slope, hang_to=hem - 0.08)
+                        ease_waist=ew + bump, ease_hip=eh + bump, hang_slope=slope, hang_to=hem - 0.08,
+                        straight_below=hem if a.get("hem_band") else None)
     if hem < b.y_hip:  # long coats flare a little below the hip
         prof.skirt_from, prof.skirt_fit_to, prof.skirt_slope = b.y_hip, b.y_hip, _j(rng, 0.03, 0.12)
     tube = torso_tube(b, prof)
