@@ -582,9 +582,9 @@ def _open_darts(m: PanelMesh, uv: np.ndarray, min_angle: float = 7.0) -> bool:
 
     A dart is a seam used by two outline edges of the same piece (its legs, meeting at the tip). Where the
     piece's surface has no cone to take up (the legs close in 3D over a developable region), the flattening
-    closes the wedge to a sliver at the tip; each pair of leg points is moved apart symmetrically, about
-    their midpoint, to the wedge's minimum width at its distance from the tip. Both legs keep equal 2D
-    lengths. Returns whether any point moved."""
+    closes the wedge to a sliver at the tip; each pair of leg points in the tip's 60 % of the dart is moved
+    apart symmetrically, about their midpoint, to the wedge's minimum width at its distance from the tip
+    (the mouth stays where the hem seams meet it). Both legs keep equal 2D lengths. Returns whether any point moved."""
     seen: dict[str, list[int]] = {}
     moved = False
     half = math.tan(math.radians(min_angle) / 2)
@@ -607,7 +607,7 @@ def _open_darts(m: PanelMesh, uv: np.ndarray, min_angle: float = 7.0) -> bool:
         sgn = np.sign(sep @ perp)
         sgn = np.where(sgn == 0, 1.0, sgn)
         need = 2.0 * half * np.clip(dist, 0.0, None)
-        small = w < need
+        small = (w < need) & (np.arange(len(w)) > 0) & (dist < 0.6 * dist[0])  # the mouth stays (hem seams)
         if small.any():
             d = np.where(small[:, None], sgn[:, None] * perp[None, :] * (0.5 * need)[:, None], 0.5 * sep)
             uv[la[:-1][small]] = (mid - d)[small]
@@ -632,6 +632,8 @@ def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: fl
     _push_out(meshes, body, clearance)
     panels = []
     x_cursor = 0.0
+    uvs: list[np.ndarray] = []
+    remeshed: list[PanelMesh] = []
     for m in meshes:
         k = arap_iters if len(m.xyz) > 600 else (2 * arap_iters if len(m.xyz) > 250 else 3 * arap_iters)
         init = _initial_flattening(m)
@@ -658,9 +660,14 @@ def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: fl
             out = _remesh(m, uv, pd)
             if out is not None and _bad_triangles(out[0], m.faces) < max(_bad_triangles(uv0, old[0]), 1):
                 uv = out[0]
+                remeshed.append(m)
             else:
                 m.faces, m.xyz = old
                 uv = uv0
+        uvs.append(uv)
+    if remeshed:  # new vertices lie on the old piece's chords: keep them clear of the avatar too
+        _push_out(remeshed, body, clearance)
+    for m, uv in zip(meshes, uvs):
         uv = uv - [uv[:, 0].min() - x_cursor, uv[:, 1].min()]
         x_cursor = uv[:, 0].max() + gap
         panels.append(Panel(m.spec.id, m.spec.label, uv, m.xyz, m.faces, np.array([0.0, 1.0])))
