@@ -21,7 +21,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from garmage.garment import Garment, GarmentMeta
+from garmage.garment import DEFAULT_MAX_PANELS, Garment, GarmentMeta
 from garmage.split import stratified_split
 from garmage.synthetic.checks import LIMITS, check_invariants, violations
 from garmage.synthetic.panels import DraftError
@@ -118,6 +118,8 @@ def _draft_once(category, design, garment_id, seed, index, particle_distance, bo
         a["redrawn"] = attempt
     attrs = _jsonable(a)
     meta = GarmentMeta(category=category, attributes=attrs, caption=caption(attrs), source=SOURCE)
+    if len(d.meshes) > DEFAULT_MAX_PANELS:  # the Garmage holds at most 32 panels
+        raise DraftError(f"{len(d.meshes)} panels exceed the maximum of {DEFAULT_MAX_PANELS}")
     try:
         g = assemble(garment_id, d.meshes, meta, float(particle_distance), body)
     except DraftError:
@@ -131,7 +133,7 @@ def _draft_once(category, design, garment_id, seed, index, particle_distance, bo
     return g
 
 
-_EXTRA_KEYS = {"pockets", "side_panels", "center_back_seam", "darts", "princess_seams", "cuffs", "two_piece_sleeves", "hem_band", "gores",
+_EXTRA_KEYS = {"pockets", "side_panels", "princess_back", "center_back_seam", "darts", "princess_seams", "cuffs", "two_piece_sleeves", "hem_band", "gores",
                "waistband", "skirt_detail", "waistline", "neckline", "collar", "opening", "sleeve_length",
                "sleeve_type", "silhouette", "length"}
 

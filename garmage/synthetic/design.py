@@ -76,6 +76,9 @@ SINGULAR = {"tops": "top", "dresses": "dress", "skirts": "skirt", "pants": "pant
 #: Chance of a patch pocket pair and of side panels per category.
 _POCKETS = {"tops": 0.3, "dresses": 0.4, "skirts": 0.5, "pants": 0.6, "outerwear": 0.7, "other": 0.6}
 _SIDE_PANELS = {"tops": 0.55, "dresses": 0.55, "outerwear": 0.6, "other": 0.6}
+#: Gore counts drawn (uniformly from the tuple) for skirts and dresses: GarmageSet's panel counts spread
+#: wide (13.6 +- 7.9), many-gored skirts make the upper tail.
+_GORES = {"skirts": (2, 2, 4, 4, 6, 8, 10, 12, 14, 16), "dresses": (2, 4, 6, 6, 8, 10, 12, 12, 14, 16)}
 #: Share of those pockets that are in-seam pockets (two bags per side hanging inside a side seam).
 _INSEAM = {"skirts": 0.5, "pants": 0.6, "dresses": 0.5}
 
@@ -112,8 +115,9 @@ def sample_design(category: str, rng: np.random.Generator) -> dict[str, Any]:
         a["cuffs"] = bool(u[3] < 0.7)
         a["two_piece_sleeves"] = bool(u[4] < (0.8 if category == "outerwear" else 0.6))
         a["hem_band"] = bool(u[5] < (0.45 if category != "dresses" else 0.0))
+        a["princess_back"] = bool(u[7] < 0.45)
     if category in ("dresses", "skirts"):
-        a["gores"] = int(_pick(rng, (2, 4, 6, 6, 8, 8, 10, 10, 12, 12)))
+        a["gores"] = int(_pick(rng, _GORES[category]))
         a["waistband"] = bool(u[6] < 0.6) if category == "skirts" else False
     if category == "pants":
         a["waistband"] = bool(u[6] < 0.85)
@@ -140,6 +144,7 @@ def normalise(a: dict[str, Any]) -> dict[str, Any]:
         a["two_piece_sleeves"] = False
         a["collar"] = "none"
         a["princess_seams"] = False
+        a["princess_back"] = False
         a["opening"] = "zip" if a.get("opening") == "buttoned" else a.get("opening", "none")
     if a.get("collar") in ("rib", "stand") and a.get("opening") in ("open",):
         a["collar"] = "none"
@@ -224,6 +229,8 @@ def caption(a: dict[str, Any]) -> str:
         parts.append("princess seams")
     elif a.get("darts"):
         parts.append("darts")
+    if a.get("princess_back"):
+        parts.append("back princess seams")
     if c in ("skirts", "dresses") and a.get("gores", 2) > 2:
         parts.append(f"{a['gores']} gores")
     if a.get("waistband") and c in ("skirts", "pants"):

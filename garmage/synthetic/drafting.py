@@ -243,6 +243,7 @@ class BodiceSpec:
     strapless_top: float = 0.0
     hem_splits: tuple = ()      # extra hem split angles (where skirt gores attach)
     pockets: bool = False       # patch pockets on the front hips
+    princess_back: bool = False  # armhole princess seams on the back too
 
 
 class Bodice:
@@ -407,7 +408,9 @@ class Bodice:
                 d.add(PanelSpec("front", s.front_label, t, edges, darts, interior=inner))
                 self._add_pockets(inner, mirror=False)
         # ---------------------------------------------------------------- back
-        if s.center_back:
+        if s.princess_back and not self.strapless:
+            self._princess_back(res)
+        elif s.center_back:
             hedges, hbs, _ = self._hem_edges("hem_bL", HALF + self.dl, PI, [])
             cb = d.seam("cb", t, line(PI, hem, PI, self._cb_top()))
             edges = hedges + [F(cb)] + self._upper_back_left_from_cb() + self._upper_back_left_down()
@@ -441,7 +444,9 @@ class Bodice:
             res["hem_chain"] = res["hem_front"] + sides_L + res["hem_back"] + sides_R
         if not self.strapless:
             fronts = res.get("armhole_front_pieces", [S["arm_f_L"]])
-            res["armhole_L"] = [S["arm_b_L"]] + list(fronts)
+            backs = res.get("armhole_back_pieces", [S["arm_b_L"]])
+            res["armhole_L"] = list(backs) + list(fronts)
+            res["armhole_n_back"] = len(backs)
             if s.opening in ("buttoned", "zip", "open"):
                 res["neck_chain"] = None
             else:
@@ -598,6 +603,47 @@ class Bodice:
             res["hem_front"] = res["hem_front"][: len(hr)] + [F(hs)] + res["hem_front"][len(hr):]
 
     # --------------------------------------------------------------- princess seams
+    def _princess_back(self, res: dict) -> None:
+        """Back split by armhole princess seams over the shoulder blades: two side backs and a centre back
+        (itself split at centre back with ``center_back``)."""
+        d, t, S, s = self.d, self.tube, self.seams, self.s
+        hem = self.hem
+        ab = S["arm_b_L"]  # tip -> armpit
+        P = ab.params[t.name]
+        k = max(2, min(ab.n - 3, int(round(ab.n * 0.5))))
+        a1 = Seam("arm_b_L1", ab.xyz[:k + 1].copy(), {t.name: P[:k + 1].copy()})  # tip -> split
+        a2 = Seam("arm_b_L2", ab.xyz[k:].copy(), {t.name: P[k:].copy()})          # split -> armpit
+        th_p = PI - 0.55
+        top = P[k]
+        ps = d.seam("princ_bL", t, polyline([(th_p, hem), (th_p, d.body.y_bust), (top[0], top[1])]))
+        back_m = lambda sm, key: mirror_seam(sm, key, {t.name: np.c_[TWO_PI - sm.params[t.name][:, 0],
+                                                                    sm.params[t.name][:, 1]]})
+        hs_edges, hs, _ = self._hem_edges("hem_bs", HALF + self.dl, th_p, [])
+        side = d.add(PanelSpec("back_side_L", s.back_label, t, hs_edges + [F(ps), F(a2), R(S["sideb_L"])]))
+        keymap = {h.key: h.key.replace("bs", "bsR") for h in hs}
+        keymap.update({"princ_bL": "princ_bR", "arm_b_L2": "arm_b_R2", "sideb_L": "sideb_R", "side_L": "side_R"})
+        d.add_mirror(side, "back_side_R", keymap)
+        hs_R = [back_m(h, keymap[h.key]) for h in hs]
+        psR, a1R = back_m(ps, "princ_bR"), back_m(a1, "arm_b_R1")
+        if s.center_back:
+            hc_edges, hc, _ = self._hem_edges("hem_bcL", th_p, PI, [])
+            cb = d.seam("cb", t, line(PI, hem, PI, self._cb_top()))
+            m = d.add(PanelSpec("back_L", s.back_label, t, hc_edges + [F(cb), R(S["neck_b1"]), R(S["sh_L"]), F(a1),
+                                                                          R(ps)]))
+            km = {h.key: h.key.replace("bcL", "bcR") for h in hc}
+            km.update({"cb": "cb", "neck_b1": "neck_b2", "sh_L": "sh_R", "arm_b_L1": "arm_b_R1", "princ_bL": "princ_bR"})
+            d.add_mirror(m, "back_R", km)
+            hc_R = [back_m(h, km[h.key]) for h in hc]
+            centre = [F(h) for h in hc] + [R(h) for h in reversed(hc_R)]
+        else:
+            hc_edges, hc, _ = self._hem_edges("hem_bc", th_p, TWO_PI - th_p, [])
+            sh_R = S["sh_R"].alias(t, (TWO_PI, 0.0))
+            edges = hc_edges + [F(psR), R(a1R), F(sh_R), F(S["neck_b2"]), R(S["neck_b1"]), R(S["sh_L"]), F(a1), R(ps)]
+            d.add(PanelSpec("back", s.back_label, t, edges))
+            centre = [F(h) for h in hc]
+        res["hem_back"] = [F(h) for h in hs] + centre + [R(h) for h in reversed(hs_R)]
+        res["armhole_back_pieces"] = [a1, a2]
+
     def _princess_front(self, res: dict) -> None:
         """Front split by armhole princess seams through the bust point: centre front + two side fronts."""
         d, t, S, s = self.d, self.tube, self.seams, self.s
@@ -996,12 +1042,13 @@ class SleeveSpec:
     fold_depth: float = 0.0
 
 
-def sleeve(d: Draft, tube: Tube, bod: Bodice, s: SleeveSpec, armhole: list[Seam]) -> None:
-    """Left sleeve on its own surface, mirrored to the right; ``armhole`` seams: back (tip->pit), front (pit->tip)."""
+def sleeve(d: Draft, tube: Tube, bod: Bodice, s: SleeveSpec, armhole: list[Seam], n_back: int = 1) -> None:
+    """Left sleeve on its own surface, mirrored to the right; ``armhole`` seams: the ``n_back`` back pieces
+    (tip -> pit), then the front pieces (pit -> tip)."""
     b = d.body
     # loop with increasing phi: armpit -> back -> tip -> front -> armpit
-    back, fronts = armhole[0], armhole[1:]
-    pieces = [back.reversed_copy(back.key)] + [f.reversed_copy(f.key) for f in reversed(fronts)]
+    backs, fronts = armhole[:n_back], armhole[n_back:]
+    pieces = [p.reversed_copy(p.key) for p in reversed(backs)] + [f.reversed_copy(f.key) for f in reversed(fronts)]
     # pieces run: back (pit->tip), then front pieces from tip -> pit
     loop = np.concatenate([p.xyz[:-1] for p in pieces])
     stations = b.arm_t
@@ -1035,7 +1082,7 @@ def sleeve(d: Draft, tube: Tube, bod: Bodice, s: SleeveSpec, armhole: list[Seam]
         cap_edges.append(R(orig))
         k += m - 1
     phi0 = sl.loop_phi[0]
-    phi_tip = phis[pieces[0].n - 1]
+    phi_tip = phis[sum(p.n - 1 for p in pieces[:n_back])]
     tau_c = None
     if s.cuff > 0:
         ta = sl.loop_t
@@ -1052,8 +1099,8 @@ def sleeve(d: Draft, tube: Tube, bod: Bodice, s: SleeveSpec, armhole: list[Seam]
         hb = d.seam("shem_b_L", sl, lambda u: (phi0 + (phi_tip - phi0) * u, hem_tau(phi0 + (phi_tip - phi0) * u)))
         hf = d.seam("shem_f_L", sl, lambda u: (phi_tip + (phi0 + TWO_PI - phi_tip) * u,
                                                 hem_tau(phi_tip + (phi0 + TWO_PI - phi_tip) * u)))
-        mb = d.add(PanelSpec("sleeve_back_L", label, sl, [cap_edges[0], F(st), R(hb), R(ua0)]))
-        mf = d.add(PanelSpec("sleeve_front_L", label, sl, cap_edges[1:] + [F(ua), R(hf), R(st)]))
+        mb = d.add(PanelSpec("sleeve_back_L", label, sl, cap_edges[:n_back] + [F(st), R(hb), R(ua0)]))
+        mf = d.add(PanelSpec("sleeve_front_L", label, sl, cap_edges[n_back:] + [F(ua), R(hf), R(st)]))
         hems = [hb, hf]
         made = [mb, mf]
     else:

@@ -126,7 +126,8 @@ def _upper(d: Draft, b: Body, a: dict[str, Any], rng, tube, hem: float, outer: b
                       open_gap=_j(rng, 0.05, 0.12), center_back=bool(a.get("center_back_seam")),
                       princess=bool(a.get("princess_seams")), darts=bool(a.get("darts")),
                       shoulder=_j(rng, -0.01, 0.006) + (0.012 if outer else 0.0), hem_splits=tuple(hem_splits),
-                      side_panels=bool(a.get("side_panels")), pockets=a.get("pockets") == "patch")
+                      side_panels=bool(a.get("side_panels")), pockets=a.get("pockets") == "patch",
+                      princess_back=bool(a.get("princess_back")))
     if a.get("sleeve_length") == "sleeveless" and nk != "strapless":
         spec.shoulder -= _j(rng, 0.01, 0.04)
         spec.armhole_drop = _j(rng, 0.02, 0.035)
@@ -134,7 +135,7 @@ def _upper(d: Draft, b: Body, a: dict[str, Any], rng, tube, hem: float, outer: b
     res = bod.build()
     a["side_panels"] = bool(res.get("side_panels"))  # what was built (captions say only that)
     if a.get("sleeve_length") not in (None, "sleeveless") and nk != "strapless":
-        sleeve(d, tube, bod, _sleeve_spec(b, a, rng, outer), res["armhole_L"])
+        sleeve(d, tube, bod, _sleeve_spec(b, a, rng, outer), res["armhole_L"], res.get("armhole_n_back", 1))
     col = a.get("collar", "none")
     if col != "none" and (nk == "strapless" or (col in ("rib", "stand") and _neck_chain(res, bod, tube) is None)):
         a["collar"] = "none"
