@@ -1,8 +1,9 @@
 """Quality of the procedural corpus on given seeds: the figures of ``garmage.synthetic.checks.quality``.
 
 Prints one JSON object: per-garment p95 |2D/3D area ratio - 1| (median, worst), median ratio, min angle and
-min area over all triangles, bad triangles, compressed / stretched area fractions, class counts, panels and
-seams per garment, categories, caption mismatches, redraws, and the worst panels by label.
+min area over all triangles, bad triangles (and the labels of panels holding one), compressed / stretched
+area fractions, class counts, panels and seams per garment, categories, caption mismatches, redraws, wall
+and CPU seconds per garment, and the worst panels by label.
 Run: ``python benchmarks/corpus_quality.py --seeds 1234 98765 4242 --n 40 [--procs 2]``.
 """
 
@@ -23,9 +24,9 @@ def _one(args):
     from garmage.synthetic.checks import caption_mismatches, quality, triangle_quality
 
     i, seed = args
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     g = generate_garment(i, seed)
-    dt = time.perf_counter() - t
+    dt, dc = time.perf_counter() - t, time.process_time() - c
     q = quality(g)
     per_panel = []
     for p in g.panels:
@@ -36,7 +37,7 @@ def _one(args):
         per_panel.append((p.label, p.id, float(np.percentile(np.abs(r - 1), 95)), float(a2.sum() / a3.sum()),
                           float(ang.min()), float(a2.min() * 1e6)))
     return {"id": g.id, "category": g.meta.category, "caption": g.meta.caption, "labels": g.labels, "q": q,
-            "seconds": dt, "redrawn": int(g.meta.attributes.get("redrawn", 0)),
+            "seconds": dt, "cpu_seconds": dc, "redrawn": int(g.meta.attributes.get("redrawn", 0)),
             "mismatch": caption_mismatches(g), "per_panel": per_panel}
 
 
@@ -72,6 +73,10 @@ def summarise(items: list[dict]) -> dict:
         "caption_mismatch_examples": [(it["id"], it["mismatch"]) for it in items if it["mismatch"]][:6],
         "redraw_rate": float(np.mean([it["redrawn"] > 0 for it in items])),
         "seconds_per_garment": float(np.mean([it["seconds"] for it in items])),
+        # CPU time of the generating process (one core; honest under contention, unlike wall time)
+        "cpu_seconds_per_garment": float(np.mean([it.get("cpu_seconds", np.nan) for it in items])),
+        "bad_triangles_by_label": dict(Counter(l for it in items for (l, _, _, _, ang, ar) in it["per_panel"]
+                                               if ang < 5.0 or ar < 0.5)),
         "p95_by_label": {l: {"median": float(np.median(v)), "max": float(np.max(v)), "n": len(v),
                              "above_0.15": int((np.array(v) > 0.15).sum())} for l, v in sorted(worst.items())},
         "worst_garments": sorted(((it["id"], it["category"], round(it["q"]["ratio_dev_p95"], 3)) for it in items),

@@ -224,8 +224,14 @@ def build_dresses(d: Draft, a: dict[str, Any], rng) -> None:
         prof.fold2 = (hem, _multiple(gores, int(rng.integers(16, 26))), _j(rng, 0.015, 0.025), -HALF)
     tube = torso_tube(b, prof)
     if waist is None:
-        # one-piece dress: bodice pieces run to the hem (no skirt gores)
+        # one-piece dress: bodice pieces run to the hem (no skirt gores); a flared one is a princess-line
+        # dress (a one-piece back over the flare would not flatten within bounds)
         a["gores"] = 0
+        if slope >= 0.1 or folds:
+            a["center_back_seam"] = True
+            if a.get("neckline") != "strapless":
+                a["princess_seams"] = a["princess_back"] = True
+                a["darts"] = False
         bod, res = _upper(d, b, a, rng, tube, hem, outer=False)
         a["pockets"] = "patch" if bod.pockets else "none"
         if ruffle:
