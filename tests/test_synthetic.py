@@ -44,13 +44,16 @@ def test_invariant_figures_are_measured(figures):
         assert 0.75 <= f["area_ratio_p5"] and f["area_ratio_p95"] <= 1.25
         assert f["min_signed_distance_mm"] >= 2.0
         assert f["seams"] >= 3 and f["stitches"] > 0
+        assert f["outline_crossings"] == 0  # no pattern piece folds over itself
 
 
 def test_violations_reports_broken_limits():
     f = {"stitch_gap_max_mm": 3.0, "seam_mismatch_max_pct": 0.1, "area_ratio_median_dev": 0.0,
-         "area_ratio_p5": 0.9, "area_ratio_p95": 1.1, "min_signed_distance_mm": -1.0, "warp_ok": 1.0}
+         "area_ratio_p5": 0.9, "area_ratio_p95": 1.1, "min_signed_distance_mm": -1.0, "warp_ok": 1.0,
+         "outline_crossings": 0.0}
     v = violations(f)
     assert len(v) == 2 and any("stitch_gap" in x for x in v) and any("signed_distance" in x for x in v)
+    assert any("outline_crossings" in x for x in violations(dict(f, outline_crossings=1.0)))
 
 
 def test_metadata_captions_and_warp(corpus):

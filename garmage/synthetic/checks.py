@@ -9,7 +9,9 @@
 * ``area_ratio_median`` / ``_p5`` / ``_p95`` — per-triangle 2D/3D area ratio (median within 1 +- 0.05,
   5th and 95th percentiles within 1 +- 0.25);
 * ``min_signed_distance_mm`` — smallest signed distance of any vertex to the avatar (>= 2 mm);
-* ``warp_ok`` — every panel's warp is (0, 1).
+* ``warp_ok`` — every panel's warp is (0, 1);
+* ``outline_crossings`` — 2D boundary loops that touch or cross themselves (0: every pattern piece is a
+  simple polygon, no fold of the flattening).
 """
 
 from __future__ import annotations
@@ -27,7 +29,15 @@ LIMITS = {
     "area_ratio_p95": ("<=", 1.25),
     "min_signed_distance_mm": (">=", 2.0),
     "warp_ok": (">=", 1.0),
+    "outline_crossings": ("<=", 0.0),
 }
+
+
+def _outline_crossings(panel) -> int:
+    """Number of the panel's 2D boundary loops that touch or cross themselves (a folded flattening)."""
+    from garmage.triangulate import first_crossing
+
+    return sum(first_crossing(panel.uv[np.asarray(loop)]) is not None for loop in panel.boundary)
 
 
 def _seam_runs(g: Garment) -> list[np.ndarray]:
@@ -148,6 +158,7 @@ def check_invariants(garment: Garment, body=None) -> dict[str, float]:
     allx = np.concatenate([p.xyz for p in g.panels])
     fig["min_signed_distance_mm"] = float(body.signed_distance(allx).min() * 1000)
     fig["warp_ok"] = float(all(np.allclose(p.warp, [0.0, 1.0]) for p in g.panels))
+    fig["outline_crossings"] = float(sum(_outline_crossings(p) for p in g.panels))
     fig["panels"] = float(len(g.panels))
     fig["stitches"] = float(len(st))
     fig["vertices"] = float(g.n_vertices)

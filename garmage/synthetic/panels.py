@@ -561,11 +561,55 @@ def _remesh(m: PanelMesh, uv: np.ndarray, pd: float, min_angle: float = 28.0) ->
     max_area = 1.5 * math.sqrt(3.0) / 4.0 * 0.92 * pd * pd
     try:
         _check_pslg(uv[:nf], m.segments, m.spec.id, pd)
-        tri = triangulate(uv[:nf], m.segments, min_angle=min_angle, max_area=max_area, scale=pd,
-                          keep_segments="all", where=f"panel {m.spec.id}")
-    except (DraftError, TriangulationError):
+    except DraftError:
         return None
-    V, F = tri.vertices, tri.faces
+    best = None
+    # Triangle's angle bound is not guaranteed next to segments it may not split: other bounds give other
+    # Steiner points; the first sliver-free mesh (or the one with the fewest slivers) is kept
+    for ang, area in ((min_angle, max_area), (33.0, max_area), (22.0, max_area), (30.0, 0.6 * max_area)):
+        try:
+            tri = triangulate(uv[:nf], m.segments, min_angle=ang, max_area=area, scale=pd, keep_segments="all",
+                              where=f"panel {m.spec.id}")
+        except TriangulationError:
+            continue
+        nbad = _bad_triangles(tri.vertices, tri.faces)
+        if best is None or nbad < best[0]:
+            best = (nbad, tri)
+        if nbad == 0:
+            break
+    if best is None:
+        return None
+    V, F = best[1].vertices, best[1].faces
+    for _ in range(3):  # slivers left next to a segment: move Steiner points, re-triangulate them as they are
+        from garmage.synthetic.checks import triangle_quality
+
+        ang, ar = triangle_quality(V, F)
+        bad = np.flatnonzero((ang < 5.0) | (ar < 0.5e-6))
+        if len(bad) == 0:
+            break
+        drop = np.zeros(len(V), bool)
+        add = []
+        for f in bad:
+            st = [int(v) for v in F[f] if v >= nf]
+            if st:
+                drop[st] = True  # a Steiner point crowding a segment
+            else:  # three seam points (an ear of the outline): a point inside, off its widest corner
+                T = V[F[f]]
+                e = [np.linalg.norm(T[(k + 2) % 3] - T[(k + 1) % 3]) for k in range(3)]  # opposite edges
+                k = int(np.argmax(e))  # the widest corner faces the longest edge
+                a, b = T[(k + 1) % 3], T[(k + 2) % 3]
+                dirn = 0.5 * (a + b) - T[k]
+                dirn = dirn / max(float(np.linalg.norm(dirn)), 1e-12)
+                add.append(T[k] + dirn * 0.4 * min(np.linalg.norm(a - T[k]), np.linalg.norm(b - T[k])))
+        P2 = np.r_[V[:nf], V[nf:][~drop[nf:]], np.asarray(add).reshape(-1, 2)]
+        try:
+            t2 = triangulate(P2, m.segments, min_angle=0.0, scale=pd, keep_segments="all",
+                             where=f"panel {m.spec.id}")
+        except TriangulationError:
+            break
+        if _bad_triangles(t2.vertices, t2.faces) >= len(bad):
+            break
+        V, F = t2.vertices, t2.faces
     if np.sign(np.median(signed_areas_2d(uv, m.faces))) < 0:
         F = F[:, ::-1].copy()  # keep the piece's orientation (mirrored pieces are clockwise)
     new = V[nf:]
