@@ -744,36 +744,26 @@ def skirt(d: Draft, tube: Tube, s: SkirtSpec, chain: list[Edge] | None = None) -
                 bag_at[kk] = (parts[1], parts[2], pocket_at[round(th % TWO_PI, 7)])
         return seam_at[kk]
 
-    def down(th: float, shift: float = 0.0) -> list[Edge]:
-        """The gore to the right of the seam at ``th`` uses it downwards (its left edge)."""
+    def use(th: float, downward: bool, shift: float = 0.0) -> list[Edge]:
+        """The seam at ``th`` as edges: downwards for the gore right of it (its left edge), upwards with the
+        opening's other key for the gore left of it (its right edge); ``shift`` aliases the parameters."""
         kk = round(th, 7)
-        if kk not in seam_parts:
-            sm = seam_at[kk]
-            return [F(sm.alias(t, (shift, 0.0)) if shift else sm)]
-        o1, oa, ob, o2 = seam_parts[kk]
         al = (lambda x: x.alias(t, (shift, 0.0))) if shift else (lambda x: x)
-        return [F(al(o1)), F(al(oa)), F(al(o2))]
-
-    def up(th: float, shift: float = 0.0) -> list[Edge]:
-        """The gore to the left of the seam uses it upwards (its right edge), the opening's other key."""
-        kk = round(th, 7)
         if kk not in seam_parts:
-            sm = seam_at[kk]
-            return [R(sm.alias(t, (shift, 0.0)) if shift else sm)]
+            return [F(al(seam_at[kk]))] if downward else [R(al(seam_at[kk]))]
         o1, oa, ob, o2 = seam_parts[kk]
-        al = (lambda x: x.alias(t, (shift, 0.0))) if shift else (lambda x: x)
-        return [R(al(o2)), R(al(ob)), R(al(o1))]
+        return [F(al(o1)), F(al(oa)), F(al(o2))] if downward else [R(al(o2)), R(al(ob)), R(al(o1))]
 
     hems, labels = [], []
     for k, g in enumerate(groups):
         a0, a1 = starts[k], ends[k]
         side(a0, tops_h[k], f"sk_side{k}")
-        left = down(a0)
+        left = use(a0, True)
         if closed and k == len(groups) - 1:
-            right = up(starts[0], TWO_PI)
+            right = use(starts[0], False, TWO_PI)
         else:
             side(a1, float(_ep(g[-1], t)[-1, 1]), f"sk_side{k + 1}")
-            right = up(a1)
+            right = use(a1, False)
         hm = d.seam(f"sk_hem{k}", t, line(a0, hem_h, a1, hem_h))
         hems.append(F(hm))
         c = 0.5 * (a0 + a1)
