@@ -64,7 +64,7 @@ def mirror_mesh(m: PanelMesh, new_id: str, keymap: dict[str, str], label: str | 
     spec = PanelSpec(new_id, label or m.spec.label, m.spec.surface, [])
     usages = [(keymap.get(k, k), v) for k, v in m.usages]
     return PanelMesh(spec, m.chart * np.array([-1.0, 1.0]), m.xyz * np.array([-1.0, 1.0, 1.0]),
-                     m.faces[:, ::-1].copy(), [], usages)
+                     m.faces[:, ::-1].copy(), [], usages, m.segments)
 
 
 class Draft:
@@ -123,6 +123,8 @@ class TorsoProfile:
     fold_phase: float = 0.0
     fold_sharp: float = 1.0
     fold2: tuple | None = None       # (start height, count, depth): ruffle tier flutes
+    bridge: bool = True              # span the profile's hollows between the waist and the shoulders
+    straight_below: float | None = None  # a hem band's top: the cloth hangs straight below it
 
 
 def torso_tube(body: Body, p: TorsoProfile, name: str = "torso") -> Tube:
@@ -138,6 +140,8 @@ def torso_tube(body: Body, p: TorsoProfile, name: str = "torso") -> Tube:
     bottom = row(max(p.bottom - 0.02, 0.0))
     hang_from = p.hang_from if p.hang_from is not None else b.y_bust
     hang_to = p.hang_to if p.hang_to is not None else (p.waist if p.waist is not None else p.bottom)
+    if p.bridge:
+        r = shapes.bridge(r, row(b.y_waist), row(b.y_shoulder))
     if p.hang_slope < 50:
         r = shapes.hang(r, row(hang_from), row(max(hang_to - 0.02, 0.0)), p.hang_slope, DH)
     if p.skirt_from is not None:
@@ -158,6 +162,8 @@ def torso_tube(body: Body, p: TorsoProfile, name: str = "torso") -> Tube:
         h2, n2, d2, ph2 = p.fold2
         r = shapes.folds(r, row(h2), bottom, int(n2), float(d2), ph2, 0.05, DH)
     r = shapes.smooth(r, 1.5, 0.8)
+    if p.straight_below is not None:  # a band sewn to the hem hangs straight down from it (developable)
+        r = shapes.hang(r, row(p.straight_below), row(max(p.straight_below - 0.12, 0.0)), 0.0, DH)
     r = np.maximum(r, body.dilated("torso_r", 0.0045))
     # symmetric to the bit: average theta and -theta
     T = r.shape[1]
@@ -237,6 +243,7 @@ class BodiceSpec:
     strapless_top: float = 0.0
     hem_splits: tuple = ()      # extra hem split angles (where skirt gores attach)
     pockets: bool = False       # patch pockets on the front hips
+    princess_back: bool = False  # armhole princess seams on the back too
 
 
 class Bodice:
@@ -356,7 +363,10 @@ class Bodice:
     def _hem_edges(self, key: str, th0: float, th1: float, darts: list[float]) -> tuple[list[Edge], list[Seam], list[Dart]]:
         """Hem pieces from th0 to th1 split at gore boundaries and dart mouths, with the dart legs inserted."""
         lo, hi = min(th0, th1), max(th0, th1)
-        sp = sorted({round(x, 9) for x in list(self.s.hem_splits) + list(darts) if lo + 0.02 < x < hi - 0.02})
+        splits = sorted({round(x, 9) for x in self.s.hem_splits if lo + 0.02 < x < hi - 0.02})
+        # a dart mouth next to a gore split moves onto it (a sliver of hem between them would be left)
+        darts = [next((q for q in splits if abs(q - x) < 0.08), round(x, 9)) for x in darts if lo + 0.02 < x < hi - 0.02]
+        sp = sorted(set(splits) | set(darts))
         hems = self.hem_seams(key, th0, th1, sp)
         edges, dl = [], []
         top = min(self.d.body.y_bust - 0.03, self.hem + 0.13)
@@ -398,7 +408,9 @@ class Bodice:
                 d.add(PanelSpec("front", s.front_label, t, edges, darts, interior=inner))
                 self._add_pockets(inner, mirror=False)
         # ---------------------------------------------------------------- back
-        if s.center_back:
+        if s.princess_back and not self.strapless:
+            self._princess_back(res)
+        elif s.center_back:
             hedges, hbs, _ = self._hem_edges("hem_bL", HALF + self.dl, PI, [])
             cb = d.seam("cb", t, line(PI, hem, PI, self._cb_top()))
             edges = hedges + [F(cb)] + self._upper_back_left_from_cb() + self._upper_back_left_down()
@@ -432,7 +444,9 @@ class Bodice:
             res["hem_chain"] = res["hem_front"] + sides_L + res["hem_back"] + sides_R
         if not self.strapless:
             fronts = res.get("armhole_front_pieces", [S["arm_f_L"]])
-            res["armhole_L"] = [S["arm_b_L"]] + list(fronts)
+            backs = res.get("armhole_back_pieces", [S["arm_b_L"]])
+            res["armhole_L"] = list(backs) + list(fronts)
+            res["armhole_n_back"] = len(backs)
             if s.opening in ("buttoned", "zip", "open"):
                 res["neck_chain"] = None
             else:
@@ -589,6 +603,47 @@ class Bodice:
             res["hem_front"] = res["hem_front"][: len(hr)] + [F(hs)] + res["hem_front"][len(hr):]
 
     # --------------------------------------------------------------- princess seams
+    def _princess_back(self, res: dict) -> None:
+        """Back split by armhole princess seams over the shoulder blades: two side backs and a centre back
+        (itself split at centre back with ``center_back``)."""
+        d, t, S, s = self.d, self.tube, self.seams, self.s
+        hem = self.hem
+        ab = S["arm_b_L"]  # tip -> armpit
+        P = ab.params[t.name]
+        k = max(2, min(ab.n - 3, int(round(ab.n * 0.5))))
+        a1 = Seam("arm_b_L1", ab.xyz[:k + 1].copy(), {t.name: P[:k + 1].copy()})  # tip -> split
+        a2 = Seam("arm_b_L2", ab.xyz[k:].copy(), {t.name: P[k:].copy()})          # split -> armpit
+        th_p = PI - 0.55
+        top = P[k]
+        ps = d.seam("princ_bL", t, polyline([(th_p, hem), (th_p, d.body.y_bust), (top[0], top[1])]))
+        back_m = lambda sm, key: mirror_seam(sm, key, {t.name: np.c_[TWO_PI - sm.params[t.name][:, 0],
+                                                                    sm.params[t.name][:, 1]]})
+        hs_edges, hs, _ = self._hem_edges("hem_bs", HALF + self.dl, th_p, [])
+        side = d.add(PanelSpec("back_side_L", s.back_label, t, hs_edges + [F(ps), F(a2), R(S["sideb_L"])]))
+        keymap = {h.key: h.key.replace("bs", "bsR") for h in hs}
+        keymap.update({"princ_bL": "princ_bR", "arm_b_L2": "arm_b_R2", "sideb_L": "sideb_R", "side_L": "side_R"})
+        d.add_mirror(side, "back_side_R", keymap)
+        hs_R = [back_m(h, keymap[h.key]) for h in hs]
+        psR, a1R = back_m(ps, "princ_bR"), back_m(a1, "arm_b_R1")
+        if s.center_back:
+            hc_edges, hc, _ = self._hem_edges("hem_bcL", th_p, PI, [])
+            cb = d.seam("cb", t, line(PI, hem, PI, self._cb_top()))
+            m = d.add(PanelSpec("back_L", s.back_label, t, hc_edges + [F(cb), R(S["neck_b1"]), R(S["sh_L"]), F(a1),
+                                                                          R(ps)]))
+            km = {h.key: h.key.replace("bcL", "bcR") for h in hc}
+            km.update({"cb": "cb", "neck_b1": "neck_b2", "sh_L": "sh_R", "arm_b_L1": "arm_b_R1", "princ_bL": "princ_bR"})
+            d.add_mirror(m, "back_R", km)
+            hc_R = [back_m(h, km[h.key]) for h in hc]
+            centre = [F(h) for h in hc] + [R(h) for h in reversed(hc_R)]
+        else:
+            hc_edges, hc, _ = self._hem_edges("hem_bc", th_p, TWO_PI - th_p, [])
+            sh_R = S["sh_R"].alias(t, (TWO_PI, 0.0))
+            edges = hc_edges + [F(psR), R(a1R), F(sh_R), F(S["neck_b2"]), R(S["neck_b1"]), R(S["sh_L"]), F(a1), R(ps)]
+            d.add(PanelSpec("back", s.back_label, t, edges))
+            centre = [F(h) for h in hc]
+        res["hem_back"] = [F(h) for h in hs] + centre + [R(h) for h in reversed(hs_R)]
+        res["armhole_back_pieces"] = [a1, a2]
+
     def _princess_front(self, res: dict) -> None:
         """Front split by armhole princess seams through the bust point: centre front + two side fronts."""
         d, t, S, s = self.d, self.tube, self.seams, self.s
@@ -631,6 +686,7 @@ class SkirtSpec:
     front_split: bool = False    # skirt part of an open/buttoned garment: split at centre front
     split_gap: float = 0.0
     pockets: bool = False
+    inseam_pockets: bool = False  # pocket bags in the gore seams nearest the sides
 
 
 def _ep(e: Edge, t: Tube) -> np.ndarray:
@@ -662,20 +718,52 @@ def skirt(d: Draft, tube: Tube, s: SkirtSpec, chain: list[Edge] | None = None) -
     seam_at: dict[float, Seam] = {}
     hem_h = s.hem
 
+    # in-seam pockets: in the two gore seams nearest the sides (one each side), if they reach the hips
+    bounds = sorted({round(a, 7) for a in starts + ends})
+    pocket_at: dict[float, float] = {}
+    if s.inseam_pockets:
+        for sgn in (1.0, -1.0):
+            cand = [a for a in bounds if math.cos(a) < 0.45 and math.sin(a) * sgn > 0.85]
+            if cand:
+                a = min(cand, key=lambda x: abs(math.sin(x) - sgn))
+                pocket_at[round(a % TWO_PI, 7)] = sgn
+    seam_parts: dict[float, list[Seam]] = {}
+    bag_at: dict[float, tuple] = {}
+
     def side(th: float, top_h: float, key: str) -> Seam:
         kk = round(th, 7)
         if kk not in seam_at:
             seam_at[kk] = d.seam(key, t, line(th, top_h, th, hem_h))
+            h_top = top_h - 0.045
+            h_bot = h_top - 0.15
+            if round(th % TWO_PI, 7) in pocket_at and h_bot > hem_h + 0.06:
+                from garmage.synthetic.extras import split_seam
+
+                parts = split_seam(d, t, seam_at[kk], h_top, h_bot, key)
+                seam_parts[kk] = list(parts)
+                bag_at[kk] = (parts[1], parts[2], pocket_at[round(th % TWO_PI, 7)])
         return seam_at[kk]
+
+    def use(th: float, downward: bool, shift: float = 0.0) -> list[Edge]:
+        """The seam at ``th`` as edges: downwards for the gore right of it (its left edge), upwards with the
+        opening's other key for the gore left of it (its right edge); ``shift`` aliases the parameters."""
+        kk = round(th, 7)
+        al = (lambda x: x.alias(t, (shift, 0.0))) if shift else (lambda x: x)
+        if kk not in seam_parts:
+            return [F(al(seam_at[kk]))] if downward else [R(al(seam_at[kk]))]
+        o1, oa, ob, o2 = seam_parts[kk]
+        return [F(al(o1)), F(al(oa)), F(al(o2))] if downward else [R(al(o2)), R(al(ob)), R(al(o1))]
 
     hems, labels = [], []
     for k, g in enumerate(groups):
         a0, a1 = starts[k], ends[k]
-        left = side(a0, tops_h[k], f"sk_side{k}")
+        side(a0, tops_h[k], f"sk_side{k}")
+        left = use(a0, True)
         if closed and k == len(groups) - 1:
-            right = seam_at[round(starts[0], 7)].alias(t, (TWO_PI, 0.0))
+            right = use(starts[0], False, TWO_PI)
         else:
-            right = side(a1, float(_ep(g[-1], t)[-1, 1]), f"sk_side{k + 1}")
+            side(a1, float(_ep(g[-1], t)[-1, 1]), f"sk_side{k + 1}")
+            right = use(a1, False)
         hm = d.seam(f"sk_hem{k}", t, line(a0, hem_h, a1, hem_h))
         hems.append(F(hm))
         c = 0.5 * (a0 + a1)
@@ -683,7 +771,7 @@ def skirt(d: Draft, tube: Tube, s: SkirtSpec, chain: list[Edge] | None = None) -
         lab = "skirt_pant_front" if abs(cc) < 0.9 else ("skirt_pant_back" if abs(abs(cc) - PI) < 0.9
                                                          else "skirt_pant_side")
         labels.append(lab)
-        edges = [F(left), F(hm), R(right)] + [_flip(e) for e in reversed(g)]
+        edges = left + [F(hm)] + right + [_flip(e) for e in reversed(g)]
         inner, pockets = [], []
         if s.pockets:  # patch pockets at the front hips, on whichever gore holds them whole
             from garmage.synthetic.extras import pocket_seam
@@ -705,6 +793,15 @@ def skirt(d: Draft, tube: Tube, s: SkirtSpec, chain: list[Edge] | None = None) -
 
             patch_pocket(d, t, sw, pid)
             res["pockets"] = res.get("pockets", 0) + 1
+    for kk, (oa, ob, sgn) in sorted(bag_at.items()):
+        from garmage.synthetic.extras import inseam_pocket
+
+        th = float(oa.params[t.name][0, 0])
+        hh = float(oa.params[t.name][0, 1])
+        r = float(t.radius(np.array([th]), np.array([hh]))[0])
+        # the bags lie towards the front: theta decreasing on the +x side, increasing on the -x side
+        inseam_pocket(d, t, oa, ob, -sgn, 0.11 / max(r, 0.08), f"pocket_in_{'L' if sgn > 0 else 'R'}")
+        res["pockets"] = res.get("pockets", 0) + 2
     res["hems"] = hems
     res["labels"] = labels
     res["tops"] = [e for g in groups for e in g]
@@ -935,12 +1032,13 @@ class SleeveSpec:
     fold_depth: float = 0.0
 
 
-def sleeve(d: Draft, tube: Tube, bod: Bodice, s: SleeveSpec, armhole: list[Seam]) -> None:
-    """Left sleeve on its own surface, mirrored to the right; ``armhole`` seams: back (tip->pit), front (pit->tip)."""
+def sleeve(d: Draft, tube: Tube, bod: Bodice, s: SleeveSpec, armhole: list[Seam], n_back: int = 1) -> None:
+    """Left sleeve on its own surface, mirrored to the right; ``armhole`` seams: the ``n_back`` back pieces
+    (tip -> pit), then the front pieces (pit -> tip)."""
     b = d.body
     # loop with increasing phi: armpit -> back -> tip -> front -> armpit
-    back, fronts = armhole[0], armhole[1:]
-    pieces = [back.reversed_copy(back.key)] + [f.reversed_copy(f.key) for f in reversed(fronts)]
+    backs, fronts = armhole[:n_back], armhole[n_back:]
+    pieces = [p.reversed_copy(p.key) for p in reversed(backs)] + [f.reversed_copy(f.key) for f in reversed(fronts)]
     # pieces run: back (pit->tip), then front pieces from tip -> pit
     loop = np.concatenate([p.xyz[:-1] for p in pieces])
     stations = b.arm_t
@@ -974,7 +1072,7 @@ def sleeve(d: Draft, tube: Tube, bod: Bodice, s: SleeveSpec, armhole: list[Seam]
         cap_edges.append(R(orig))
         k += m - 1
     phi0 = sl.loop_phi[0]
-    phi_tip = phis[pieces[0].n - 1]
+    phi_tip = phis[sum(p.n - 1 for p in pieces[:n_back])]
     tau_c = None
     if s.cuff > 0:
         ta = sl.loop_t
@@ -991,8 +1089,8 @@ def sleeve(d: Draft, tube: Tube, bod: Bodice, s: SleeveSpec, armhole: list[Seam]
         hb = d.seam("shem_b_L", sl, lambda u: (phi0 + (phi_tip - phi0) * u, hem_tau(phi0 + (phi_tip - phi0) * u)))
         hf = d.seam("shem_f_L", sl, lambda u: (phi_tip + (phi0 + TWO_PI - phi_tip) * u,
                                                 hem_tau(phi_tip + (phi0 + TWO_PI - phi_tip) * u)))
-        mb = d.add(PanelSpec("sleeve_back_L", label, sl, [cap_edges[0], F(st), R(hb), R(ua0)]))
-        mf = d.add(PanelSpec("sleeve_front_L", label, sl, cap_edges[1:] + [F(ua), R(hf), R(st)]))
+        mb = d.add(PanelSpec("sleeve_back_L", label, sl, cap_edges[:n_back] + [F(st), R(hb), R(ua0)]))
+        mf = d.add(PanelSpec("sleeve_front_L", label, sl, cap_edges[n_back:] + [F(ua), R(hf), R(st)]))
         hems = [hb, hf]
         made = [mb, mf]
     else:
@@ -1044,8 +1142,22 @@ class PantsSpec:
     waistband: float = 0.04
     cuff: float = 0.0
     crotch_drop_max: float = 0.16
+    crotch_clearance: float = 0.004
     pockets: bool = False        # patch pockets on the back legs
+    inseam_pockets: bool = False  # pocket bags in the outseams
     smooth_rows: float = 7.0
+
+
+def crotch_height(body: Body, s: PantsSpec) -> float:
+    """The trousers' crotch point: the highest height below the body's crotch where the thighs dilated by
+    ``s.crotch_clearance`` no longer reach the sagittal plane (at most ``s.crotch_drop_max`` below it)."""
+    hs = body.heights
+    tight = body.dilated("leg_r", s.crotch_clearance)
+    xt = (body.leg_c[:, 0][:, None] + tight * np.sin(body.thetas)[None, :]).min(axis=1)
+    zone = np.flatnonzero((hs < body.y_crotch) & (hs > body.y_crotch - s.crotch_drop_max) & (xt < 0.0))
+    if len(zone) == 0:
+        return body.y_crotch - 0.02
+    return float(min(hs[zone.min()], body.y_crotch - 0.02))
 
 
 def leg_tube(body: Body, s: PantsSpec) -> Tube:
@@ -1064,17 +1176,25 @@ def leg_tube(body: Body, s: PantsSpec) -> Tube:
     r = np.maximum(r, body.dilated("leg_r", 0.0045))
     r = shapes.smooth(r, 2.0, 0.8)
     r = np.maximum(r, body.dilated("leg_r", 0.0045))
-    # Below the crotch point the cloth of each leg keeps off the sagittal plane: the crotch point is where
-    # the thighs have separated enough for two layers of cloth with clearance (they touch above it).
+    # The crotch. Where the thighs touch (below the body's crotch) the two legs' cloth cannot pass between
+    # them: each leg's section is closed by the sagittal plane there (the wall, a seam line on x = 0). At
+    # the inner side the cloth hugs the thigh at ``crotch_clearance`` (the ease grows away from it), so the
+    # wall shrinks continuously to the crotch point where the thighs have separated by twice that: the
+    # crotch seam ends in a round U instead of a long fork. Below it the cloth keeps off the plane by half
+    # of the thigh's remaining gap.
     th = body.thetas
     sn = np.sin(th)
     cx = body.leg_c[:, 0]
-    xmin = (cx[:, None] + body.leg_r * sn[None, :]).min(axis=1)
-    below = np.flatnonzero((hs < body.y_crotch) & (xmin < 0.0065))
-    h_i = float(hs[below.min()] if len(below) else body.y_crotch)
-    h_i = min(max(h_i, body.y_crotch - s.crotch_drop_max), body.y_crotch - 0.02)
-    gap = np.clip(0.5 * xmin, 0.0015, None)
-    rows = hs < h_i
+    tight = body.dilated("leg_r", s.crotch_clearance)
+    xt = (cx[:, None] + tight * sn[None, :]).min(axis=1)  # innermost x of the tight section per row
+    h_c = crotch_height(body, s)
+    w = np.clip((body.y_crotch + 0.02 - hs) / 0.03, 0.0, 1.0) * np.clip((hs - (h_c - 0.12)) / 0.06, 0.0, 1.0)
+    w = smoothstep(w)
+    inner = np.clip(-sn, 0.0, None)  # 1 at the innermost direction, 0 on the front/back/outer half
+    hug = tight + 0.06 * (1.0 - inner)[None, :] ** 1.5
+    r = np.where(sn[None, :] < 0, np.minimum(r, hug + (1.0 - w)[:, None] * 1.0), r)
+    gap = 0.5 * np.clip(xt, 0.0, None)
+    rows = hs < h_c
     neg = sn < -1e-6
     lim = np.where(neg[None, :], (gap[:, None] - cx[:, None]) / np.where(neg, sn, -1.0)[None, :], np.inf)
     r = np.where(rows[:, None] & neg[None, :], np.minimum(r, np.maximum(lim, 0.01)), r)
@@ -1119,7 +1239,18 @@ def pants(d: Draft, s: PantsSpec) -> dict[str, object]:
     hf = d.seam("phem_f_L", t, line(th_hem, hem, HALF, hem))
     hb = d.seam("phem_b_L", t, line(HALF, hem, th_hem + TWO_PI, hem))
     insb = ins.alias(t, (TWO_PI, 0.0))
-    mf = d.add(PanelSpec("pant_front_L", "skirt_pant_front", t, [F(hf), F(out), F(wf), F(cf), F(ins)]))
+    out_f, out_b = [F(out)], [R(out)]
+    bags = None
+    if s.inseam_pockets:  # pocket bags in the outseam below the waist, lying inside the front leg
+        h_top = hw - 0.05
+        h_bot = h_top - 0.16
+        if h_bot > max(h_i, hem) + 0.05:
+            from garmage.synthetic.extras import split_seam
+
+            o1, oa, ob, o2 = split_seam(d, t, out, h_top, h_bot, "outseam")
+            out_f, out_b = [F(o1), F(oa), F(o2)], [R(o2), R(ob), R(o1)]
+            bags = (oa, ob)
+    mf = d.add(PanelSpec("pant_front_L", "skirt_pant_front", t, [F(hf)] + out_f + [F(wf), F(cf), F(ins)]))
     inner, pk = [], None
     if s.pockets:  # a patch pocket on the seat of each back leg
         from garmage.synthetic.extras import pocket_seam
@@ -1133,9 +1264,14 @@ def pants(d: Draft, s: PantsSpec) -> dict[str, object]:
         if h_bot > max(h_i, hem) + 0.04 and HALF + 0.15 < c - w and c + w < c_b - 0.2:
             pk = pocket_seam(d, t, "pocket_L", c - w, c + w, h_top, h_bot)
             inner.append(pk)
-    mb = d.add(PanelSpec("pant_back_L", "skirt_pant_back", t, [F(hb), R(insb), R(cb), R(wb), R(out)],
+    mb = d.add(PanelSpec("pant_back_L", "skirt_pant_back", t, [F(hb), R(insb), R(cb), R(wb)] + out_b,
                          interior=inner))
     made = [mf, mb]
+    if bags is not None:
+        from garmage.synthetic.extras import inseam_pocket
+
+        r = float(t.radius(np.array([HALF]), np.array([hw - 0.1]))[0])
+        made += inseam_pocket(d, t, bags[0], bags[1], -1.0, 0.11 / max(r, 0.08), "pocket_in_L")
     if pk is not None:
         from garmage.synthetic.extras import patch_pocket
 

@@ -92,7 +92,7 @@ def _sleeve_spec(b: Body, a: dict[str, Any], rng, outer: bool = False) -> Sleeve
     if st == "fitted":
         sp.ease, sp.taper = 0.011 + (0.01 if outer else 0.0), 0.02
     elif st == "puff":
-        sp.puff, sp.folds, sp.fold_depth = _j(rng, 0.012, 0.022), int(rng.integers(9, 14)), 0.005
+        sp.puff, sp.folds, sp.fold_depth = _j(rng, 0.004, 0.008), int(rng.integers(9, 14)), 0.006
     elif st == "bell":
         sp.flare = _j(rng, 0.12, 0.22)
         sp.folds, sp.fold_depth = int(rng.integers(6, 9)), 0.012
@@ -126,7 +126,8 @@ def _upper(d: Draft, b: Body, a: dict[str, Any], rng, tube, hem: float, outer: b
                       open_gap=_j(rng, 0.05, 0.12), center_back=bool(a.get("center_back_seam")),
                       princess=bool(a.get("princess_seams")), darts=bool(a.get("darts")),
                       shoulder=_j(rng, -0.01, 0.006) + (0.012 if outer else 0.0), hem_splits=tuple(hem_splits),
-                      side_panels=bool(a.get("side_panels")), pockets=a.get("pockets") == "patch")
+                      side_panels=bool(a.get("side_panels")), pockets=a.get("pockets") == "patch",
+                      princess_back=bool(a.get("princess_back")))
     if a.get("sleeve_length") == "sleeveless" and nk != "strapless":
         spec.shoulder -= _j(rng, 0.01, 0.04)
         spec.armhole_drop = _j(rng, 0.02, 0.035)
@@ -134,7 +135,7 @@ def _upper(d: Draft, b: Body, a: dict[str, Any], rng, tube, hem: float, outer: b
     res = bod.build()
     a["side_panels"] = bool(res.get("side_panels"))  # what was built (captions say only that)
     if a.get("sleeve_length") not in (None, "sleeveless") and nk != "strapless":
-        sleeve(d, tube, bod, _sleeve_spec(b, a, rng, outer), res["armhole_L"])
+        sleeve(d, tube, bod, _sleeve_spec(b, a, rng, outer), res["armhole_L"], res.get("armhole_n_back", 1))
     col = a.get("collar", "none")
     if col != "none" and (nk == "strapless" or (col in ("rib", "stand") and _neck_chain(res, bod, tube) is None)):
         a["collar"] = "none"
@@ -156,14 +157,19 @@ def build_tops(d: Draft, a: dict[str, Any], rng) -> None:
     hem = _heights(b, a)
     eu, eb, ew, eh, slope = _FIT[a.get("silhouette", "regular")]
     prof = TorsoProfile(top=b.y_neck, bottom=hem - 0.08, ease_upper=eu, ease_bust=eb, ease_waist=ew,
-                        ease_hip=eh, hang_slope=slope, hang_to=hem - 0.08)
+                        ease_hip=eh, hang_slope=slope, hang_to=hem - 0.08,
+                        straight_below=hem if a.get("hem_band") else None)
     tube = torso_tube(b, prof)
     darts = a.get("darts") and hem > b.y_waist - 0.02
     a["darts"] = bool(darts)
     bod, res = _upper(d, b, a, rng, tube, hem, outer=False)
     a["pockets"] = "patch" if bod.pockets else "none"
     if a.get("hem_band"):
-        band(d, tube, res["hem_chain"], -_j(rng, 0.04, 0.07), "hem_band", "hem", a.get("opening") != "open")
+        hb = _j(rng, 0.04, 0.07)
+        if hem - hb < b.y_crotch + 0.02:
+            a["hem_band"] = False  # a band hanging below the crotch would have to bridge the legs
+        else:
+            band(d, tube, res["hem_chain"], -hb, "hem_band", "hem", a.get("opening") != "open")
 
 
 def build_outerwear(d: Draft, a: dict[str, Any], rng) -> None:
@@ -172,7 +178,8 @@ def build_outerwear(d: Draft, a: dict[str, Any], rng) -> None:
     eu, eb, ew, eh, slope = _FIT[a.get("silhouette", "regular")]
     bump = 0.012
     prof = TorsoProfile(top=b.y_neck, bottom=hem - 0.08, ease_upper=eu + bump, ease_bust=eb + bump,
-                        ease_waist=ew + bump, ease_hip=eh + bump, hang_slope=slope, hang_to=hem - 0.08)
+                        ease_waist=ew + bump, ease_hip=eh + bump, hang_slope=slope, hang_to=hem - 0.08,
+                        straight_below=hem if a.get("hem_band") else None)
     if hem < b.y_hip:  # long coats flare a little below the hip
         prof.skirt_from, prof.skirt_fit_to, prof.skirt_slope = b.y_hip, b.y_hip, _j(rng, 0.03, 0.12)
     tube = torso_tube(b, prof)
@@ -217,8 +224,14 @@ def build_dresses(d: Draft, a: dict[str, Any], rng) -> None:
         prof.fold2 = (hem, _multiple(gores, int(rng.integers(16, 26))), _j(rng, 0.015, 0.025), -HALF)
     tube = torso_tube(b, prof)
     if waist is None:
-        # one-piece dress: bodice pieces run to the hem (no skirt gores)
+        # one-piece dress: bodice pieces run to the hem (no skirt gores); a flared one is a princess-line
+        # dress (a one-piece back over the flare would not flatten within bounds)
         a["gores"] = 0
+        if slope >= 0.1 or folds:
+            a["center_back_seam"] = True
+            if a.get("neckline") != "strapless":
+                a["princess_seams"] = a["princess_back"] = True
+                a["darts"] = False
         bod, res = _upper(d, b, a, rng, tube, hem, outer=False)
         a["pockets"] = "patch" if bod.pockets else "none"
         if ruffle:
@@ -230,10 +243,11 @@ def build_dresses(d: Draft, a: dict[str, Any], rng) -> None:
     half = gores // 2
     splits = [-HALF + PI * k / half for k in range(1, half)] + [HALF + PI * k / half for k in range(1, half)]
     bod, res = _upper(d, b, a, rng, tube, waist, outer=False, hem_splits=splits)
-    sk = SkirtSpec(top=waist, hem=hem, gores=gores, ruffle=ruffle, pockets=a.get("pockets") == "patch")
+    sk = SkirtSpec(top=waist, hem=hem, gores=gores, ruffle=ruffle, pockets=a.get("pockets") == "patch",
+                   inseam_pockets=a.get("pockets") == "in-seam")
     r = skirt(d, tube, sk, chain=res["hem_chain"])
     a["gores"] = len(r["labels"])
-    a["pockets"] = "patch" if (r.get("pockets", 0) or bod.pockets) else "none"
+    a["pockets"] = _built_pockets(d) if (r.get("pockets", 0) or bod.pockets) else "none"
 
 
 def build_skirts(d: Draft, a: dict[str, Any], rng) -> None:
@@ -261,10 +275,10 @@ def build_skirts(d: Draft, a: dict[str, Any], rng) -> None:
         prof.fold2 = (hem, _multiple(n, int(rng.integers(16, 26))), _j(rng, 0.015, 0.025), th0)
     tube = torso_tube(b, prof)
     sk = SkirtSpec(top=top, hem=hem, gores=int(a.get("gores", 2)), waistband=wb, ruffle=ruffle, hem_band=hb,
-                   pockets=a.get("pockets") == "patch")
+                   pockets=a.get("pockets") == "patch", inseam_pockets=a.get("pockets") == "in-seam")
     r = skirt(d, tube, sk)
     a["gores"] = len(r["labels"])
-    a["pockets"] = "patch" if r.get("pockets", 0) else "none"
+    a["pockets"] = _built_pockets(d)
 
 
 def build_pants(d: Draft, a: dict[str, Any], rng) -> None:
@@ -278,10 +292,18 @@ def build_pants(d: Draft, a: dict[str, Any], rng) -> None:
         flare = 0.0
     s = PantsSpec(waist=_waist(b, a), hem=hem, ease_hip=_j(rng, 0.01, 0.018), ease_leg=ease * _j(rng, 0.9, 1.2),
                   slope=slope, flare=flare, waistband=_j(rng, 0.03, 0.045) if a.get("waistband") else 0.0,
-                  cuff=_j(rng, 0.03, 0.05) if a.get("cuffs") else 0.0, pockets=a.get("pockets") == "patch")
-    n0 = len(d.meshes)
+                  cuff=_j(rng, 0.03, 0.05) if a.get("cuffs") else 0.0, pockets=a.get("pockets") == "patch",
+                  inseam_pockets=a.get("pockets") == "in-seam")
     pants(d, s)
-    a["pockets"] = "patch" if any(m.spec.label == "pocket" for m in d.meshes[n0:]) else "none"
+    a["pockets"] = _built_pockets(d)
+
+
+def _built_pockets(d: Draft) -> str:
+    """What the drafted panels hold: "in-seam" (pocket bags), "patch" or "none" (captions say only that)."""
+    ids = [m.spec.id for m in d.meshes if m.spec.label == "pocket"]
+    if any(i.startswith("pocket_in") for i in ids):
+        return "in-seam"
+    return "patch" if ids else "none"
 
 
 def build_other(d: Draft, a: dict[str, Any], rng) -> None:

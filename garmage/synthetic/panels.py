@@ -129,6 +129,7 @@ class PanelMesh:
     faces: np.ndarray     # (f, 3)
     refs: list[tuple[str, int, int]]  # (seam key, sample index, vertex index) per seam usage
     usages: list[tuple[str, list[int]]]  # (seam key, vertex per sample) per edge / interior seam
+    segments: np.ndarray | None = None  # (s, 2) outline + interior seam segments over the first vertices
 
 
 # ----------------------------------------------------------------------------------------- chart
@@ -358,7 +359,7 @@ def build_panel(spec: PanelSpec, pd: float, min_angle: float = 28.0) -> PanelMes
         xyz = np.r_[all_x, ex3]
     else:
         xyz = all_x
-    return PanelMesh(spec, V, xyz, F, [], usages)
+    return PanelMesh(spec, V, xyz, F, [], usages, seg)
 
 
 # ----------------------------------------------------------------------------------------- garment
@@ -523,6 +524,149 @@ def _seam_length_error(m: PanelMesh, uv: np.ndarray) -> float:
     return float(e.max()) if len(e) else 0.0
 
 
+def _locate(uv: np.ndarray, faces: np.ndarray, q: np.ndarray, k: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """The triangle of the 2D mesh ``(uv, faces)`` holding each query point ``q : (m, 2)`` and the point's
+    barycentric coordinates: ``(m,)`` face indices and ``(m, 3)`` weights. Candidates are the ``k``
+    triangles with the nearest centroids; a point in none of them takes the best (clamped) candidate."""
+    from scipy.spatial import cKDTree
+
+    P = uv[faces]  # (f, 3, 2)
+    k = min(k, len(faces))
+    _, cand = cKDTree(P.mean(axis=1)).query(q, k=k)
+    cand = cand.reshape(len(q), k)
+    A, B, C = P[cand, 0], P[cand, 1], P[cand, 2]  # (m, k, 2)
+    v0, v1, v2 = B - A, C - A, q[:, None, :] - A
+    den = v0[..., 0] * v1[..., 1] - v1[..., 0] * v0[..., 1]
+    den = np.where(np.abs(den) < 1e-30, 1e-30, den)
+    b1 = (v2[..., 0] * v1[..., 1] - v1[..., 0] * v2[..., 1]) / den
+    b2 = (v0[..., 0] * v2[..., 1] - v2[..., 0] * v0[..., 1]) / den
+    bary = np.stack([1.0 - b1 - b2, b1, b2], axis=-1)  # (m, k, 3)
+    j = np.argmax(bary.min(axis=-1), axis=1)
+    w = np.clip(bary[np.arange(len(q)), j], 0.0, None)
+    return cand[np.arange(len(q)), j], w / w.sum(axis=1, keepdims=True)
+
+
+def _remesh(m: PanelMesh, uv: np.ndarray, pd: float, min_angle: float = 28.0) -> tuple[np.ndarray, np.ndarray] | None:
+    """Re-triangulate a flattened piece in its pattern plane (the quality gate).
+
+    The seam points (outline and interior seams, the first vertices) stay, in 2D and 3D; Triangle meshes
+    the pattern outline with the same angle and area bounds as the chart, and each new interior vertex
+    takes the 3D position of its point on the old piece (barycentric in the old 2D triangle holding it),
+    so the piece keeps its drape and its flattening. Returns ``(uv, xyz)`` and sets ``m.faces`` / ``m.xyz``,
+    or None (mesh unchanged) where the flattened outline cannot be meshed (e.g. it touches itself).
+    """
+    if m.segments is None or len(m.segments) == 0:
+        return None
+    nf = int(m.segments.max()) + 1
+    max_area = 1.5 * math.sqrt(3.0) / 4.0 * 0.92 * pd * pd
+    try:
+        _check_pslg(uv[:nf], m.segments, m.spec.id, pd)
+    except DraftError:
+        return None
+    best = None
+    # Triangle's angle bound is not guaranteed next to segments it may not split: other bounds give other
+    # Steiner points; the first sliver-free mesh (or the one with the fewest slivers) is kept
+    for ang, area in ((min_angle, max_area), (33.0, max_area), (22.0, max_area), (30.0, 0.6 * max_area)):
+        try:
+            tri = triangulate(uv[:nf], m.segments, min_angle=ang, max_area=area, scale=pd, keep_segments="all",
+                              where=f"panel {m.spec.id}")
+        except TriangulationError:
+            continue
+        nbad = _bad_triangles(tri.vertices, tri.faces)
+        if best is None or nbad < best[0]:
+            best = (nbad, tri)
+        if nbad == 0:
+            break
+    if best is None:
+        return None
+    V, F = best[1].vertices, best[1].faces
+    for _ in range(3):  # slivers left next to a segment: move Steiner points, re-triangulate them as they are
+        from garmage.synthetic.checks import triangle_quality
+
+        ang, ar = triangle_quality(V, F)
+        bad = np.flatnonzero((ang < 5.0) | (ar < 0.5e-6))
+        if len(bad) == 0:
+            break
+        drop = np.zeros(len(V), bool)
+        add = []
+        for f in bad:
+            st = [int(v) for v in F[f] if v >= nf]
+            if st:
+                drop[st] = True  # a Steiner point crowding a segment
+            else:  # three seam points (an ear of the outline): a point inside, off its widest corner
+                T = V[F[f]]
+                e = [np.linalg.norm(T[(k + 2) % 3] - T[(k + 1) % 3]) for k in range(3)]  # opposite edges
+                k = int(np.argmax(e))  # the widest corner faces the longest edge
+                a, b = T[(k + 1) % 3], T[(k + 2) % 3]
+                dirn = 0.5 * (a + b) - T[k]
+                dirn = dirn / max(float(np.linalg.norm(dirn)), 1e-12)
+                add.append(T[k] + dirn * 0.4 * min(np.linalg.norm(a - T[k]), np.linalg.norm(b - T[k])))
+        P2 = np.r_[V[:nf], V[nf:][~drop[nf:]], np.asarray(add).reshape(-1, 2)]
+        try:
+            t2 = triangulate(P2, m.segments, min_angle=0.0, scale=pd, keep_segments="all",
+                             where=f"panel {m.spec.id}")
+        except TriangulationError:
+            break
+        if _bad_triangles(t2.vertices, t2.faces) >= len(bad):
+            break
+        V, F = t2.vertices, t2.faces
+    if np.sign(np.median(signed_areas_2d(uv, m.faces))) < 0:
+        F = F[:, ::-1].copy()  # keep the piece's orientation (mirrored pieces are clockwise)
+    new = V[nf:]
+    xyz = m.xyz[:nf]
+    if len(new):
+        fi, w = _locate(uv, m.faces, new)
+        xyz = np.r_[xyz, np.einsum("mk,mkd->md", w, m.xyz[m.faces[fi]])]
+    m.faces, m.xyz = F, xyz
+    return V, xyz
+
+
+def _open_darts(m: PanelMesh, uv: np.ndarray, min_angle: float = 7.0) -> bool:
+    """Open every dart of the flattened piece to a wedge of at least ``min_angle`` degrees (in place).
+
+    A dart is a seam used by two outline edges of the same piece (its legs, meeting at the tip). Where the
+    piece's surface has no cone to take up (the legs close in 3D over a developable region), the flattening
+    closes the wedge to a sliver at the tip; each pair of leg points in the tip's 60 % of the dart is moved
+    apart symmetrically, about their midpoint, to the wedge's minimum width at its distance from the tip
+    (the mouth stays where the hem seams meet it). Both legs keep equal 2D lengths. Returns whether any point moved."""
+    seen: dict[str, list[int]] = {}
+    moved = False
+    half = math.tan(math.radians(min_angle) / 2)
+    for key, verts in m.usages:
+        if key not in seen:
+            seen[key] = verts
+            continue
+        la, lb = np.asarray(seen[key]), np.asarray(verts)
+        if len(la) != len(lb) or len(la) < 3 or la[-1] != lb[-1]:
+            continue
+        tip = uv[la[-1]]
+        A, B = uv[la[:-1]], uv[lb[:-1]]
+        mid = 0.5 * (A + B)
+        axis = mid[0] - tip
+        axis = axis / max(float(np.linalg.norm(axis)), 1e-12)
+        dist = (mid - tip) @ axis
+        sep = B - A
+        w = np.linalg.norm(sep, axis=1)
+        perp = np.array([-axis[1], axis[0]])
+        sgn = np.sign(sep @ perp)
+        sgn = np.where(sgn == 0, 1.0, sgn)
+        need = 2.0 * half * np.clip(dist, 0.0, None)
+        small = (w < need) & (np.arange(len(w)) > 0) & (dist < 0.6 * dist[0])  # the mouth stays (hem seams)
+        if small.any():
+            d = np.where(small[:, None], sgn[:, None] * perp[None, :] * (0.5 * need)[:, None], 0.5 * sep)
+            uv[la[:-1][small]] = (mid - d)[small]
+            uv[lb[:-1][small]] = (mid + d)[small]
+            moved = True
+    return moved
+
+
+def _bad_triangles(uv: np.ndarray, faces: np.ndarray, min_angle: float = 5.0, min_area: float = 0.5e-6) -> int:
+    from garmage.synthetic.checks import triangle_quality
+
+    ang, ar = triangle_quality(uv, faces)
+    return int(((ang < min_angle) | (ar < min_area)).sum())
+
+
 def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: float, body,
              clearance: float = 0.003, arap_iters: int = 12, gap: float = 0.05,
              boundary_weight: float = 15.0, seam_tolerance: float = 0.008) -> Garment:
@@ -532,6 +676,8 @@ def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: fl
     _push_out(meshes, body, clearance)
     panels = []
     x_cursor = 0.0
+    uvs: list[np.ndarray] = []
+    remeshed: list[PanelMesh] = []
     for m in meshes:
         k = arap_iters if len(m.xyz) > 600 else (2 * arap_iters if len(m.xyz) > 250 else 3 * arap_iters)
         init = _initial_flattening(m)
@@ -551,6 +697,21 @@ def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: fl
         flipped = _flip_slivers(uv, m.faces)  # slivers the flattening made: better diagonals
         if _same_boundary(m.faces, flipped):
             m.faces = flipped
+        uv0 = uv.copy()
+        opened = _open_darts(m, uv)
+        if opened or _bad_triangles(uv, m.faces):  # the quality gate: re-mesh the pattern piece in its plane
+            old = (m.faces, m.xyz)
+            out = _remesh(m, uv, pd)
+            if out is not None and _bad_triangles(out[0], m.faces) < max(_bad_triangles(uv0, old[0]), 1):
+                uv = out[0]
+                remeshed.append(m)
+            else:
+                m.faces, m.xyz = old
+                uv = uv0
+        uvs.append(uv)
+    if remeshed:  # new vertices lie on the old piece's chords: keep them clear of the avatar too
+        _push_out(remeshed, body, clearance)
+    for m, uv in zip(meshes, uvs):
         uv = uv - [uv[:, 0].min() - x_cursor, uv[:, 1].min()]
         x_cursor = uv[:, 0].max() + gap
         panels.append(Panel(m.spec.id, m.spec.label, uv, m.xyz, m.faces, np.array([0.0, 1.0])))
