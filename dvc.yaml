@@ -505,3 +505,89 @@ stages:
     metrics:
     - metrics/generation.json:
         cache: false
+  simulate:
+    cmd: garmage stage simulate
+    deps:
+    - data/garmages
+    - outputs/generate
+    - garmage/data/avatar
+    - garmage/__init__.py
+    - garmage/config.py
+    - garmage/curves.py
+    - garmage/frames.py
+    - garmage/garmage_image.py
+    - garmage/garment.py
+    - garmage/io/__init__.py
+    - garmage/io/atomic.py
+    - garmage/io/garmageset.py
+    - garmage/io/garmentcode.py
+    - garmage/io/glb.py
+    - garmage/io/obj.py
+    - garmage/io/safe.py
+    - garmage/io/sidecar.py
+    - garmage/labels.py
+    - garmage/mesh.py
+    - garmage/modalities/__init__.py
+    - garmage/modalities/boundary.py
+    - garmage/modalities/pointcloud.py
+    - garmage/modalities/sketch.py
+    - garmage/postprocess/__init__.py
+    - garmage/postprocess/assemble.py
+    - garmage/postprocess/contours.py
+    - garmage/postprocess/mesh.py
+    - garmage/postprocess/seams.py
+    - garmage/postprocess/vectorize.py
+    - garmage/render/__init__.py
+    - garmage/render/contact.py
+    - garmage/shards.py
+    - garmage/simulate/__init__.py
+    - garmage/simulate/checks.py
+    - garmage/simulate/placement.py
+    - garmage/simulate/remesh.py
+    - garmage/simulate/run.py
+    - garmage/simulate/solver.py
+    - garmage/simulate/weld.py
+    - garmage/split.py
+    - garmage/synthetic/__init__.py
+    - garmage/synthetic/body.py
+    - garmage/synthetic/checks.py
+    - garmage/synthetic/design.py
+    - garmage/synthetic/drafting.py
+    - garmage/synthetic/extras.py
+    - garmage/synthetic/flatten.py
+    - garmage/synthetic/garments.py
+    - garmage/synthetic/panels.py
+    - garmage/synthetic/shapes.py
+    - garmage/synthetic/surfaces.py
+    - garmage/triangulate.py
+    - stages/__init__.py
+    - stages/common.py
+    - stages/simulate.py
+    params:
+    - simulate.split
+    - simulate.max_garments
+    - simulate.max_seconds
+    - simulate.particle_distance
+    - simulate.min_angle
+    - simulate.inits
+    - simulate.clearance
+    - simulate.max_generated
+    - simulate.previews
+    - simulate.solver.frames
+    - simulate.solver.substeps
+    - simulate.solver.iterations
+    - simulate.solver.linear_iterations
+    - simulate.solver.density
+    - simulate.solver.contact_ke
+    - simulate.solver.contact_mu
+    - simulate.thresholds.penetration_eps
+    - simulate.thresholds.max_seam_gap_mm
+    - simulate.thresholds.max_seam_stretch
+    - simulate.thresholds.max_drop
+    - simulate.thresholds.max_self_intersection_frac
+    - simulate.thresholds.max_escape
+    outs:
+    - outputs/simulate
+    metrics:
+    - metrics/simulate.json:
+        cache: false

@@ -169,3 +169,29 @@ evaluate:
   seed: 0
   threads: 0
   device: cpu
+
+simulate:
+  split: test                    # held-out split of data/garmages
+  max_garments: 8                # held-out garments at most (each draped twice: Garmage init + rigid placement)
+  max_seconds: 150.0             # wall-clock share incl. warp's one-off kernel compilation (~60 s cold)
+  particle_distance: 0.03        # m, coarse remesh of the check (paper meshes at 6 mm)
+  min_angle: 25.0
+  inits: [garmage, rigid]        # (a) start from the Garmage's 3D, (b) GarmentCode-style rigid placement
+  clearance: 0.02                # m, rigid placement's gap to the body
+  max_generated: 2               # outputs/generate/*/garment.obj draped when present (0 = none)
+  previews: 2                    # before/after PNGs
+  solver:
+    frames: 30                   # 0.5 s at 60 Hz
+    substeps: 5
+    iterations: 4
+    linear_iterations: 10
+    density: 0.3                 # kg/m^2
+    contact_ke: 1000.0           # cloth-body contact stiffness (newton example: 10; sank 60 mm into our avatar)
+    contact_mu: 0.2
+  thresholds:                    # the paper gives none; each is justified in garmage/simulate/checks.py
+    penetration_eps: 0.01        # m, deepest allowed vertex inside the body (winding number)
+    max_seam_gap_mm: 10.0        # widest intended stitch after the drape
+    max_seam_stretch: 1.5        # p95 stretch of edges next to a seam (welded seams cannot open: they strain)
+    max_drop: 0.10               # m, centroid drop (slid / fell)
+    max_self_intersection_frac: 0.02
+    max_escape: 1.0              # m outside the avatar's box = exploded

@@ -182,6 +182,11 @@ STAGES: tuple[StageDef, ...] = (
              inputs={"dit_dir": "checkpoints/dit", "vae_dir": "checkpoints/vae", "garmages_dir": "data/garmages"},
              input_key="dit_dir", metrics=("metrics/generation.json",),
              doc="MMD / COV / JSD vs val + test against 3 baselines; category, length, sleeve conditioning"),
+    # -- drape check (h-sim) --
+    StageDef("simulate", "stages.simulate:simulate", "stages.simulate:SimulateConfig", "outputs/simulate",
+             inputs={"garmages_dir": "data/garmages", "generate_dir": "outputs/generate"},
+             input_key="garmages_dir", data=("garmage/data/avatar",), metrics=("metrics/simulate.json",),
+             doc="newton drape check of held-out garments: SSR of Garmage init vs rigid placement (+ generated)"),
 )
 
 

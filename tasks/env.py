@@ -1,6 +1,6 @@
 """Process environment for the orchestration layer: where Prefect and MLflow keep their state.
 
-The state folder (Prefect home, MLflow store, stage cache records) is, first match wins:
+The state folder (Prefect home, MLflow store, stage cache records, warp's kernel cache) is, first match wins:
 
 1. ``$GARMAGE_STATE`` when set;
 2. ``<checkout>/.state`` (ignored by git) when the current folder is inside a checkout of this project —
@@ -60,6 +60,7 @@ def configure() -> None:
     os.environ.setdefault("DO_NOT_TRACK", "1")
     os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
     os.environ.setdefault("GIT_PYTHON_REFRESH", "quiet")
+    os.environ.setdefault("WARP_CACHE_PATH", str(st / "warp"))  # newton/warp kernel cache (garmage.simulate)
 
 
 configure()

@@ -1,0 +1,89 @@
+"""Simulation success rate (SSR): Garmage initialisation (a) vs rigid placement (b), same solver settings.
+
+For >= 50 garments with ground-truth Garmages (the held-out ``test`` and ``val`` splits first, then ``train``
+garments to reach ``--garments``): reconstruct each at the coarse particle distance with its ground-truth
+stitches (:func:`garmage.postprocess.assemble.reconstruct`), drape it with newton's Style3D solver from
+(a) its Garmage 3D and (b) a GarmentCode-style rigid placement (:mod:`garmage.simulate`), and run the
+success checks. Prints one JSON line per drape (particles, wall seconds, failed checks) and the summary:
+SSR (a) and (b), per-check failure counts, particles and seconds per garment. The paper reports 91.41 %
+(Garmage init) vs 59.38 % (rigid placement) with Style3D's commercial simulator at 6 mm.
+
+Run: ``PYTHONPATH=. python benchmarks/bench_ssr.py [--garments 50 --garmages data/garmages --frames 30]``
+(warp's kernels compile once into ``WARP_CACHE_PATH`` = ``.state/warp`` of the checkout, via ``tasks.env``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+import tasks.env  # noqa: F401  (WARP_CACHE_PATH -> the checkout's .state/warp)
+from benchmarks._emit import Report
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--garmages", default="data/garmages")
+    ap.add_argument("--garments", type=int, default=50)
+    ap.add_argument("--particle-distance", type=float, default=0.03)
+    ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--out", default="", help="also write the report (JSON) here")
+    args = ap.parse_args()
+
+    from garmage.postprocess.assemble import reconstruct
+    from garmage.shards import GarmageDataset
+    from garmage.simulate import SolverSettings, simulate_garment, ssr
+    from garmage.synthetic.body import get_body
+
+    ds = GarmageDataset(args.garmages)
+    ids = (ds.ids("test") + ds.ids("val") + ds.ids("train"))[:args.garments]
+    held = set(ds.ids("test") + ds.ids("val"))
+    body = get_body()
+    settings = SolverSettings(frames=args.frames)
+    rep = Report()
+    rows: list[dict] = []
+    t0 = time.perf_counter()
+    for gid in ids:
+        a = time.perf_counter()
+        g = reconstruct(ds.get(gid).garmage, particle_distance=args.particle_distance, min_angle=25.0).garment
+        t_rec = time.perf_counter() - a
+        for init in ("garmage", "rigid"):
+            r = simulate_garment(g, init, body=body, settings=settings)
+            s = r.summary()
+            row = {"garment": gid, "split": "heldout" if gid in held else "train", "category": g.meta.category,
+                   "init": init, "particles": s["particles"], "success": s["success"], "failed": s["failed"],
+                   "seconds": round(s["seconds"]["total_s"] + (t_rec if init == "garmage" else 0.0), 3),
+                   "simulate_s": s["seconds"]["simulate_s"],
+                   "max_penetration_mm": round(s["measures"].get("max_penetration_mm", float("nan")), 2),
+                   "centroid_drop_m": round(s["measures"].get("centroid_drop_m", float("nan")), 4),
+                   "seam_stretch": round(s["measures"].get("seam_stretch", float("nan")), 3)}
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    by = {i: [r for r in rows if r["init"] == i] for i in ("garmage", "rigid")}
+    rep["garments"] = len(ids)
+    rep["heldout_garments"] = sum(1 for g in ids if g in held)
+    rep["particle_distance_m"] = args.particle_distance
+    rep["frames"] = args.frames
+    rep["ssr_garmage_init"] = ssr(by["garmage"])
+    rep["ssr_rigid_placement"] = ssr(by["rigid"])
+    rep["ssr_heldout_only"] = {i: ssr([r for r in by[i] if r["split"] == "heldout"]) for i in by}
+    rep["failures_by_check"] = {i: {c: sum(c in r["failed"] for r in by[i]) for c in
+                                    ("penetration", "seams", "slide", "self_intersection", "finite")} for i in by}
+    rep["ssr_by_category"] = {i: {c: ssr([r for r in by[i] if r["category"] == c])
+                                  for c in sorted({r["category"] for r in by[i]})} for i in by}
+    rep["particles_mean"] = float(np.mean([r["particles"] for r in by["garmage"]]))
+    rep["particles_range"] = [int(min(r["particles"] for r in rows)), int(max(r["particles"] for r in rows))]
+    rep["seconds_per_drape_mean"] = {i: float(np.mean([r["seconds"] for r in by[i]])) for i in by}
+    rep["wall_seconds_total"] = time.perf_counter() - t0
+    rep["paper"] = {"ssr_garmage_init": 0.9141, "ssr_rigid_placement": 0.5938}
+    if args.out:
+        from garmage.io.atomic import atomic_write_json
+
+        atomic_write_json(args.out, {**rep, "rows": rows})
+
+
+if __name__ == "__main__":
+    main()

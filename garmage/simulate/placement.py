@@ -1,0 +1,96 @@
+"""The rigid-placement baseline (GarmentCode-style): every panel laid flat in a 3D plane around the body.
+
+GarmentCode places each flat panel with a rigid transform from its specification (front panels in front
+of the torso, back panels behind, sleeves beside the arms) and lets the simulator sew them. We have no
+specification, so the placement is derived per panel from its label and, for the side and the in-plane
+pose, from where the panel is in the garment:
+
+* plane normal: +z for front labels (``body_front``, ``skirt_pant_front``), -z for back labels, +-x
+  (the side of the panel's centroid) for side labels; for every other label (sleeves, collars, cuffs, ...)
+  the normal of the panel's best-fit plane (PCA of its 3D vertices), pointing away from the body's
+  vertical axis;
+* in-plane pose: the flat pattern rotated (or mirrored) by 2D Procrustes onto the panel's 3D vertices
+  projected into that plane, centred on the panel's 3D centroid — the best rigid, flat stand-in for the
+  panel, as generous to the baseline as a placement can be;
+* offset: pushed out along the normal until every vertex clears the body by ``clearance`` metres.
+
+The result is only a start position: the same welded mesh and the same solver drape both this and the
+Garmage initialisation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from garmage.garment import Garment
+
+FRONT = ("body_front", "skirt_pant_front")
+BACK = ("body_back", "skirt_pant_back")
+SIDE = ("body_side", "skirt_pant_side")
+
+
+def _signed_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)),
+                        o3d.core.Tensor(np.asarray(faces, np.uint32)))
+    return scene.compute_signed_distance(o3d.core.Tensor(np.asarray(points, np.float32))).numpy()
+
+
+def _procrustes_2d(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Orthogonal 2x2 ``R`` (rotation or reflection) minimising ``|src @ R.T - dst|``; both centred."""
+    u, _, vt = np.linalg.svd(dst.T @ src)
+    return u @ vt
+
+
+def panel_normal(label: str, xyz: np.ndarray, axis_z: float) -> np.ndarray:
+    """Unit normal ``(3,)`` of the placement plane of a panel (see the module docstring)."""
+    c = xyz.mean(0)
+    if label in FRONT:
+        return np.array([0.0, 0.0, 1.0])
+    if label in BACK:
+        return np.array([0.0, 0.0, -1.0])
+    if label in SIDE:
+        return np.array([1.0 if c[0] >= 0 else -1.0, 0.0, 0.0])
+    _, _, vt = np.linalg.svd(xyz - c, full_matrices=False)
+    n = vt[-1]
+    out = np.array([c[0], 0.0, c[2] - axis_z])
+    if np.linalg.norm(out) < 1e-6:
+        out = np.array([0.0, 0.0, 1.0])
+    return n if n @ out >= 0 else -n
+
+
+def rigid_placement(g: Garment, body_vertices: np.ndarray, body_faces: np.ndarray, *, clearance: float = 0.02,
+                    max_offset: float = 0.5, step: float = 0.01) -> np.ndarray:
+    """Flat, rigidly placed start positions ``(n, 3) float64`` of every garment vertex (garment-wide order).
+
+    Parameters
+    ----------
+    g : Garment
+        Its 3D is used for the panel's side, centroid and in-plane pose only.
+    body_vertices, body_faces : the avatar.
+    clearance : float
+        Smallest distance (m) between a placed panel and the body.
+    max_offset, step : float
+        The outward search along the normal (m).
+    """
+    axis_z = float(np.median(body_vertices[:, 2]))
+    offsets = np.arange(0.0, max_offset + 1e-9, step)
+    out = []
+    for p in g.panels:
+        n = panel_normal(p.label, p.xyz, axis_z)
+        c = p.xyz.mean(0)
+        helper = np.array([0.0, 1.0, 0.0]) if abs(n[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        e1 = np.cross(helper, n)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        q = np.stack([(p.xyz - c) @ e1, (p.xyz - c) @ e2], 1)
+        uv = p.uv - p.uv.mean(0)
+        flat2 = uv @ _procrustes_2d(uv, q).T
+        flat = c + flat2[:, :1] * e1 + flat2[:, 1:] * e2  # (v, 3) in the plane through the centroid
+        cand = flat[None] + offsets[:, None, None] * n  # (o, v, 3)
+        sd = _signed_distance(cand.reshape(-1, 3), body_vertices, body_faces).reshape(len(offsets), -1)
+        ok = np.flatnonzero(sd.min(1) >= clearance)
+        out.append(cand[ok[0]] if len(ok) else cand[-1])
+    return np.concatenate(out).astype(np.float64)
