@@ -584,6 +584,7 @@ stages:
     - simulate.thresholds.max_seam_gap_mm
     - simulate.thresholds.max_seam_stretch
     - simulate.thresholds.max_drop
+    - simulate.thresholds.support_frac
     - simulate.thresholds.max_self_intersection_frac
     - simulate.thresholds.max_escape
     outs:

@@ -192,6 +192,7 @@ simulate:
     penetration_eps: 0.01        # m, deepest allowed vertex inside the body (winding number)
     max_seam_gap_mm: 10.0        # widest intended stitch after the drape
     max_seam_stretch: 1.5        # p95 stretch of edges next to a seam (welded seams cannot open: they strain)
-    max_drop: 0.10               # m, centroid drop (slid / fell)
+    max_drop: 0.05               # m, median drop of the top 10 % of vertices (slid off shoulders / hips, fell)
+    support_frac: 0.10
     max_self_intersection_frac: 0.02
     max_escape: 1.0              # m outside the avatar's box = exploded

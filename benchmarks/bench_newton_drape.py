@@ -6,43 +6,17 @@ seam becomes shared particles), rest shape = the 2D pattern, start = the drafted
 static collision mesh, gravity along -y. It times the model build, the first frame (kernel compilation,
 cached afterwards under ``WARP_CACHE_PATH``) and steady frames, and prints one JSON object.
 
-Run: ``WARP_CACHE_PATH=.state/warp python benchmarks/bench_newton_drape.py [--index 0 --seed 2468 --frames 10]``
-(not part of the tests; needs ``pip install newton``).
+Run: ``PYTHONPATH=. python benchmarks/bench_newton_drape.py [--index 0 --seed 2468 --frames 10]``
+(not part of the tests). The weld is :func:`garmage.simulate.weld.weld`.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 
 import numpy as np
-
-
-def weld(g) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Particles of a garment with stitched vertices merged: ``(xyz (p, 3), faces (f, 3), uv (c, 2),
-    uv_faces (f, 3))`` where ``uv``/``uv_faces`` are the per-panel pattern corners (face-varying)."""
-    offs = np.cumsum([0] + [len(p.xyz) for p in g.panels])
-    n = int(offs[-1])
-    parent = np.arange(n)
-
-    def find(i):
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    for (pa, va), (pb, vb) in g.stitches:
-        a, b = find(int(offs[pa] + va)), find(int(offs[pb] + vb))
-        if a != b:
-            parent[max(a, b)] = min(a, b)
-    root = np.array([find(i) for i in range(n)])
-    uniq, inv = np.unique(root, return_inverse=True)
-    xyz_all = np.concatenate([p.xyz for p in g.panels])
-    uv_all = np.concatenate([p.uv for p in g.panels])
-    faces_all = np.concatenate([p.faces + offs[k] for k, p in enumerate(g.panels)])
-    return xyz_all[uniq], inv[faces_all], uv_all, faces_all
 
 
 def main() -> None:
@@ -53,7 +27,7 @@ def main() -> None:
     ap.add_argument("--substeps", type=int, default=10)
     ap.add_argument("--iterations", type=int, default=4)
     args = ap.parse_args()
-    os.environ.setdefault("WARP_CACHE_PATH", os.path.abspath(".state/warp"))
+    import tasks.env  # noqa: F401  (WARP_CACHE_PATH -> the checkout's .state/warp)
 
     import warp as wp
 
@@ -64,13 +38,17 @@ def main() -> None:
     from newton import Mesh
     from newton.solvers import style3d
 
+    from garmage.simulate.weld import weld
     from garmage.synthetic import generate_garment
     from garmage.synthetic.body import get_body
 
     t0 = time.perf_counter()
     g = generate_garment(args.index, args.seed)
     t_gen = time.perf_counter() - t0
-    xyz, faces, uv, uv_faces = weld(g)
+    t_w = time.perf_counter()
+    mesh = weld(g)  # vectorised: connected components of the stitch graph, 2D winding fixed
+    t_weld = time.perf_counter() - t_w
+    xyz, faces, uv, uv_faces = mesh.particles, mesh.faces, mesh.uv, mesh.uv_faces
     body = get_body()
     t1 = time.perf_counter()
     builder = newton.ModelBuilder(up_axis=newton.Axis.Y)
@@ -115,7 +93,7 @@ def main() -> None:
     print(json.dumps({
         "garment": g.id, "category": g.meta.category, "panels": len(g.panels),
         "vertices_unwelded": int(g.n_vertices), "particles": int(len(xyz)), "triangles": int(len(faces)),
-        "generate_s": t_gen, "build_s": t_build, "first_frame_s_incl_compile": t_first,
+        "generate_s": t_gen, "weld_s": t_weld, "build_s": t_build, "first_frame_s_incl_compile": t_first,
         "seconds_per_frame": per_frame, "substeps": args.substeps, "iterations": args.iterations,
         "seconds_per_simulated_second": per_frame * 60,
         "max_displacement_m_after": moved, "frames_timed": args.frames, "device": "cpu",

@@ -59,6 +59,7 @@ def main() -> None:
                    "simulate_s": s["seconds"]["simulate_s"],
                    "max_penetration_mm": round(s["measures"].get("max_penetration_mm", float("nan")), 2),
                    "centroid_drop_m": round(s["measures"].get("centroid_drop_m", float("nan")), 4),
+                   "support_drop_m": round(s["measures"].get("support_drop_m", float("nan")), 4),
                    "seam_stretch": round(s["measures"].get("seam_stretch", float("nan")), 3)}
             rows.append(row)
             print(json.dumps(row), flush=True)

@@ -15,7 +15,10 @@ stitches (every stitch of the garment, also those a run did not weld) and the 2D
   edges of triangles touching a stitched vertex ``<= max_seam_stretch``. A rigid placement whose panels
   start decimetres apart leaves exactly these triangles over-stretched when the solver cannot pull the
   panels together.
-* ``slide`` — the garment stays where it was put: its centroid drops by at most ``max_drop`` metres.
+* ``slide`` — the garment stays where it was put: the vertices it hangs from (the top ``support_frac``
+  of its vertices by start height: shoulders, waistband) drop by at most ``max_drop`` metres (median).
+  The centroid is reported too but not judged: a long dress sags under its own weight (the whole-garment
+  centroid drops by centimetres as the cloth stretches) while it hangs where it should.
 * ``self_intersection`` — triangle pairs of the garment that cross each other (sharing no particle) number
   at most ``max_self_intersection_frac`` of the triangles.
 * ``finite`` — every position finite and within ``max_escape`` metres of the avatar's bounding box.
@@ -45,8 +48,11 @@ class DrapeThresholds:
         (stretch stiffness 100) strains by a few per cent; 50 % only occurs where the seam is still being
         pulled shut (panels that did not meet) or is torn apart by a body part between the two sides.
     max_drop : float, m
-        0.10 m of centroid drop over the run. A draped garment settles by a few centimetres; one that
-        slides off the shoulders or down the hips drops by decimetres (free fall: 1.2 m in 0.5 s).
+        0.05 m median drop of the support region over the run. Drafted garments start with 1-3 cm of
+        ease above the shoulders or around the waist and settle by that; one that slides off the
+        shoulders or down the hips drops by decimetres (free fall: 1.2 m in 0.5 s).
+    support_frac : float
+        The top 10 % of the vertices by start height are the support region.
     max_self_intersection_frac : float
         0.02 of the triangles in crossing pairs: a few crossings at folds of a coarse mesh are harmless,
         a tangled garment (panels pulled through each other) has many more.
@@ -57,7 +63,8 @@ class DrapeThresholds:
     penetration_eps: float = 0.010
     max_seam_gap_mm: float = 10.0
     max_seam_stretch: float = 1.5
-    max_drop: float = 0.10
+    max_drop: float = 0.05
+    support_frac: float = 0.10
     max_self_intersection_frac: float = 0.02
     max_escape: float = 1.0
 
@@ -261,13 +268,15 @@ def check_drape(pos: np.ndarray, start: np.ndarray, uv: np.ndarray, faces: np.nd
         m["penetrating_vertices"] = int((depth > th.penetration_eps).sum())
         m.update(seam_measures(pos, uv, faces, stitches))
         m["centroid_drop_m"] = float(np.mean(start[:, 1]) - np.mean(pos[:, 1]))
+        top = start[:, 1] >= np.quantile(start[:, 1], 1.0 - th.support_frac)
+        m["support_drop_m"] = float(np.median(start[top, 1] - pos[top, 1]))
         k = len(self_intersections(pos, faces, groups))
         m["self_intersections"] = k
         m["self_intersection_frac"] = k / max(len(faces), 1)
         passed = {
             "penetration": m["max_penetration_mm"] <= th.penetration_eps * 1e3,
             "seams": m["seam_gap_mm"] <= th.max_seam_gap_mm and m["seam_stretch"] <= th.max_seam_stretch,
-            "slide": m["centroid_drop_m"] <= th.max_drop,
+            "slide": m["support_drop_m"] <= th.max_drop,
             "self_intersection": m["self_intersection_frac"] <= th.max_self_intersection_frac,
             "finite": escaped == 0,
         }
