@@ -46,7 +46,8 @@ class SimulateConfig:
 
     split : held-out split of ``data/garmages`` (``test`` or ``val``).
     max_garments : held-out garments at most; max_seconds : wall-clock share (a garment is not started
-        when the slowest one so far would not fit).
+        when the quickest one so far would not fit: the first one also pays one-off compilation, so the
+        share is overrun by at most one garment).
     particle_distance : coarse remesh of the check (m; the paper meshes at 6 mm, the CPU check at 30 mm).
     min_angle : triangle quality bound of that mesh (degrees).
     inits : start positions to compare (``garmage``, ``rigid``).
@@ -93,6 +94,13 @@ def generated_garments(generate_dir: str | os.PathLike, limit: int) -> tuple[lis
     return sorted(root.glob("*/garment.obj"))[:limit], []
 
 
+def _rate(rows: list[dict]) -> float | None:
+    """SSR of some rows; None (JSON null) when there are none."""
+    from garmage.simulate.run import ssr
+
+    return ssr(rows) if rows else None
+
+
 def _preview(results: list, out_png: Path) -> None:
     from garmage.render.contact import contact_sheet
 
@@ -113,7 +121,7 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
     from garmage.postprocess.assemble import reconstruct
     from garmage.shards import GarmageDataset
     from garmage.simulate.remesh import coarsen
-    from garmage.simulate.run import simulate_garment, ssr
+    from garmage.simulate.run import simulate_garment
     from garmage.synthetic.body import get_body
 
     t0 = time.perf_counter()
@@ -124,11 +132,16 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
     failures: list[tuple[str, str]] = []
     by_init: dict[str, list[dict]] = {i: [] for i in cfg.inits}
     previews: list[tuple[str, list]] = []
-    slowest = 0.0
+    quickest = 0.0
     skipped_time = 0
 
     def fits() -> bool:
-        return time.perf_counter() - t0 + slowest <= cfg.max_seconds
+        return time.perf_counter() - t0 + quickest <= cfg.max_seconds
+
+    def done(a: float) -> None:
+        nonlocal quickest
+        dt = time.perf_counter() - a
+        quickest = dt if quickest == 0.0 else min(quickest, dt)
 
     for gid in ids:
         if not fits():
@@ -153,7 +166,7 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
             by_init[init].append(s)
         if len(previews) < cfg.previews:
             previews.append((gid, rs))
-        slowest = max(slowest, time.perf_counter() - a)
+        done(a)
     gen_rows: list[dict] = []
     objs, _ = generated_garments(generate_dir, cfg.max_generated)
     for path in objs:
@@ -172,14 +185,14 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
         s["file"] = str(path)
         per.append(s)
         gen_rows.append(s)
-        slowest = max(slowest, time.perf_counter() - a)
+        done(a)
     out = Path(out_dir)
     n_held = len(by_init[cfg.inits[0]])
     metrics = {
         "split": cfg.split, "garments": n_held, "generated_garments": len(gen_rows),
         "skipped_for_time": skipped_time, "particle_distance": cfg.particle_distance,
-        "ssr": {init: ssr(rows) for init, rows in by_init.items()},
-        "ssr_generated": ssr(gen_rows),
+        "ssr": {init: _rate(rows) for init, rows in by_init.items()},
+        "ssr_generated": _rate(gen_rows),
         "check_failures": {init: {c: int(sum(c in r["failed"] for r in rows)) for c in
                                   ("penetration", "seams", "slide", "self_intersection", "finite")}
                            for init, rows in by_init.items()},
@@ -197,8 +210,9 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
         metrics = json.loads(json.dumps(metrics, default=float))
         atomic_write_json(tmp / "simulate.json", metrics)
         figures = {"garments": float(n_held), "generated": float(len(gen_rows)),
-                   **{f"ssr_{k}": float(v) for k, v in metrics["ssr"].items()},
-                   "ssr_generated": float(metrics["ssr_generated"]), "particles_mean": metrics["particles_mean"],
+                   **{f"ssr_{k}": float(v) for k, v in metrics["ssr"].items() if v is not None},
+                   **({"ssr_generated": float(metrics["ssr_generated"])} if gen_rows else {}),
+                   "particles_mean": metrics["particles_mean"],
                    "seconds": metrics["wall_seconds"]}
         write_manifest(tmp, "simulate", {"input": str(garmages_dir), "generate": str(generate_dir), **to_dict(cfg)},
                        figures, [{"id": r["garment"], "init": r["init"], "success": r["success"]} for r in per],
