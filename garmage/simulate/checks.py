@@ -15,8 +15,11 @@ stitches (every stitch of the garment, also those a run did not weld) and the 2D
   edges of triangles touching a stitched vertex ``<= max_seam_stretch``. A rigid placement whose panels
   start decimetres apart leaves exactly these triangles over-stretched when the solver cannot pull the
   panels together.
-* ``slide`` — the garment stays where it was put: the vertices it hangs from (the top ``support_frac``
-  of its vertices by start height: shoulders, waistband) drop by at most ``max_drop`` metres (median).
+* ``slide`` — the garment hangs where it is meant to: the vertices it hangs from (the top ``support_frac``
+  of its vertices by height in the *reference* — the garment's own 3D, i.e. the Garmage's — shoulders,
+  waistband) end at most ``max_drop`` metres (median) below their reference height. The same reference
+  serves both initialisations, so a rigid placement that settles onto the shoulders is not penalised for
+  its start, only for where it ends.
   The centroid is reported too but not judged: a long dress sags under its own weight (the whole-garment
   centroid drops by centimetres as the cloth stretches) while it hangs where it should.
 * ``self_intersection`` — triangle pairs of the garment that cross each other (sharing no particle) number
@@ -233,7 +236,7 @@ def seam_measures(pos: np.ndarray, uv: np.ndarray, faces: np.ndarray, stitches: 
 
 def check_drape(pos: np.ndarray, start: np.ndarray, uv: np.ndarray, faces: np.ndarray, stitches: np.ndarray,
                 body_vertices: np.ndarray, body_faces: np.ndarray, groups: np.ndarray | None = None,
-                thresholds: DrapeThresholds = DrapeThresholds()) -> dict:
+                thresholds: DrapeThresholds = DrapeThresholds(), reference: np.ndarray | None = None) -> dict:
     """Run every check on a draped garment.
 
     Parameters
@@ -250,6 +253,8 @@ def check_drape(pos: np.ndarray, start: np.ndarray, uv: np.ndarray, faces: np.nd
     groups : (n,) int, optional
         Vertex -> particle of the welded run (neighbours for the self-intersection count).
     thresholds : DrapeThresholds
+    reference : (n, 3) float, optional
+        Where the garment is meant to hang (the slide check); default ``start``.
 
     Returns
     -------
@@ -268,8 +273,9 @@ def check_drape(pos: np.ndarray, start: np.ndarray, uv: np.ndarray, faces: np.nd
         m["penetrating_vertices"] = int((depth > th.penetration_eps).sum())
         m.update(seam_measures(pos, uv, faces, stitches))
         m["centroid_drop_m"] = float(np.mean(start[:, 1]) - np.mean(pos[:, 1]))
-        top = start[:, 1] >= np.quantile(start[:, 1], 1.0 - th.support_frac)
-        m["support_drop_m"] = float(np.median(start[top, 1] - pos[top, 1]))
+        ref = start if reference is None else np.asarray(reference, np.float64)
+        top = ref[:, 1] >= np.quantile(ref[:, 1], 1.0 - th.support_frac)
+        m["support_drop_m"] = float(np.median(ref[top, 1] - pos[top, 1]))
         k = len(self_intersections(pos, faces, groups))
         m["self_intersections"] = k
         m["self_intersection_frac"] = k / max(len(faces), 1)

@@ -101,8 +101,10 @@ def simulate_garment(g: Garment, init: str = "garmage", *, body=None, settings: 
     t1 = time.perf_counter()
     final = mesh.vertex_positions(run.positions)
     start = mesh.vertex_positions(run.start)
+    own = weld(g, sew) if xyz is not None else mesh
+    ref = own.vertex_positions(own.particles)  # where it is meant to hang: the garment's own 3D
     checks = check_drape(final, start, mesh.uv, mesh.uv_faces, g.global_stitches(), bv, bf,
-                         groups=mesh.vertex_particle, thresholds=thresholds)
+                         groups=mesh.vertex_particle, thresholds=thresholds, reference=ref)
     t_check = time.perf_counter() - t1
     tim = {"placement_s": t_place, **run.timings, "check_s": t_check, "total_s": time.perf_counter() - t0}
     return SimulationResult(g, init, mesh, start, final, checks, tim)
