@@ -51,7 +51,7 @@ class DrapeThresholds:
         (stretch stiffness 100) strains by a few per cent; 50 % only occurs where the seam is still being
         pulled shut (panels that did not meet) or is torn apart by a body part between the two sides.
     max_drop : float, m
-        0.05 m median drop of the support region over the run. Drafted garments start with 1-3 cm of
+        0.05 m: median drop of the support region below where it is meant to hang. Drafted garments have 1-3 cm of
         ease above the shoulders or around the waist and settle by that; one that slides off the
         shoulders or down the hips drops by decimetres (free fall: 1.2 m in 0.5 s).
     support_frac : float
