@@ -39,7 +39,7 @@ from torch import Tensor
 __all__ = [
     "DiTConfig", "GarmentDiT", "DiTBlock", "DIT_SIZES", "dit_config", "TokenStats", "keep_mask", "KEEP_RULES",
     "latent_var_threshold", "split_tokens", "TOKEN_LAYOUT",
-    "TOKEN_DIM", "GEOMETRY_DIM", "LATENT_DIM",
+    "TOKEN_DIM", "GEOMETRY_DIM", "LATENT_DIM", "MultiConditionEmbedder", "segment_slices",
 ]
 
 TOKEN_DIM = 72                 # D (2) ⊕ B (6) ⊕ Z (64)
@@ -164,6 +164,58 @@ class ConditionEmbedder(nn.Module):
         return torch.cat([null, ctx], dim=1), torch.cat([one, keep], dim=1)             # (B, 1+L, H), (B, 1+L)
 
 
+def segment_slices(segments) -> list[tuple[str, int, int, int]]:
+    """``(name, start, stop, width)`` of each condition segment ``(name, length, width)`` in the packed
+    context: segments are concatenated along the token axis, each zero-padded to the widest."""
+    out, a = [], 0
+    for name, length, width in segments:
+        out.append((str(name), a, a + int(length), int(width)))
+        a += int(length)
+    return out
+
+
+class MultiConditionEmbedder(nn.Module):
+    """Several conditions (text tokens, sketch patches, point groups) -> one cross-attention context.
+
+    The condition tensor is *packed*: ``cond (B, sum L_k, C_max)``, segment ``k`` at tokens
+    ``[a_k, b_k)`` and channels ``[0, C_k)`` (see :func:`segment_slices`; :mod:`models.conditions` packs
+    it). Each segment has its own ``LayerNorm + Linear(C_k -> hidden)`` and a learnt *type embedding*
+    added to all its tokens; the projected segments are concatenated after the learnt null token (key 0).
+    ``cond_mask (B, sum L_k)`` says which tokens are real: an absent condition is all-False (it is what
+    per-condition dropout trains), so any subset of conditions can be given. Same forward contract as
+    :class:`ConditionEmbedder`.
+    """
+
+    def __init__(self, segments, cond_dim: int, hidden: int):
+        super().__init__()
+        self.slices = segment_slices(segments)
+        self.cond_dim = cond_dim
+        self.proj = nn.ModuleList(nn.Sequential(nn.LayerNorm(w), nn.Linear(w, hidden)) for _, _, _, w in self.slices)
+        self.type_embed = nn.Parameter(torch.zeros(len(self.slices), hidden))
+        self.null = nn.Parameter(torch.zeros(1, 1, hidden))
+        self.length = self.slices[-1][2] if self.slices else 0
+
+    def forward(self, cond: Tensor | None, cond_mask: Tensor | None, drop: Tensor | None,
+                batch: int) -> tuple[Tensor, Tensor]:
+        null = self.null.expand(batch, 1, -1)                                           # (B, 1, H)
+        one = torch.ones(batch, 1, dtype=torch.bool, device=null.device)
+        if cond is None or cond.shape[1] == 0:
+            return null, one
+        if cond.shape[1] != self.length or cond.shape[-1] != self.cond_dim:
+            raise ValueError(f"GarmentDiT: packed condition {tuple(cond.shape[1:])} != segments "
+                             f"({self.length}, {self.cond_dim}) of config.cond_segments")
+        B = cond.shape[0]
+        parts = [p(cond[:, a:b, :w].to(null.dtype)) + self.type_embed[k]                  # (B, L_k, H)
+                 for k, ((_, a, b, w), p) in enumerate(zip(self.slices, self.proj))]
+        ctx = torch.cat(parts, dim=1)                                                   # (B, L, H)
+        keep = (torch.ones(B, ctx.shape[1], dtype=torch.bool, device=ctx.device) if cond_mask is None
+                else cond_mask.to(device=ctx.device, dtype=torch.bool))                 # (B, L)
+        if drop is not None:
+            keep = keep & ~drop.to(device=ctx.device, dtype=torch.bool)[:, None]
+        ctx = ctx * keep[..., None].to(ctx.dtype)
+        return torch.cat([null, ctx], dim=1), torch.cat([one, keep], dim=1)             # (B, 1+L, H), (B, 1+L)
+
+
 #################################################################################
 #                              adaLN-Zero DiT block                              #
 #################################################################################
@@ -240,6 +292,9 @@ class DiTConfig:
     time_in_tokens : also add the timestep embedding to every token (the paper's "input = PosEmb(D⊕B) +
         MLP(Z) + timestep"); it always drives adaLN (the release).
     freq_dim : sinusoidal timestep features.
+    cond_segments : several conditions at once, ``((name, length, width), ...)`` (e.g. ``(("text", 64, 384),
+        ("sketch", 64, 128), ("points", 32, 128))``): the context is packed (:class:`MultiConditionEmbedder`,
+        a type embedding per condition); ``cond_dim`` must be the widest. Empty (default) = one condition.
     """
 
     hidden: int = 768
@@ -254,15 +309,26 @@ class DiTConfig:
     geometry_dim: int = GEOMETRY_DIM
     time_in_tokens: bool = True
     freq_dim: int = 256
+    cond_segments: tuple = ()
 
     def __post_init__(self) -> None:
+        segs = tuple((str(n), int(L), int(w)) for n, L, w in self.cond_segments)
+        object.__setattr__(self, "cond_segments", segs)
+        if segs and (self.cond_dim != max(w for _, _, w in segs) or min(min(L, w) for _, L, w in segs) < 1
+                     or len({n for n, _, _ in segs}) != len(segs)):
+            raise ValueError("DiTConfig: cond_segments need distinct names, lengths and widths >= 1, and "
+                             "cond_dim = the widest segment")
         if self.hidden % self.heads:
             raise ValueError(f"DiTConfig: hidden {self.hidden} is not divisible by heads {self.heads}")
         if self.depth < 1 or self.cond_dim < 0 or not 0 < self.geometry_dim < self.token_dim:
             raise ValueError("DiTConfig: need depth >= 1, cond_dim >= 0 and 0 < geometry_dim < token_dim")
 
     def to_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["cond_segments"] = [list(s) for s in self.cond_segments]
+        if not self.cond_segments:
+            d.pop("cond_segments")          # a one-condition config reads as before (old checkpoints)
+        return d
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "DiTConfig":
@@ -280,7 +346,8 @@ class GarmentDiT(nn.Module):
         self.config = c = config
         self.x_embedder = TokenEmbedder(c.hidden, c.geometry_dim, c.token_dim - c.geometry_dim)
         self.t_embedder = TimestepEmbedder(c.hidden, c.freq_dim)
-        self.c_embedder = ConditionEmbedder(c.cond_dim, c.hidden)
+        self.c_embedder = (MultiConditionEmbedder(c.cond_segments, c.cond_dim, c.hidden) if c.cond_segments
+                           else ConditionEmbedder(c.cond_dim, c.hidden))
         self.c_pool = nn.Linear(c.hidden, c.hidden) if c.cond_adaln else None
         self.blocks = nn.ModuleList(DiTBlock(c.hidden, c.heads, c.mlp_ratio, cross=True, gated_cross=c.gated_cross)
                                     for _ in range(c.depth))
@@ -303,6 +370,8 @@ class GarmentDiT(nn.Module):
         nn.init.normal_(self.t_embedder.mlp[0].weight, std=0.02)
         nn.init.normal_(self.t_embedder.mlp[2].weight, std=0.02)
         nn.init.normal_(self.c_embedder.null, std=0.02)
+        if isinstance(self.c_embedder, MultiConditionEmbedder):
+            nn.init.normal_(self.c_embedder.type_embed, std=0.02)
         if self.c_pool is not None:                 # zero: a fresh model ignores the pooled condition
             nn.init.zeros_(self.c_pool.weight)
             nn.init.zeros_(self.c_pool.bias)
