@@ -327,11 +327,10 @@ stages:
     - embed_text.seed
     outs:
     - data/text
-  train_dit:
-    cmd: garmage stage train_dit
+  train_sketch:
+    cmd: garmage stage train_sketch
     deps:
-    - data/tokens
-    - data/text
+    - data/garmages
     - garmage/__init__.py
     - garmage/config.py
     - garmage/curves.py
@@ -360,8 +359,140 @@ stages:
     - garmage/triangulate.py
     - models/__init__.py
     - models/data.py
+    - models/point_encoder.py
+    - models/point_ops.py
+    - models/sketch_encoder.py
+    - models/train.py
+    - models/vae.py
+    - stages/__init__.py
+    - stages/common.py
+    - stages/train_encoders.py
+    - stages/train_vae.py
+    params:
+    - train_sketch.encoder
+    - train_sketch.dinov2_weights
+    - train_sketch.size
+    - train_sketch.widths
+    - train_sketch.dim
+    - train_sketch.grid
+    - train_sketch.flip
+    - train_sketch.train.steps
+    - train_sketch.train.batch_size
+    - train_sketch.train.lr
+    - train_sketch.train.weight_decay
+    - train_sketch.train.grad_clip
+    - train_sketch.train.warmup_steps
+    - train_sketch.train.seed
+    - train_sketch.train.precision
+    - train_sketch.train.ema_decay
+    - train_sketch.train.log_every
+    - train_sketch.train.max_seconds
+    outs:
+    - checkpoints/sketch
+  train_points:
+    cmd: garmage stage train_points
+    deps:
+    - data/garmages
+    - garmage/__init__.py
+    - garmage/config.py
+    - garmage/curves.py
+    - garmage/decode.py
+    - garmage/frames.py
+    - garmage/garmage_image.py
+    - garmage/garment.py
+    - garmage/io/__init__.py
+    - garmage/io/atomic.py
+    - garmage/io/garmageset.py
+    - garmage/io/garmentcode.py
+    - garmage/io/glb.py
+    - garmage/io/obj.py
+    - garmage/io/safe.py
+    - garmage/io/sidecar.py
+    - garmage/labels.py
+    - garmage/mesh.py
+    - garmage/metrics.py
+    - garmage/modalities/__init__.py
+    - garmage/modalities/boundary.py
+    - garmage/modalities/pointcloud.py
+    - garmage/modalities/preview.py
+    - garmage/modalities/sketch.py
+    - garmage/shards.py
+    - garmage/stitch_codec.py
+    - garmage/triangulate.py
+    - models/__init__.py
+    - models/data.py
+    - models/point_encoder.py
+    - models/point_ops.py
+    - models/sketch_encoder.py
+    - models/train.py
+    - models/vae.py
+    - stages/__init__.py
+    - stages/common.py
+    - stages/train_encoders.py
+    - stages/train_vae.py
+    params:
+    - train_points.n_points
+    - train_points.variants
+    - train_points.mirror
+    - train_points.sa1_centres
+    - train_points.sa1_k
+    - train_points.sa2_centres
+    - train_points.sa2_k
+    - train_points.dim
+    - train_points.train.steps
+    - train_points.train.batch_size
+    - train_points.train.lr
+    - train_points.train.weight_decay
+    - train_points.train.grad_clip
+    - train_points.train.warmup_steps
+    - train_points.train.seed
+    - train_points.train.precision
+    - train_points.train.ema_decay
+    - train_points.train.log_every
+    - train_points.train.max_seconds
+    outs:
+    - checkpoints/points
+  train_dit:
+    cmd: garmage stage train_dit
+    deps:
+    - data/tokens
+    - data/text
+    - checkpoints/sketch
+    - checkpoints/points
+    - garmage/__init__.py
+    - garmage/config.py
+    - garmage/curves.py
+    - garmage/decode.py
+    - garmage/frames.py
+    - garmage/garmage_image.py
+    - garmage/garment.py
+    - garmage/io/__init__.py
+    - garmage/io/atomic.py
+    - garmage/io/garmageset.py
+    - garmage/io/garmentcode.py
+    - garmage/io/glb.py
+    - garmage/io/obj.py
+    - garmage/io/safe.py
+    - garmage/io/sidecar.py
+    - garmage/labels.py
+    - garmage/mesh.py
+    - garmage/metrics.py
+    - garmage/modalities/__init__.py
+    - garmage/modalities/boundary.py
+    - garmage/modalities/pointcloud.py
+    - garmage/modalities/preview.py
+    - garmage/modalities/sketch.py
+    - garmage/shards.py
+    - garmage/stitch_codec.py
+    - garmage/triangulate.py
+    - models/__init__.py
+    - models/conditions.py
+    - models/data.py
     - models/diffusion.py
     - models/dit.py
+    - models/point_encoder.py
+    - models/point_ops.py
+    - models/sketch_encoder.py
     - models/text.py
     - models/train.py
     - models/vae.py
@@ -369,6 +500,7 @@ stages:
     - stages/common.py
     - stages/embed_text.py
     - stages/train_dit.py
+    - stages/train_encoders.py
     - stages/train_vae.py
     params:
     - train_dit.size
@@ -376,6 +508,8 @@ stages:
     - train_dit.geometry_weight
     - train_dit.cond_drop
     - train_dit.val_garments
+    - train_dit.conditions
+    - train_dit.condition_drop
     - train_dit.train.steps
     - train_dit.train.batch_size
     - train_dit.train.lr
@@ -422,9 +556,13 @@ stages:
     - garmage/stitch_codec.py
     - garmage/triangulate.py
     - models/__init__.py
+    - models/conditions.py
     - models/data.py
     - models/diffusion.py
     - models/dit.py
+    - models/point_encoder.py
+    - models/point_ops.py
+    - models/sketch_encoder.py
     - models/text.py
     - models/train.py
     - models/vae.py
@@ -433,6 +571,7 @@ stages:
     - stages/embed_text.py
     - stages/generate.py
     - stages/train_dit.py
+    - stages/train_encoders.py
     - stages/train_vae.py
     params:
     - generate.prompts
@@ -477,9 +616,13 @@ stages:
     - garmage/stitch_codec.py
     - garmage/triangulate.py
     - models/__init__.py
+    - models/conditions.py
     - models/data.py
     - models/diffusion.py
     - models/dit.py
+    - models/point_encoder.py
+    - models/point_ops.py
+    - models/sketch_encoder.py
     - models/text.py
     - models/train.py
     - models/vae.py
@@ -487,8 +630,10 @@ stages:
     - stages/common.py
     - stages/embed_text.py
     - stages/evaluate.py
+    - stages/evaluate_conditions.py
     - stages/generate.py
     - stages/train_dit.py
+    - stages/train_encoders.py
     - stages/train_vae.py
     params:
     - evaluate.points

@@ -114,12 +114,63 @@ embed_text:
   threads: 0
   device: cpu
 
+train_sketch:
+  encoder: trained               # trained (here, the offline default) | dinov2 (dinov2_weights on disk) | auto
+  dinov2_weights: ""             # a transformers Dinov2Model folder (config.json + weights); nothing is downloaded
+  size: 128                      # prepared sketch side (px); 4 stride-2 stages -> an 8 x 8 grid of tokens
+  widths: [16, 32, 64, 128]
+  dim: 128
+  grid: 8
+  flip: true                     # mirrored sketches too (panel labels have no left/right)
+  threads: 0
+  device: cpu
+  train:
+    steps: 250
+    batch_size: 32
+    lr: 0.002
+    weight_decay: 0.0001
+    grad_clip: 1.0
+    warmup_steps: 20
+    ema_decay: 0.99
+    precision: auto
+    seed: 0
+    log_every: 10
+    max_seconds: 150.0           # clock guard only
+    progress: false
+
+train_points:
+  n_points: 512                  # FPS points per cloud
+  variants: 4                    # cached embeddings per garment (0 = whole cloud; others 50-100 % density)
+  mirror: true
+  sa1_centres: 128
+  sa1_k: 16
+  sa2_centres: 32                # = condition tokens per cloud
+  sa2_k: 16
+  dim: 128
+  threads: 0
+  device: cpu
+  train:
+    steps: 200
+    batch_size: 16
+    lr: 0.002
+    weight_decay: 0.0001
+    grad_clip: 1.0
+    warmup_steps: 20
+    ema_decay: 0.99
+    precision: auto
+    seed: 0
+    log_every: 10
+    max_seconds: 150.0           # clock guard only
+    progress: false
+
 train_dit:
   size: cpu                      # cpu (128 wide, 4 deep) | release (768 / 12 / 12) | tiny
   prediction: sample             # sample (x0) | epsilon (paper / release)
   geometry_weight: 7.0           # release: 7
-  cond_drop: 0.1                 # classifier-free guidance dropout
+  cond_drop: 0.1                 # classifier-free guidance dropout (all conditions at once)
   val_garments: 0
+  conditions: [text, sketch, points]   # one DiT, any subset at sampling; [text] = the text-only DiT
+  condition_drop: 0.5            # each condition dropped independently with this probability
   threads: 0
   device: cpu
   train:

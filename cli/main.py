@@ -389,10 +389,14 @@ def cmd_ingest(args: argparse.Namespace) -> int:
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
-    """Garments for one prompt: ``OUT/<garment>/{garmage.npz, tokens.npz, preview.png}`` + ``OUT/index.json``."""
-    prompt = (args.prompt or "").strip()
-    if not prompt:
+    """Garments from a prompt, a sketch and/or a point cloud: ``OUT/<garment>/{garmage.npz, tokens.npz,
+    preview.png}`` + ``OUT/index.json``."""
+    prompt = None if args.prompt is None else args.prompt.strip()
+    if prompt is not None and not prompt:
         _err("generate: --prompt is empty")
+        return 2
+    if prompt is None and args.sketch is None and args.points is None:
+        _err("generate: give --prompt, --sketch and/or --points")
         return 2
     if args.n < 1:
         _err(f"generate: --n must be >= 1, got {args.n}")
@@ -406,22 +410,26 @@ def cmd_generate(args: argparse.Namespace) -> int:
     import torch
 
     from garmage.io.atomic import atomic_write_json
-    from stages.generate import GarmentGenerator, write_outputs
+    from stages.generate import GarmentGenerator, write_conditioned, write_outputs
 
     torch.set_num_threads(args.threads) if args.threads else None
     model = Path(args.model)
     try:
         gen = GarmentGenerator.from_dirs(model / "dit", model / "vae")
-        emb = gen.encode([prompt])
+        cond = gen.condition(prompt, args.sketch, args.points)          # every input checked before writing
     except (FileNotFoundError, KeyError, ValueError, OSError, ImportError) as e:
         _err(f"generate: {one_line(e)}")
         return 2
-    if bool(emb.truncated[0]):
+    if cond[2]:
         _err(f"generate: the prompt is longer than the text encoder takes ({gen.encoder.max_tokens} tokens): "
              f"truncated")
     out = Path(args.out)
     with torch.no_grad():
-        items = write_outputs(out, gen, [prompt], args.n, [args.seed], args.steps, args.guidance)
+        if args.sketch is None and args.points is None:
+            items = write_outputs(out, gen, [prompt], args.n, [args.seed], args.steps, args.guidance)
+        else:
+            items = write_conditioned(out, gen, args.n, args.seed, args.steps, args.guidance, prompt=prompt,
+                                      sketch=args.sketch, points=args.points)
     atomic_write_json(out / "index.json", {"garments": items, "steps": args.steps, "guidance": args.guidance,
                                            "sampler": "ddim", "model": str(model)})
     print(json.dumps({"out": str(out), "garments": len(items), "panels": [it["panels"] for it in items]}))
@@ -565,8 +573,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("profile", help="e.g. profiles/paper.yaml (then: garmage params profiles/paper.yaml > params.yaml)")
     p.set_defaults(func=cmd_params)
 
-    p = sub.add_parser("generate", help="garments from a text prompt with the trained DiT + VAE")
-    p.add_argument("--prompt", required=True, help='e.g. "dress, a-line, mini length"')
+    p = sub.add_parser("generate", help="garments from a prompt, a line-art sketch and/or a point cloud (DiT + VAE)")
+    p.add_argument("--prompt", help='e.g. "dress, a-line, mini length"')
+    p.add_argument("--sketch", help="a line drawing (PNG/JPEG, any size, dark lines on white)")
+    p.add_argument("--points", help="a point cloud (.ply/.obj/.xyz/.pcd) in metres, avatar frame (Y up, feet at 0)")
     p.add_argument("--n", type=int, default=4, help="garments to generate (default 4)")
     p.add_argument("--seed", type=int, default=0, help="the same seed gives the same bytes (default 0)")
     p.add_argument("--out", required=True, help="output folder")

@@ -266,13 +266,19 @@ class PointEncoder(nn.Module):
 #################################################################################
 
 class SegLoss:
-    """``loss_fn(model, PointBatch)``: per-point cross-entropy (label -1 ignored); also ``accuracy``."""
+    """``loss_fn(model, PointBatch)``: per-point cross-entropy (label -1 ignored), optionally class-weighted
+    (``weight (n_labels,)``, e.g. inverse square-root frequency so that small panels — cuffs, collars —
+    count); also ``accuracy``."""
+
+    def __init__(self, weight: Tensor | None = None):
+        self.weight = weight
 
     def __call__(self, model: nn.Module, batch: PointBatch) -> dict[str, Tensor]:
         core = getattr(model, "module", model)
         logits = core.features(batch.points)["logits"]                          # (B, N, L)
+        w = None if self.weight is None else self.weight.to(logits.device)
         loss = F.cross_entropy(logits.float().reshape(-1, logits.shape[-1]), batch.labels.reshape(-1),
-                               ignore_index=-1)
+                               weight=w, ignore_index=-1)
         with torch.no_grad():
             ok = batch.labels >= 0
             acc = (logits.argmax(-1) == batch.labels)[ok].float().mean()

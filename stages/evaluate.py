@@ -17,6 +17,11 @@ guessing from the training categories' frequencies), length ordering (Spearman o
 mini > knee > midi > maxi over dress and skirt prompts) and sleeve presence (sleeveless vs long sleeves
 classified by arm span, threshold = the midpoint of the training garments' medians).
 
+Sketch and point-cloud conditions (a multi-condition DiT): :mod:`stages.evaluate_conditions` — per
+condition the same MMD / COV / JSD and the Chamfer (mm) of each generated garment to the garment its
+sketch / points came from, against the unconditional DiT and nearest-neighbour retrieval by the same
+encoder (``conditions`` in the report, ``cond_<condition>_<metric>`` in ``generation.json``).
+
 Writes ``outputs/evaluate/``: ``generation.json`` (the flat metrics; the runner copies it to the DVC
 metrics file ``metrics/generation.json`` of the registry entry), ``report.json`` (everything, nested) and
 ``manifest.json``.
@@ -205,6 +210,11 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
                        "hem_height_m": {L: float(np.nanmean(per[:, i])) for i, L in enumerate(LENGTHS)},
                        "arm_span_m": {"sleeveless": float(np.nanmean(span[~truth])),
                                       "long_sleeves": float(np.nanmean(span[truth]))}}
+    # -- sketch / point-cloud conditions (a multi-condition DiT; stages/evaluate_conditions.py) --------
+    from stages.evaluate_conditions import evaluate_conditions
+
+    conditions = evaluate_conditions(gen, garmages_dir, ref, train, ref_pts, (lo, hi), ref_occ, points=P,
+                                     grid=cfg.grid, steps=cfg.steps, guidance=cfg.guidance, seed=cfg.seed)
     d, c_, u, tc = table["dit"], table["panel_shuffle"], table["untrained"], table["train_copy"]
     targets = {
         "beats_panel_shuffle": bool(d["mmd"] < c_["mmd"] and d["cov"] > c_["cov"] and d["jsd"] < c_["jsd"]),
@@ -219,11 +229,13 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
         **{f"{k}_{lab}": v for lab, row in cond.items() for k, v in row.items() if isinstance(v, float)},
         "reference_garments": float(n), "points": float(P), "repeats": float(cfg.repeats),
         "targets_met": float(sum(targets.values())), "targets": float(len(targets)),
+        **{f"cond_{c}_{k}": v for c, row in conditions.items() if isinstance(row, dict)
+           for k, v in row.items() if isinstance(v, float)},
     }
     said = []
     if n < cfg.min_reference:
         said.append(f"the reference set (val + test) holds {n} garments, fewer than {cfg.min_reference}")
-    report = {"methods": table, "conditioning": cond, "targets": targets, "reference": {
+    report = {"methods": table, "conditioning": cond, "conditions": conditions, "targets": targets, "reference": {
         "garments": n, "splits": ["val", "test"], "dataset": str(garmages_dir),
         "sleeve_threshold_m": thr, "warnings": said}, "config": to_dict(cfg)}
     with staged_output(out_dir) as tmp:

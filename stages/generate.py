@@ -125,9 +125,12 @@ class GarmentGenerator:
     Build with :meth:`from_dirs`; ``encoder`` may be passed in to share one text encoder.
     """
 
-    def __init__(self, model, gen: dict[str, Any], stats, text: dict[str, Any], vae, encoder=None):
+    def __init__(self, model, gen: dict[str, Any], stats, text: dict[str, Any], vae, encoder=None,
+                 dit_dir: str | os.PathLike | None = None):
         self.model, self.gen, self.stats, self.text, self.vae = model.eval(), gen, stats, text, vae.eval()
         self._encoder = encoder
+        self.dit_dir = Path(dit_dir) if dit_dir is not None else None
+        self._cond_encoders: dict[str, Any] = {}
 
     @classmethod
     def from_dirs(cls, dit_dir: str | os.PathLike, vae_dir: str | os.PathLike, encoder=None) -> "GarmentGenerator":
@@ -137,7 +140,7 @@ class GarmentGenerator:
         if not (Path(vae_dir) / "model.pt").is_file() or not (Path(vae_dir) / "config.json").is_file():
             raise FileNotFoundError(f"{Path(vae_dir) / 'model.pt'}: missing (not a train_vae checkpoint folder)")
         model, gen, stats, text = load_dit(dit_dir)
-        return cls(model, gen, stats, text, load_vae(vae_dir), encoder)
+        return cls(model, gen, stats, text, load_vae(vae_dir), encoder, dit_dir=dit_dir)
 
     @property
     def encoder(self):
@@ -157,8 +160,108 @@ class GarmentGenerator:
         return self._encoder
 
     def encode(self, prompts: Sequence[str]):
-        """:class:`models.text.TextEmbedding` of the prompts (``truncated`` flags the ones cut)."""
-        return self.encoder.encode(list(prompts))
+        """:class:`models.text.TextEmbedding` of the prompts (``truncated`` flags the ones cut); for a
+        multi-condition DiT its tokens are already packed in the DiT's context layout (text only)."""
+        emb = self.encoder.encode(list(prompts))
+        if self.segments:
+            import dataclasses
+
+            from models.conditions import pack_conditions
+
+            cond, mask = pack_conditions(self.segments, {"text": (emb.tokens, emb.mask)}, len(prompts))
+            emb = dataclasses.replace(emb, tokens=cond, mask=mask)
+        return emb
+
+    # -- sketch / point-cloud conditions (multi-condition DiT) -----------------------------------------
+    @property
+    def segments(self) -> tuple:
+        """The DiT's condition segments ``((name, length, width), ...)``; ``()`` for a one-condition DiT."""
+        return tuple(getattr(self.model.config, "cond_segments", ()))
+
+    @property
+    def conditions(self) -> tuple[str, ...]:
+        """The conditions this DiT takes (``("text",)`` for a text-only DiT)."""
+        return tuple(n for n, *_ in self.segments) or ("text",)
+
+    def _cond_encoder(self, name: str):
+        if name not in self._cond_encoders:
+            if name not in self.conditions:
+                raise ValueError(f"this DiT was trained on {', '.join(self.conditions)} only: it takes no {name} "
+                                 f"(train_dit.conditions)")
+            d = (self.dit_dir or Path(".")) / "encoders" / name
+            if not (d / "encoder.json").is_file():
+                raise FileNotFoundError(f"{d / 'encoder.json'}: missing (the DiT folder lacks its {name} encoder)")
+            info = json.loads((d / "encoder.json").read_text())
+            if name == "sketch":
+                from models.sketch_encoder import load_sketch_encoder
+
+                enc = load_sketch_encoder(info["encoder"], d, info.get("dinov2_weights") or None)
+            else:
+                from models.point_encoder import load_point_encoder
+
+                enc = load_point_encoder(d)
+            self._cond_encoders[name] = (enc, info)
+        return self._cond_encoders[name]
+
+    def sketch_tokens(self, sketch) -> np.ndarray:
+        """A line drawing -> (1, 64, C) tokens. ``sketch``: an image path (PNG/JPEG, any size) or an image array
+        ((H, W) / (H, W, 3|4) uint8, or float in [0, 1]), dark lines on white, any size; prepared by
+        :func:`models.sketch_encoder.prepare_sketch` (cropped to the ink, centred, thinned)."""
+        from models.sketch_encoder import prepare_sketch, read_sketch
+
+        enc, info = self._cond_encoder("sketch")
+        S, fill, lw = int(info["size"]), float(info["fill"]), int(info["line_px"])
+        ink = (read_sketch(sketch, S, fill, lw) if isinstance(sketch, (str, os.PathLike))
+               else prepare_sketch(np.asarray(sketch), S, fill, lw))
+        return enc.encode(ink[None])
+
+    def point_tokens(self, points) -> np.ndarray:
+        """A point cloud -> (1, 32, C) tokens. ``points``: a ``.ply`` / ``.obj`` / ``.xyz`` / ``.pcd`` path or
+        a (P, 3) array, metres, avatar frame (see :func:`models.point_encoder.prepare_points`)."""
+        from models.point_encoder import prepare_points, read_points
+
+        enc, info = self._cond_encoder("points")
+        n = int(info["n_points"])
+        pts = read_points(points, n) if isinstance(points, (str, os.PathLike)) else prepare_points(points, n)
+        return enc.encode(pts)
+
+    def condition(self, prompt: str | None = None, sketch=None, points=None):
+        """Packed context of any subset of conditions: ``(cond (1, L, C), mask (1, L), truncated)``.
+        A one-condition (text) DiT takes a prompt only."""
+        import torch
+
+        if not self.segments:
+            if sketch is not None or points is not None:
+                raise ValueError("this DiT was trained on text only: it takes no sketch or points "
+                                 "(train_dit.conditions)")
+            if prompt is None:
+                return None, None, False
+            emb = self.encoder.encode([prompt])
+            return emb.tokens, emb.mask, bool(emb.truncated[0])
+        from models.conditions import pack_conditions
+
+        parts: dict[str, Any] = {}
+        trunc = False
+        if prompt is not None:
+            if "text" not in self.conditions:
+                raise ValueError(f"this DiT was trained on {', '.join(self.conditions)} only: it takes no prompt")
+            emb = self.encoder.encode([prompt])
+            parts["text"], trunc = (emb.tokens, emb.mask), bool(emb.truncated[0])
+        if sketch is not None:
+            parts["sketch"] = torch.from_numpy(self.sketch_tokens(sketch))
+        if points is not None:
+            parts["points"] = torch.from_numpy(self.point_tokens(points))
+        cond, mask = pack_conditions(self.segments, parts, 1)
+        return cond, mask, trunc
+
+    def generate_from(self, n: int, *, prompt: str | None = None, sketch=None, points=None, seed: int = 0,
+                      steps: int = 50, guidance: float = 2.0, sampler: str = "ddim"):
+        """``n`` garments from any subset of a prompt, a sketch and a point cloud (none = unconditional), one
+        generator seeded ``seed``. Returns the garments (:meth:`to_garments`) and whether the prompt was cut."""
+        cond, mask, trunc = self.condition(prompt, sketch, points)
+        toks = self.sample_tokens(cond, mask, n, seed=seed, steps=steps, guidance=guidance if cond is not None
+                                  else 1.0, sampler=sampler)
+        return self.to_garments(toks), trunc
 
     def sample_tokens(self, cond, cond_mask, n: int, *, seed: int, steps: int = 50, guidance: float = 2.0,
                       sampler: str = "ddim", model=None):
@@ -322,6 +425,25 @@ def write_outputs(folder: Path, generator: GarmentGenerator, prompts: Sequence[s
             files = write_garment(folder, g, gid, p, s, k, steps=steps, guidance=guidance, sampler=sampler)
             items.append({"id": gid, "prompt": p, "category": category_of(p), "seed": int(s), "sample": k,
                           "panels": int(len(g["images"])), "truncated": bool(trunc[k]), "files": files})
+    return items
+
+
+def write_conditioned(folder: Path, generator: GarmentGenerator, n: int, seed: int, steps: int, guidance: float, *,
+                      prompt: str | None = None, sketch: str | os.PathLike | None = None,
+                      points: str | os.PathLike | None = None, sampler: str = "ddim") -> list[dict[str, Any]]:
+    """``n`` garments from any subset of a prompt, a sketch file and a point-cloud file into ``folder`` (as
+    :func:`write_outputs`); the ``index.json`` entries name the condition files."""
+    gs, trunc = generator.generate_from(n, prompt=prompt, sketch=sketch, points=points, seed=seed, steps=steps,
+                                        guidance=guidance, sampler=sampler)
+    given = {k: str(v) for k, v in (("sketch", sketch), ("points", points)) if v is not None}
+    label = prompt or " + ".join(f"{k} {Path(v).name}" for k, v in given.items()) or "unconditional"
+    items = []
+    for k, g in enumerate(gs):
+        gid = f"{slug(label)}-s{seed}-{k}"
+        files = write_garment(folder, g, gid, label, seed, k, steps=steps, guidance=guidance, sampler=sampler,
+                              **{f"{c}_file": v for c, v in given.items()})
+        items.append({"id": gid, "prompt": prompt or "", **given, "seed": int(seed), "sample": k,
+                      "panels": int(len(g["images"])), "truncated": bool(trunc), "files": files})
     return items
 
 

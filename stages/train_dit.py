@@ -13,6 +13,14 @@ steps and at the end. Writes ``checkpoints/dit/``::
     generator.json  what sampling needs: diffusion config, clip range, keep-mask threshold, panel slots
     metrics.json    val loss (and its parts), first/last train loss
     history.json    per-logged-step training losses        manifest.json
+
+Multi-condition (``conditions`` lists more than ``text``): ``sketch_dir`` / ``points_dir`` are the
+``train_sketch`` / ``train_points`` outputs; their cached tokens join the captions' in one packed context
+(:mod:`models.conditions`, a type embedding per condition, ``DiTConfig.cond_segments``), each condition
+dropped independently with ``condition_drop`` (and all of them with ``cond_drop``), so any subset works at
+sampling. Sample ``(v, g)`` pairs caption variant ``v`` with sketch view / point variant ``v mod V``.
+Also writes ``conditions.json`` (the segments) and ``encoders/{sketch,points}/`` (the encoders' weights and
+preprocessing, so that the folder alone turns a user's drawing or point cloud into tokens).
 """
 
 from __future__ import annotations
@@ -35,6 +43,10 @@ from models.train import TrainConfig
 from stages.common import StageReport, staged_output, write_manifest
 
 
+#: The conditions a DiT can be trained on (``train_dit.conditions``).
+CONDITIONS = ("text", "sketch", "points")
+
+
 def _dit_train_default() -> TrainConfig:
     return TrainConfig(steps=1500, batch_size=32, lr=2e-3, weight_decay=0.0, grad_clip=1.0, warmup_steps=50,
                        precision="auto", seed=0, ema_decay=0.999, log_every=10, val_every=250,
@@ -51,6 +63,9 @@ class DiTStageConfig:
     geometry_weight : weight of the D ⊕ B error against the latent error (release: 7).
     cond_drop : probability of training a sample with the null condition (classifier-free guidance).
     val_garments : at most this many val-split garments in the val loss (0 = all).
+    conditions : the conditions of the DiT: ``[text]`` (the text-only DiT) or any non-empty subset of
+        ``text``, ``sketch``, ``points`` (one multi-condition DiT).
+    condition_drop : multi-condition: each condition's independent dropout probability.
     threads, device : torch threads (0 = one per core) and device.
     train : the loop's :class:`models.train.TrainConfig` (release: AdamW 5e-4; here lr 2e-3, clip 1, EMA).
     """
@@ -60,11 +75,20 @@ class DiTStageConfig:
     geometry_weight: float = 7.0
     cond_drop: float = 0.1
     val_garments: int = 0
+    conditions: tuple[str, ...] = ("text",)
+    condition_drop: float = 0.5
     threads: int = 0
     device: str = "cpu"
     train: TrainConfig = field(default_factory=_dit_train_default)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "conditions", tuple(str(c) for c in self.conditions))
+        if (not self.conditions or len(set(self.conditions)) != len(self.conditions)
+                or not set(self.conditions) <= set(CONDITIONS)):
+            raise ConfigError(f"train_dit.conditions: a non-empty subset of {', '.join(CONDITIONS)} without "
+                              f"repeats, got {list(self.conditions)}")
+        if not 0 <= self.condition_drop < 1:
+            raise ConfigError(f"train_dit.condition_drop: must be in [0, 1), got {self.condition_drop}")
         if self.size not in ("cpu", "release", "tiny"):
             raise ConfigError(f"train_dit.size: must be cpu, release or tiny, got {self.size!r}")
         if self.prediction not in ("sample", "epsilon"):
@@ -112,10 +136,56 @@ def _fingerprint_file(p: Path) -> str:
     return sha256_file(p)[:16]
 
 
+def condition_sources(conditions: tuple[str, ...], d: dict[str, Any], text_dir: str | os.PathLike,
+                      sketch_dir: str | os.PathLike | None, points_dir: str | os.PathLike | None):
+    """The segments and per-garment condition arrays of a multi-condition DiT, aligned with ``d["ids"]``.
+
+    Returns ``segments ((name, length, width), ...)`` and name -> ``(tokens (V_k, G, L_k, C_k), mask
+    (V_k, G, L_k))``. The text segment is ``max_tokens_effective`` long (a user's prompt can be longer than
+    any caption), sketch / points as cached.
+    """
+    from stages.train_encoders import load_embeddings
+
+    ids = d["ids"].tolist()
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    segs = []
+    for name in conditions:
+        if name == "text":
+            enc = json.loads((Path(text_dir) / "encoder.json").read_text())
+            L = int(enc.get("max_tokens_effective", enc.get("length", d["cond"].shape[2])))
+            out[name] = (d["cond"], d["cond_mask"])
+            segs.append((name, max(L, int(d["cond"].shape[2])), int(d["cond"].shape[-1])))
+            continue
+        folder = sketch_dir if name == "sketch" else points_dir
+        if folder is None:
+            raise ValueError(f"train_dit: conditions include {name} but no {name}_dir was given")
+        e = load_embeddings(folder)
+        where = {g: i for i, g in enumerate(e["ids"].tolist())}
+        missing = [g for g in ids if g not in where]
+        if missing:
+            raise ValueError(f"{Path(folder) / 'embeddings.npz'}: no {name} embedding for {len(missing)} garment(s), "
+                             f"e.g. {missing[0]!r} (re-run train_{name} on the same dataset)")
+        idx = np.array([where[g] for g in ids], np.int64)
+        out[name] = (e["tokens"][:, idx], e["mask"][:, idx])
+        segs.append((name, int(e["tokens"].shape[2]), int(e["tokens"].shape[3])))
+    return tuple(segs), out
+
+
+def _per_sample(src: dict[str, tuple[np.ndarray, np.ndarray]], rows: np.ndarray, V: int):
+    """(variant v, garment rows[j]) samples, variant-major: condition k takes its variant ``v mod V_k``."""
+    out = {}
+    for k, (tok, m) in src.items():
+        vk = tok.shape[0]
+        out[k] = (np.concatenate([tok[v % vk, rows] for v in range(V)]),
+                  np.concatenate([m[v % vk, rows] for v in range(V)]))
+    return out
+
+
 def train_dit(cfg: DiTStageConfig, tokens_dir: str | os.PathLike, text_dir: str | os.PathLike,
               out_dir: str | os.PathLike, on_metrics: Callable[[int, dict[str, float]], None] | None = None,
               state_dir: str | os.PathLike | None = None,
-              warn: Callable[[str], None] | None = None) -> StageReport:
+              warn: Callable[[str], None] | None = None, sketch_dir: str | os.PathLike | None = None,
+              points_dir: str | os.PathLike | None = None) -> StageReport:
     """Train the DiT on the train split, tracking the val loss; see the module docstring.
 
     state_dir : the loop's persistent ``checkpoint.pt`` folder (resume; removed once the outputs are in
@@ -151,16 +221,29 @@ def train_dit(cfg: DiTStageConfig, tokens_dir: str | os.PathLike, text_dir: str 
     cond_tr = d["cond"][:, tr].reshape(V * len(tr), *d["cond"].shape[2:])
     cmask_tr = d["cond_mask"][:, tr].reshape(V * len(tr), d["cond_mask"].shape[2])
     bs = min(tc.batch_size, len(tok_tr))
-    data = token_batches(tok_tr, msk_tr, bs, stats=stats, cond=cond_tr, cond_mask=cmask_tr, seed=tc.seed)
     dcfg = cfg.diffusion()
-    mcfg = dit_config(cfg.size, cond_dim=int(d["cond"].shape[-1]), max_panels=int(d["tokens"].shape[1]))
+    multi = cfg.conditions != ("text",)
+    if multi:
+        from models.conditions import ConditionDropLoss, condition_batches, pack_conditions
+
+        segs, src = condition_sources(cfg.conditions, d, text_dir, sketch_dir, points_dir)
+        data = condition_batches(tok_tr, msk_tr, bs, segs, _per_sample(src, tr, V), stats=stats, seed=tc.seed)
+        mcfg = dit_config(cfg.size, cond_dim=max(w for *_, w in segs), max_panels=int(d["tokens"].shape[1]),
+                          cond_segments=segs)
+        vcond, vmask = pack_conditions(segs, {k: (t[0, va].astype(np.float32), m[0, va]) for k, (t, m) in src.items()},
+                                       len(va))
+    else:
+        data = token_batches(tok_tr, msk_tr, bs, stats=stats, cond=cond_tr, cond_mask=cmask_tr, seed=tc.seed)
+        mcfg = dit_config(cfg.size, cond_dim=int(d["cond"].shape[-1]), max_panels=int(d["tokens"].shape[1]))
+        vcond, vmask = torch.from_numpy(d["cond"][0, va]), torch.from_numpy(d["cond_mask"][0, va])
     seed_everything(tc.seed)
     model = GarmentDiT(mcfg)
     loss = DiTLoss(dcfg)
+    if multi:
+        loss = ConditionDropLoss(loss, segs, {k: cfg.condition_drop for k in cfg.conditions})
     diff = Diffusion(dcfg)
     vb = TokenBatch(torch.from_numpy(pad_tokens(d["tokens"][va], d["mask"][va], stats)),
-                    torch.from_numpy(d["mask"][va]), torch.from_numpy(d["cond"][0, va]),
-                    torch.from_numpy(d["cond_mask"][0, va]))
+                    torch.from_numpy(d["mask"][va]), vcond, vmask)
 
     @torch.no_grad()
     def val_fn(m) -> dict[str, float]:
@@ -179,7 +262,9 @@ def train_dit(cfg: DiTStageConfig, tokens_dir: str | os.PathLike, text_dir: str 
 
     tcfg = replace(tc, batch_size=bs, early_stop_metric="val_loss")
     fp = fingerprint(mcfg.to_dict(), dataclasses.asdict(dcfg), _fingerprint_file(Path(tokens_dir) / "tokens.npz"),
-                     _fingerprint_file(Path(text_dir) / "captions.npz"), sorted(d["ids"][tr].tolist()))
+                     _fingerprint_file(Path(text_dir) / "captions.npz"), sorted(d["ids"][tr].tolist()),
+                     *([cfg.condition_drop] + [_fingerprint_file(Path(f) / "embeddings.npz") for f in
+                                               (sketch_dir, points_dir) if f is not None] if multi else []))
     said: list[str] = []
 
     def _warn(msg: str) -> None:
@@ -202,6 +287,8 @@ def train_dit(cfg: DiTStageConfig, tokens_dir: str | os.PathLike, text_dir: str 
                "latent_var": latent_var_threshold(d["raw"][tr], d["mask"][tr]),
                "train_garments": int(len(tr)), "val_garments": int(len(va)), "caption_variants": int(V)}
         atomic_write_json(tmp / "generator.json", gen)
+        if multi:
+            _write_conditions(tmp, cfg, segs, {"sketch": sketch_dir, "points": points_dir})
         hist = list(res.history)
         atomic_write_json(tmp / "history.json", hist)
         n10 = max(1, len(hist) // 10)
@@ -226,6 +313,20 @@ def train_dit(cfg: DiTStageConfig, tokens_dir: str | os.PathLike, text_dir: str 
         "history": hist, "model": model, "metrics": metrics, "tags": {"precision": res.precision},
         "reference": {"tokens": _fingerprint_file(Path(tokens_dir) / "tokens.npz"), "val_garments": int(len(va))},
     })
+
+
+def _write_conditions(tmp: Path, cfg: DiTStageConfig, segs, dirs: dict[str, Any]) -> None:
+    """``conditions.json`` and ``encoders/<name>/`` (weights + preprocessing of each non-text encoder)."""
+    for name in cfg.conditions:
+        if name == "text":
+            continue
+        dst = tmp / "encoders" / name
+        dst.mkdir(parents=True, exist_ok=True)
+        for f in ("model.pt", "config.json", "encoder.json"):
+            if (Path(dirs[name]) / f).is_file():
+                shutil.copy2(Path(dirs[name]) / f, dst / f)
+    atomic_write_json(tmp / "conditions.json", {"conditions": list(cfg.conditions), "segments": [list(s) for s in segs],
+                                               "condition_drop": cfg.condition_drop})
 
 
 def load_dit(checkpoint_dir: str | os.PathLike):

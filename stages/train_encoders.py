@@ -353,26 +353,31 @@ def train_sketch(cfg: SketchStageConfig, garmages_dir: str | os.PathLike, out_di
 #                                   train_points                                 #
 #################################################################################
 
-def point_variants(points: np.ndarray, n_points: int, variants: int, seed: int) -> np.ndarray:
-    """(V, n, 3) normalised FPS subsets of one garment's cloud: variant 0 is :func:`prepare_points` of the
-    whole cloud (the inference path), variant ``v > 0`` first keeps a random 50-100 % of the points."""
+def point_variants(clouds: list[np.ndarray], n_points: int, variants: int, seed: int) -> np.ndarray:
+    """(G, V, n, 3) normalised FPS subsets of every garment's cloud (batched FPS over garments of equal size).
+    Variant 0 is :func:`models.point_encoder.prepare_points` of the whole cloud (the inference path);
+    variant ``v > 0`` first keeps a random 50-100 % of the points (the paper's varying densities)."""
     import torch
 
     from models.point_encoder import prepare_points
     from models.point_ops import farthest_point_sample
 
-    base = prepare_points(points, n_points, name="pc_points")
-    out = [base]
-    if variants > 1:
-        rng = np.random.default_rng(seed)
-        q = prepare_points(points, len(points), name="pc_points")               # normalised, all points
-        for _ in range(variants - 1):
-            keep = rng.permutation(len(q))[: max(n_points, int(len(q) * rng.uniform(0.5, 1.0)))]
-            sub = q[keep]
-            idx = farthest_point_sample(torch.from_numpy(sub)[None], min(n_points, len(sub)))[0].numpy()
-            out.append(sub[idx])
-    n = min(len(o) for o in out)
-    return np.stack([o[:n] for o in out])
+    q = np.stack([prepare_points(c, len(c), name="pc_points") for c in clouds])  # (G, P, 3) normalised
+    G, P, _ = q.shape
+    rng = np.random.default_rng(seed)
+    out = []
+    for v in range(variants):
+        mask = np.ones((G, P), bool)
+        if v > 0:
+            keep = rng.uniform(0.5, 1.0, G)
+            mask = rng.random((G, P)) < keep[:, None]
+            mask[np.arange(G), rng.integers(0, P, G)] = True
+        order = np.argsort(~mask, axis=1, kind="stable") if v > 0 else np.tile(np.arange(P), (G, 1))
+        qs = np.take_along_axis(q, order[..., None], 1)                             # kept points first
+        ms = np.take_along_axis(mask, order, 1)
+        idx = farthest_point_sample(torch.from_numpy(qs), min(n_points, P), torch.from_numpy(ms)).numpy()
+        out.append(np.take_along_axis(qs, idx[..., None], 1))                       # (G, n, 3)
+    return np.stack(out, 1)
 
 
 def train_points(cfg: PointStageConfig, garmages_dir: str | os.PathLike, out_dir: str | os.PathLike,
@@ -400,19 +405,18 @@ def train_points(cfg: PointStageConfig, garmages_dir: str | os.PathLike, out_dir
     ids, splits = [r[0] for r in recs], np.array([r[1] for r in recs])
     from scipy.spatial import cKDTree
 
-    pts, labs = [], []
-    for g, (gid, _, a) in enumerate(recs):
-        P = np.asarray(a["pc_points"])
-        if len(P) < cfg.n_points:
-            raise ValueError(f"{gid}: {len(P)} cloud points, fewer than train_points.n_points {cfg.n_points} "
-                             f"(raise rasterize.point_cloud_points)")
+    clouds = [np.asarray(a["pc_points"]) for _, _, a in recs]
+    for (gid, _, _), c in zip(recs, clouds):
+        if len(c) < cfg.n_points or len(c) != len(clouds[0]):
+            raise ValueError(f"{gid}: {len(c)} cloud points; every garment needs the same count, at least "
+                             f"train_points.n_points {cfg.n_points} (rasterize.point_cloud_points)")
+    pts_a = point_variants(clouds, cfg.n_points, cfg.variants, seed=cfg.train.seed)  # (G, V, n, 3)
+    labs = []
+    for (_, _, a), c, v in zip(recs, clouds, pts_a):
         lab = np.asarray(a["labels"])[np.asarray(a["pc_panel"])]
-        V = point_variants(P, cfg.n_points, cfg.variants, seed=cfg.train.seed * 100003 + g)
         # labels of the chosen points: their original point's (the subsets are points of the cloud)
-        near = cKDTree(P - ORIGIN).query(V.reshape(-1, 3))[1]
-        pts.append(V)
-        labs.append(lab[near].reshape(V.shape[:2]))
-    pts_a, lab_a = np.stack(pts), np.stack(labs)                                # (G, V, n, 3), (G, V, n)
+        labs.append(lab[cKDTree(c - ORIGIN).query(v.reshape(-1, 3))[1]].reshape(v.shape[:2]))
+    lab_a = np.stack(labs)                                                      # (G, V, n)
     t_prep = time.perf_counter() - t0
     tr = np.flatnonzero(splits == "train")
     if len(tr) == 0:
@@ -435,7 +439,10 @@ def train_points(cfg: PointStageConfig, garmages_dir: str | os.PathLike, out_dir
     model = PointEncoder(mc)
     fp = fingerprint(mc.to_dict(), dataset_fingerprint(garmages_dir), cfg.variants, cfg.mirror)
     with staged_output(out_dir) as tmp:
-        res = train(model, SegLoss(), batches, replace(tc, batch_size=bs), out_dir=tmp, state_dir=state_dir,
+        freq = np.bincount(Y.ravel(), minlength=len(LABELS)).astype(np.float64)
+        weight = np.where(freq > 0, (freq.sum() / np.maximum(freq, 1)) ** 0.5, 0.0)  # rare labels count more
+        weight = weight / weight[freq > 0].mean()
+        res = train(model, SegLoss(torch.tensor(weight, dtype=torch.float32)), batches, replace(tc, batch_size=bs), out_dir=tmp, state_dir=state_dir,
                     resume=state_dir is not None, fingerprint=fp, on_metrics=on_metrics, warn=_warn, device=device,
                     model_config=mc.to_dict())
         (tmp / "checkpoint.pt").unlink(missing_ok=True)
@@ -444,10 +451,15 @@ def train_points(cfg: PointStageConfig, garmages_dir: str | os.PathLike, out_dir
         nl = len(LABELS)
         metrics: dict[str, Any] = {}
         t1 = time.perf_counter()
+        toks, preds = [], []
         with torch.no_grad():
-            feats = [model.features(torch.from_numpy(pts_a[:, v])) for v in range(pts_a.shape[1])]
-        tokens = np.stack([f["tokens"].numpy() for f in feats])                # (V, G, S2, dim)
-        pred0 = feats[0]["logits"].argmax(-1).numpy()                           # (G, n) variant 0
+            for v in range(pts_a.shape[1]):
+                fs = [model.features(torch.from_numpy(np.ascontiguousarray(pts_a[i:i + 32, v])))
+                      for i in range(0, len(pts_a), 32)]
+                toks.append(np.concatenate([f["tokens"].numpy() for f in fs]))
+                preds.append(np.concatenate([f["logits"].argmax(-1).numpy() for f in fs]))
+        tokens = np.stack(toks)                                                 # (V, G, S2, dim)
+        pred0 = preds[0]                                                        # (G, n) variant 0
         embed_s = time.perf_counter() - t1
         per_class: dict[str, dict[str, float]] = {}
         for split in ("val", "test"):
