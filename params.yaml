@@ -122,7 +122,7 @@ train_sketch:
   dim: 128
   grid: 8
   flip: true                     # mirrored sketches too (panel labels have no left/right)
-  threads: 0
+  threads: 1                     # train_sketch and train_points run side by side: one core each
   device: cpu
   train:
     steps: 250
@@ -135,7 +135,7 @@ train_sketch:
     precision: auto
     seed: 0
     log_every: 10
-    max_seconds: 150.0           # clock guard only
+    max_seconds: 300.0           # clock guard only (the steps bind on 2 idle cores)
     progress: false
 
 train_points:
@@ -147,7 +147,7 @@ train_points:
   sa2_centres: 32                # = condition tokens per cloud
   sa2_k: 16
   dim: 128
-  threads: 0
+  threads: 1                     # one core each (see train_sketch)
   device: cpu
   train:
     steps: 200
@@ -160,7 +160,7 @@ train_points:
     precision: auto
     seed: 0
     log_every: 10
-    max_seconds: 150.0           # clock guard only
+    max_seconds: 300.0           # clock guard only (the steps bind on 2 idle cores)
     progress: false
 
 train_dit:

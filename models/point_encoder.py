@@ -236,8 +236,10 @@ class PointEncoder(nn.Module):
         return {"tokens": tokens, "centres": c2, "logits": self.seg_head(u0)}   # (B, N, n_labels)
 
     def forward(self, xyz: Tensor) -> Tensor:
-        """xyz (B, N, 3) normalised -> condition tokens (B, sa2_centres, dim)."""
-        return self.features(xyz)["tokens"]
+        """xyz (B, N, 3) normalised -> condition tokens (B, sa2_centres, dim) (set abstraction only)."""
+        c1, f1 = self.sa1(xyz, None)                                            # (B, S1, 3), (B, S1, W1)
+        c2, f2 = self.sa2(c1, f1)                                               # (B, S2, 3), (B, S2, W2)
+        return self.norm(self.token_feat(f2) + self.token_pos(c2))              # (B, S2, dim)
 
     @torch.no_grad()
     def encode(self, points: np.ndarray | list[np.ndarray]) -> np.ndarray:

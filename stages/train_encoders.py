@@ -44,12 +44,12 @@ from stages.common import StageReport, staged_output, write_manifest
 
 def _sketch_train_default() -> TrainConfig:
     return TrainConfig(steps=250, batch_size=32, lr=2e-3, weight_decay=1e-4, grad_clip=1.0, warmup_steps=20,
-                       precision="auto", seed=0, ema_decay=0.99, log_every=10, progress=False, max_seconds=150.0)
+                       precision="auto", seed=0, ema_decay=0.99, log_every=10, progress=False, max_seconds=300.0)
 
 
 def _points_train_default() -> TrainConfig:
     return TrainConfig(steps=200, batch_size=16, lr=2e-3, weight_decay=1e-4, grad_clip=1.0, warmup_steps=20,
-                       precision="auto", seed=0, ema_decay=0.99, log_every=10, progress=False, max_seconds=150.0)
+                       precision="auto", seed=0, ema_decay=0.99, log_every=10, progress=False, max_seconds=300.0)
 
 
 @dataclass(frozen=True)
@@ -150,12 +150,34 @@ def _category(meta: np.ndarray) -> int:
     return CATEGORIES.index(c) if c in CATEGORIES else CATEGORIES.index("unknown")
 
 
-def _warner(stage: str, warn: Callable[[str], None] | None, said: list[str]) -> Callable[[str], None]:
+@dataclass
+class _Start:
+    """What both stages set up first: the clock, the device, the one-line warnings, the garments."""
+
+    t0: float
+    device: Any
+    said: list[str]
+    warn: Callable[[str], None]
+    recs: list[tuple[str, str, dict[str, np.ndarray]]]
+
+
+def _start(stage: str, cfg: Any, garmages_dir: str | os.PathLike, names: list[str],
+           warn: Callable[[str], None] | None) -> _Start:
+    from garmage.config import resolve_device
+    from stages.train_vae import set_threads
+
+    t0 = time.perf_counter()
+    set_threads(cfg.threads)
+    said: list[str] = []
+
     def _w(msg: str) -> None:
         said.append(msg)
         (warn or (lambda m: print(f"{stage}: {m}", file=sys.stderr, flush=True)))(msg)
 
-    return _w
+    recs = _read(garmages_dir, names)
+    if not recs:
+        raise ValueError(f"{garmages_dir}: no garments")
+    return _Start(t0, resolve_device(cfg.device), said, _w, recs)
 
 
 def _save_embeddings(path: Path, ids: list[str], splits: list[str], tokens: np.ndarray) -> None:
@@ -254,21 +276,14 @@ def train_sketch(cfg: SketchStageConfig, garmages_dir: str | os.PathLike, out_di
     """Train (or, for DINOv2, load) the sketch encoder and cache every garment's tokens; see the module docstring."""
     import torch
 
-    from garmage.config import resolve_device
     from models.sketch_encoder import SketchBatch, SketchEncoder, SketchLoss, load_sketch_encoder
     from models.train import EpochBatches, fingerprint, seed_everything, train
-    from stages.train_vae import dataset_fingerprint, set_threads
+    from stages.train_vae import dataset_fingerprint
 
-    t0 = time.perf_counter()
-    set_threads(cfg.threads)
-    device = resolve_device(cfg.device)
-    said: list[str] = []
-    _warn = _warner("train_sketch", warn, said)
+    st = _start("train_sketch", cfg, garmages_dir, ["sketch_images", "sketch_c2w", "sketch_fov_x", "pc_points",
+                                                    "pc_panel", "labels", "meta"], warn)
+    t0, device, said, _warn, recs = st.t0, st.device, st.said, st.warn, st.recs
     mc = cfg.model_config()
-    recs = _read(garmages_dir, ["sketch_images", "sketch_c2w", "sketch_fov_x", "pc_points", "pc_panel", "labels",
-                                "meta"])
-    if not recs:
-        raise ValueError(f"{garmages_dir}: no garments")
     ids, splits = [r[0] for r in recs], np.array([r[1] for r in recs])
     data = sketch_dataset(recs, mc.size, mc.fill, mc.line_px, mc.grid)
     t_prep = time.perf_counter() - t0
@@ -387,21 +402,14 @@ def train_points(cfg: PointStageConfig, garmages_dir: str | os.PathLike, out_dir
     """Train the point encoder for per-point panel labels, report mIoU, cache tokens; see the module docstring."""
     import torch
 
-    from garmage.config import resolve_device
     from garmage.garment import LABELS
     from models.point_encoder import ORIGIN, PointBatch, PointEncoder, SegLoss, confusion, miou
     from models.train import EpochBatches, fingerprint, seed_everything, train
-    from stages.train_vae import dataset_fingerprint, set_threads
+    from stages.train_vae import dataset_fingerprint
 
-    t0 = time.perf_counter()
-    set_threads(cfg.threads)
-    device = resolve_device(cfg.device)
-    said: list[str] = []
-    _warn = _warner("train_points", warn, said)
+    st = _start("train_points", cfg, garmages_dir, ["pc_points", "pc_panel", "labels"], warn)
+    t0, device, said, _warn, recs = st.t0, st.device, st.said, st.warn, st.recs
     mc = cfg.model_config()
-    recs = _read(garmages_dir, ["pc_points", "pc_panel", "labels"])
-    if not recs:
-        raise ValueError(f"{garmages_dir}: no garments")
     ids, splits = [r[0] for r in recs], np.array([r[1] for r in recs])
     from scipy.spatial import cKDTree
 
@@ -451,15 +459,17 @@ def train_points(cfg: PointStageConfig, garmages_dir: str | os.PathLike, out_dir
         nl = len(LABELS)
         metrics: dict[str, Any] = {}
         t1 = time.perf_counter()
-        toks, preds = [], []
+        toks, pred0 = [], []
         with torch.no_grad():
             for v in range(pts_a.shape[1]):
-                fs = [model.features(torch.from_numpy(np.ascontiguousarray(pts_a[i:i + 32, v])))
-                      for i in range(0, len(pts_a), 32)]
-                toks.append(np.concatenate([f["tokens"].numpy() for f in fs]))
-                preds.append(np.concatenate([f["logits"].argmax(-1).numpy() for f in fs]))
+                chunks = [torch.from_numpy(np.ascontiguousarray(pts_a[i:i + 32, v])) for i in range(0, len(pts_a), 32)]
+                if v == 0:                                     # the whole cloud: tokens and the segmentation
+                    fs = [model.features(c) for c in chunks]
+                    toks.append(np.concatenate([f["tokens"].numpy() for f in fs]))
+                    pred0 = np.concatenate([f["logits"].argmax(-1).numpy() for f in fs])   # (G, n)
+                else:
+                    toks.append(np.concatenate([model(c).numpy() for c in chunks]))
         tokens = np.stack(toks)                                                 # (V, G, S2, dim)
-        pred0 = preds[0]                                                        # (G, n) variant 0
         embed_s = time.perf_counter() - t1
         per_class: dict[str, dict[str, float]] = {}
         for split in ("val", "test"):

@@ -40,6 +40,9 @@ def test_scheduled_run_executes_on_local_server(tmp_path, two_panel_garment, pre
         "train_jigsaw": {"size": "tiny", "threads": 1, "max_points": 300, "train": {"steps": 4, "val_every": 2}},
         "embed_text": {"variants": 1, "threads": 1},                      # h-gen: generation stages, tiny
         "train_dit": {"size": "tiny", "threads": 1, "train": {"steps": 10, "val_every": 0, "batch_size": 2}},
+        "train_sketch": {"size": 32, "widths": [8, 16], "dim": 16, "train": {"steps": 2, "batch_size": 2}},  # h-encoders
+        "train_points": {"n_points": 128, "variants": 1, "sa1_centres": 32, "sa1_k": 8, "sa2_centres": 8, "sa2_k": 8,
+                         "dim": 16, "train": {"steps": 2, "batch_size": 2}},
         "generate": {"prompts": ["dress, mini length"], "samples": 1, "steps": 2, "threads": 1},
         "evaluate": {"points": 32, "nn_points": 16, "repeats": 1, "steps": 2, "cond_samples": 1, "threads": 1},
         "schedule": {"name": "ci-nightly", "cron": "0 3 * * *"},

@@ -73,6 +73,10 @@ def test_dvc_repro_then_noop(tmp_path):
     p["train_dit"]["size"] = "tiny"
     p["train_dit"]["train"].update(steps=20, val_every=0, batch_size=4)
     p["generate"].update(prompts=p["generate"]["prompts"][:2], samples=1, steps=3)
+    p["train_sketch"].update(size=32, widths=[8, 16], dim=16)            # h-encoders: condition encoders, tiny
+    p["train_sketch"]["train"].update(steps=3, batch_size=4)
+    p["train_points"].update(n_points=128, variants=2, sa1_centres=32, sa1_k=8, sa2_centres=8, sa2_k=8, dim=16)
+    p["train_points"]["train"].update(steps=3, batch_size=4)
     p["evaluate"].update(points=64, nn_points=32, repeats=1, steps=2, cond_samples=1)
     (proj / "params.yaml").write_text(yaml.safe_dump(p))
     _run(["git", "init", "-q"], proj)
@@ -80,7 +84,8 @@ def test_dvc_repro_then_noop(tmp_path):
     _run([str(BIN / "dvc"), "config", "core.analytics", "false"], proj)
     trace = tmp_path / "trace"
     r1 = _run([str(BIN / "dvc"), "repro"], proj, GARMAGE_TRACE_IMPORTS=str(trace))
-    for st in ("ingest", "rasterize", "train_vae", "encode", "embed_text", "train_dit", "generate", "evaluate"):
+    for st in ("ingest", "rasterize", "train_vae", "encode", "embed_text", "train_sketch", "train_points", "train_dit",
+               "generate", "evaluate"):
         assert f"Running stage '{st}'" in r1.stdout
     _check_code_deps(proj, trace)
     assert json.loads((proj / "metrics" / "jigsaw.json").read_text())["roundtrip"]["model"]["garments"] >= 1
