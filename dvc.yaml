@@ -375,6 +375,7 @@ stages:
     - train_sketch.widths
     - train_sketch.dim
     - train_sketch.grid
+    - train_sketch.token_grid
     - train_sketch.flip
     - train_sketch.train.steps
     - train_sketch.train.batch_size

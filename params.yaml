@@ -117,10 +117,11 @@ embed_text:
 train_sketch:
   encoder: trained               # trained (here, the offline default) | dinov2 (dinov2_weights on disk) | auto
   dinov2_weights: ""             # a transformers Dinov2Model folder (config.json + weights); nothing is downloaded
-  size: 128                      # prepared sketch side (px); 4 stride-2 stages -> an 8 x 8 grid of tokens
+  size: 128                      # prepared sketch side (px); 4 stride-2 stages -> an 8 x 8 grid
   widths: [16, 32, 64, 128]
   dim: 128
-  grid: 8
+  grid: 8                        # dense tokens / patch-label targets per side
+  token_grid: 4                  # condition tokens per side (the 8 x 8 grid average-pooled): 16 for the DiT
   flip: true                     # mirrored sketches too (panel labels have no left/right)
   threads: 1                     # train_sketch and train_points run side by side: one core each
   device: cpu

@@ -421,8 +421,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
         _err(f"generate: {one_line(e)}")
         return 2
     if cond[2]:
-        _err(f"generate: the prompt is longer than the text encoder takes ({gen.encoder.max_tokens} tokens): "
-             f"truncated")
+        _err(f"generate: the prompt is longer than the DiT takes ({gen.text_length} tokens): truncated")
     out = Path(args.out)
     with torch.no_grad():
         if args.sketch is None and args.points is None:

@@ -25,7 +25,7 @@ token to the panel structure at its place in the drawing.
 
 **DINOv2** (the paper's): :class:`DinoSketchEncoder` loads a ``transformers`` ``Dinov2Model`` folder from
 disk (``config.json`` + weights; nothing is downloaded): the ink is drawn black on white at 224² with the
-ImageNet normalisation, the 16 x 16 patch features are average-pooled to the same 8 x 8 grid. A missing
+ImageNet normalisation, the 16 x 16 patch features are average-pooled to the same ``token_grid``. A missing
 folder is a one-line :class:`FileNotFoundError` naming it.
 """
 
@@ -203,6 +203,15 @@ class SketchBatch:
 #                                    Network                                     #
 #################################################################################
 
+def _pool_tokens(t: Tensor, grid: int, token_grid: int) -> Tensor:
+    """(B, grid², C) row-major tokens -> (B, token_grid², C) by average pooling of the grid."""
+    if token_grid == grid:
+        return t
+    B, _, C = t.shape
+    h = t.transpose(1, 2).reshape(B, C, grid, grid)
+    return F.adaptive_avg_pool2d(h, token_grid).flatten(2).transpose(1, 2)
+
+
 def _gn(c: int) -> nn.GroupNorm:
     return nn.GroupNorm(min(8, c), c)
 
@@ -225,16 +234,19 @@ class _Down(nn.Module):
 class SketchEncoderConfig:
     """Constructor arguments of :class:`SketchEncoder` (saved beside the weights).
 
-    size : input side (pixels, a multiple of ``grid * 2**len(widths) / ...``: ``size / 2**len(widths)``
-        must equal ``grid``). widths : channels of the stride-2 stages. dim : token width. grid : tokens
-    per side. heads : attention heads of the token layer (0 = no token layer). n_labels, n_categories :
-    heads' classes (the 16 panel labels, the 7 categories). fill, line_px : :func:`prepare_sketch`.
+    size : input side (pixels; ``size / 2**len(widths)`` must equal ``grid``). widths : channels of the
+        stride-2 stages. dim : token width. grid : dense tokens per side (the training targets' patches).
+    token_grid : condition tokens per side: the dense grid average-pooled (``grid`` divisible by it; 4 =
+        16 tokens, so the DiT's context stays short: its key/value projections grow with the context).
+    heads : attention heads of the token layer (0 = no token layer). n_labels, n_categories : heads'
+        classes (the 16 panel labels, the 7 categories). fill, line_px : :func:`prepare_sketch`.
     """
 
     size: int = 128
     widths: tuple[int, ...] = (32, 64, 96, 128)
     dim: int = 128
     grid: int = 8
+    token_grid: int = 4
     heads: int = 4
     n_labels: int = 16
     n_categories: int = 7
@@ -246,6 +258,8 @@ class SketchEncoderConfig:
         if self.size // 2 ** len(self.widths) != self.grid or self.size % 2 ** len(self.widths):
             raise ValueError(f"SketchEncoderConfig: size {self.size} / 2^{len(self.widths)} stages must be grid "
                              f"{self.grid}")
+        if self.token_grid < 1 or self.grid % self.token_grid:
+            raise ValueError(f"SketchEncoderConfig: grid {self.grid} is not divisible by token_grid {self.token_grid}")
         if self.heads and self.dim % self.heads:
             raise ValueError(f"SketchEncoderConfig: dim {self.dim} is not divisible by heads {self.heads}")
 
@@ -284,13 +298,17 @@ class SketchEncoder(nn.Module):
     def dim(self) -> int:
         return self.config.dim
 
-    def forward(self, images: Tensor) -> Tensor:
-        """images : (B, 1, S, S) float ink in [0, 1] -> tokens (B, grid², dim)."""
+    def dense(self, images: Tensor) -> Tensor:
+        """images : (B, 1, S, S) float ink in [0, 1] -> dense tokens (B, grid², dim) (what the heads read)."""
         h = self.proj(self.stages(images))                                      # (B, dim, grid, grid)
         t = h.flatten(2).transpose(1, 2) + self.pos                             # (B, grid², dim)
         if self.mixer is not None:
             t = self.mixer(t)                                                   # (B, grid², dim)
         return self.norm(t)                                                     # (B, grid², dim)
+
+    def forward(self, images: Tensor) -> Tensor:
+        """images : (B, 1, S, S) -> condition tokens (B, token_grid², dim): the dense grid average-pooled."""
+        return _pool_tokens(self.dense(images), self.config.grid, self.config.token_grid)
 
     def heads(self, tokens: Tensor) -> dict[str, Tensor]:
         """tokens (B, L, dim) -> logits ``patch (B, L, n_labels)``, ``category (B, n_categories)``,
@@ -301,13 +319,13 @@ class SketchEncoder(nn.Module):
 
     @torch.no_grad()
     def encode(self, ink: np.ndarray | Tensor, batch: int = 64) -> np.ndarray:
-        """Prepared sketches (B, S, S) float -> tokens (B, grid², dim) float32 (eval mode, no grad)."""
+        """Prepared sketches (B, S, S) float -> condition tokens (B, token_grid², dim) float32 (eval, no grad)."""
         was = self.training
         self.eval()
         x = torch.as_tensor(np.asarray(ink, np.float32)).reshape(-1, 1, self.config.size, self.config.size)
         dev = next(self.parameters()).device
         out = torch.cat([self(x[i:i + batch].to(dev)).float().cpu() for i in range(0, len(x), batch)]) \
-            if len(x) else torch.zeros(0, self.config.grid ** 2, self.dim)
+            if len(x) else torch.zeros(0, self.config.token_grid ** 2, self.dim)
         self.train(was)
         return out.numpy()
 
@@ -322,7 +340,7 @@ class SketchLoss:
 
     def __call__(self, model: nn.Module, batch: SketchBatch) -> dict[str, Tensor]:
         core = getattr(model, "module", model)
-        tokens = model(batch.images)                                            # (B, L, dim)
+        tokens = core.dense(batch.images)                                       # (B, grid², dim)
         out = core.heads(tokens)
         patch = F.binary_cross_entropy_with_logits(out["patch"].float(), batch.patch)
         cat = F.cross_entropy(out["category"].float(), batch.category)
@@ -351,7 +369,7 @@ class DinoSketchEncoder(nn.Module):
     MEAN = (0.485, 0.456, 0.406)
     STD = (0.229, 0.224, 0.225)
 
-    def __init__(self, weights: str | os.PathLike, grid: int = 8, size: int = 128, input_size: int = 224):
+    def __init__(self, weights: str | os.PathLike, grid: int = 4, size: int = 128, input_size: int = 224):
         super().__init__()
         w = Path(weights) if weights else None
         if w is None or not (w / "config.json").is_file():
@@ -362,7 +380,7 @@ class DinoSketchEncoder(nn.Module):
 
         self.model = Dinov2Model.from_pretrained(str(w), local_files_only=True).eval()
         self.grid, self.size, self.input_size = grid, size, input_size
-        self.config = SketchEncoderConfig(size=size, grid=grid, widths=(1,) * int(np.log2(size // grid)),
+        self.config = SketchEncoderConfig(size=size, grid=grid, token_grid=grid, widths=(1,) * int(np.log2(size // grid)),
                                           dim=int(self.model.config.hidden_size), heads=0)
 
     @property
@@ -385,19 +403,19 @@ class DinoSketchEncoder(nn.Module):
 
 
 def load_sketch_encoder(encoder: str = "trained", weights_dir: str | os.PathLike | None = None,
-                        dinov2_weights: str | os.PathLike | None = None, warn=None):
+                        dinov2_weights: str | os.PathLike | None = None, warn=None, grid: int = 4):
     """The sketch encoder a config names.
 
     encoder : ``"trained"`` (a :class:`SketchEncoder` from ``weights_dir``: ``model.pt`` + ``config.json``
     as the training loop writes them), ``"dinov2"`` (:class:`DinoSketchEncoder` from ``dinov2_weights``; a
     missing folder is a one-line FileNotFoundError) or ``"auto"`` (DINOv2 when its folder exists, else
-    ``"trained"``, saying so in one line through ``warn``).
+    ``"trained"``, saying so in one line through ``warn``). grid : DINOv2's pooled tokens per side.
     """
     if encoder not in SKETCH_ENCODERS:
         raise ValueError(f"sketch encoder {encoder!r} is not one of {', '.join(SKETCH_ENCODERS)}")
     if encoder in ("dinov2", "auto"):
         try:
-            return DinoSketchEncoder(dinov2_weights or "")
+            return DinoSketchEncoder(dinov2_weights or "", grid=grid)
         except FileNotFoundError as e:
             if encoder == "dinov2":
                 raise

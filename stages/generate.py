@@ -169,8 +169,15 @@ class GarmentGenerator:
             from models.conditions import pack_conditions
 
             cond, mask = pack_conditions(self.segments, {"text": (emb.tokens, emb.mask)}, len(prompts))
-            emb = dataclasses.replace(emb, tokens=cond, mask=mask)
+            emb = dataclasses.replace(emb, tokens=cond, mask=mask,
+                                      truncated=emb.truncated | (emb.mask.sum(1) > self.text_length))
         return emb
+
+    @property
+    def text_length(self) -> int:
+        """Prompt tokens the DiT takes (a multi-condition DiT: its text segment, the longest training caption)."""
+        seg = [L for n, L, _ in self.segments if n == "text"]
+        return int(seg[0]) if seg else int(self.encoder.max_tokens)
 
     # -- sketch / point-cloud conditions (multi-condition DiT) -----------------------------------------
     @property
@@ -246,7 +253,8 @@ class GarmentGenerator:
             if "text" not in self.conditions:
                 raise ValueError(f"this DiT was trained on {', '.join(self.conditions)} only: it takes no prompt")
             emb = self.encoder.encode([prompt])
-            parts["text"], trunc = (emb.tokens, emb.mask), bool(emb.truncated[0])
+            parts["text"] = (emb.tokens, emb.mask)
+            trunc = bool(emb.truncated[0]) or int(emb.mask.sum()) > self.text_length
         if sketch is not None:
             parts["sketch"] = torch.from_numpy(self.sketch_tokens(sketch))
         if points is not None:

@@ -141,8 +141,9 @@ def condition_sources(conditions: tuple[str, ...], d: dict[str, Any], text_dir: 
     """The segments and per-garment condition arrays of a multi-condition DiT, aligned with ``d["ids"]``.
 
     Returns ``segments ((name, length, width), ...)`` and name -> ``(tokens (V_k, G, L_k, C_k), mask
-    (V_k, G, L_k))``. The text segment is ``max_tokens_effective`` long (a user's prompt can be longer than
-    any caption), sketch / points as cached.
+    (V_k, G, L_k))``. The text segment is as long as the longest caption (``embed_text``'s length: the
+    context length is what a step costs; a longer prompt is cut there and flagged as truncated), sketch /
+    points as cached.
     """
     from stages.train_encoders import load_embeddings
 
@@ -151,10 +152,8 @@ def condition_sources(conditions: tuple[str, ...], d: dict[str, Any], text_dir: 
     segs = []
     for name in conditions:
         if name == "text":
-            enc = json.loads((Path(text_dir) / "encoder.json").read_text())
-            L = int(enc.get("max_tokens_effective", enc.get("length", d["cond"].shape[2])))
             out[name] = (d["cond"], d["cond_mask"])
-            segs.append((name, max(L, int(d["cond"].shape[2])), int(d["cond"].shape[-1])))
+            segs.append((name, int(d["cond"].shape[2]), int(d["cond"].shape[-1])))
             continue
         folder = sketch_dir if name == "sketch" else points_dir
         if folder is None:

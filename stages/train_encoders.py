@@ -60,7 +60,8 @@ class SketchStageConfig:
         ``dinov2`` (frozen DINOv2 from ``dinov2_weights``; missing = one-line error) or ``auto`` (DINOv2
         when its folder exists, else ``trained``, said in one line).
     dinov2_weights : a transformers ``Dinov2Model`` folder on disk.
-    size, widths, dim, grid : the encoder (:class:`models.sketch_encoder.SketchEncoderConfig`).
+    size, widths, dim, grid, token_grid : the encoder (:class:`models.sketch_encoder.SketchEncoderConfig`):
+        dense ``grid`` x ``grid`` targets, ``token_grid`` x ``token_grid`` condition tokens.
     flip : also train on the mirrored sketches (labels have no left/right).
     train : the loop's :class:`models.train.TrainConfig`.
     """
@@ -71,6 +72,7 @@ class SketchStageConfig:
     widths: tuple[int, ...] = (16, 32, 64, 128)
     dim: int = 128
     grid: int = 8
+    token_grid: int = 4
     flip: bool = True
     threads: int = 0
     device: str = "cpu"
@@ -91,7 +93,8 @@ class SketchStageConfig:
     def model_config(self):
         from models.sketch_encoder import SketchEncoderConfig
 
-        return SketchEncoderConfig(size=self.size, widths=self.widths, dim=self.dim, grid=self.grid)
+        return SketchEncoderConfig(size=self.size, widths=self.widths, dim=self.dim, grid=self.grid,
+                                   token_grid=self.token_grid)
 
 
 @dataclass(frozen=True)
@@ -257,8 +260,9 @@ def _score_sketch(model, images: np.ndarray, patch: np.ndarray, cats: np.ndarray
     if len(images) == 0:
         return _SketchScore(float("nan"), float("nan"), float("nan"))
     with torch.no_grad():
-        tok = torch.from_numpy(model.encode(images.astype(np.float32)))
-        out = model.heads(tok.to(next(model.parameters()).device))
+        x = torch.from_numpy(images.astype(np.float32)).unsqueeze(1)
+        tok = torch.cat([model.dense(x[i:i + 64]) for i in range(0, len(x), 64)])
+        out = model.heads(tok)
     pp, pt = out["patch"].cpu().numpy() > 0, patch
     qq, qt = out["presence"].cpu().numpy() > 0, pres
 
@@ -292,7 +296,7 @@ def train_sketch(cfg: SketchStageConfig, garmages_dir: str | os.PathLike, out_di
     model = None
     if kind in ("dinov2", "auto"):
         try:
-            model = load_sketch_encoder("dinov2", dinov2_weights=cfg.dinov2_weights).to(device)
+            model = load_sketch_encoder("dinov2", dinov2_weights=cfg.dinov2_weights, grid=mc.token_grid).to(device)
             kind = "dinov2"
         except FileNotFoundError as e:
             if kind == "dinov2":
@@ -346,7 +350,7 @@ def train_sketch(cfg: SketchStageConfig, garmages_dir: str | os.PathLike, out_di
                 metrics.update({f"{split}_{n}": v for n, v in dataclasses.asdict(s).items()})
             atomic_write_json(tmp / "history.json", hist)
         enc = {"encoder": kind, "dinov2_weights": cfg.dinov2_weights if kind == "dinov2" else "",
-               "size": mc.size, "fill": mc.fill, "line_px": mc.line_px, "grid": mc.grid, "dim": int(tokens.shape[-1]),
+               "size": mc.size, "fill": mc.fill, "line_px": mc.line_px, "grid": mc.token_grid, "dim": int(tokens.shape[-1]),
                "tokens": int(tokens.shape[2]), "views": int(V)}
         atomic_write_json(tmp / "encoder.json", enc)
         atomic_write_json(tmp / "metrics.json", metrics)

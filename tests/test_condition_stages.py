@@ -71,7 +71,7 @@ def test_encoder_stages_losses_drop_and_cache(tiny_multi):
         f = rep.figures
         assert f["steps"] == 30 and f["train_loss_last"] < 0.8 * f["train_loss_first"], f
     e = load_embeddings(root / "sketch")
-    assert e["tokens"].shape == (2, 6, 64, 16) and e["tokens"].dtype == np.float16 and e["mask"].all()
+    assert e["tokens"].shape == (2, 6, 16, 16) and e["tokens"].dtype == np.float16 and e["mask"].all()
     p = load_embeddings(root / "points")
     assert p["tokens"].shape == (2, 6, 8, 16)
     assert not np.allclose(p["tokens"][0], p["tokens"][1])                    # density variants differ
@@ -89,7 +89,7 @@ def test_multi_dit_folder_and_any_subset(tiny_multi, tmp_path):
     d = root / "ckpt" / "dit"
     conds = json.loads((d / "conditions.json").read_text())
     assert conds["conditions"] == ["text", "sketch", "points"]
-    assert [s[0] for s in conds["segments"]] == ["text", "sketch", "points"] and conds["segments"][1][1:] == [64, 16]
+    assert [s[0] for s in conds["segments"]] == ["text", "sketch", "points"] and conds["segments"][1][1:] == [16, 16]
     for f in ("sketch/model.pt", "sketch/encoder.json", "points/model.pt", "points/encoder.json"):
         assert (d / "encoders" / f).is_file(), f
     assert dit.figures["steps"] == 40 and np.isfinite(dit.figures["val_loss"])
@@ -142,3 +142,33 @@ def test_generate_cli_sketch_and_points(tiny_multi, tmp_path, capsys):
         assert main([*base, *bad, "--out", str(tmp_path / "x")]) == 2
         err = capsys.readouterr().err.strip()
         assert msg in err and "\n" not in err, err
+
+
+def test_pyfunc_rows_with_sketch_array_and_points_path(tiny_multi, tmp_path):
+    import importlib.util
+
+    import pandas as pd
+    import trimesh
+
+    from stages.generate import GarmentGenerator
+
+    from pathlib import Path
+
+    root, _, _, _ = tiny_multi
+    spec = importlib.util.spec_from_file_location(
+        "generator_model", Path(__file__).resolve().parents[1] / "tasks" / "pyfunc" / "generator_model.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    py = mod.GarmageGeneratorPyfunc()
+    py.gen = GarmentGenerator.from_dirs(root / "ckpt" / "dit", root / "ckpt" / "vae")
+    img = np.full((90, 70, 3), 255, np.uint8)
+    cv2.rectangle(img, (10, 10), (60, 80), (0, 0, 0), 2)
+    ply = tmp_path / "c.ply"
+    trimesh.PointCloud(np.random.default_rng(0).uniform([-0.3, 0.8, -0.1], [0.3, 1.4, 0.1], (300, 3))).export(ply)
+    df = pd.DataFrame({"prompt": [None, "dress"], "sketch": pd.Series([img, None], dtype=object),
+                       "points": [None, str(ply)], "seed": [0, 1], "steps": [2, 2]})
+    out = py.predict(None, df)
+    assert len(out) == 2 and list(out["prompt"]) == ["", "dress"]
+    assert all(r.ndim == 4 and r.shape[-1] == 4 for r in out["images"])
+    with pytest.raises(ValueError, match="a prompt, a sketch or points"):
+        py.predict(None, pd.DataFrame({"prompt": [None], "sketch": [None]}))

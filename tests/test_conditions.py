@@ -94,8 +94,10 @@ def test_sketch_encoder_tokens_and_loss_drops():
     m = SketchEncoder(_tiny_sketch_cfg())
     g = torch.Generator().manual_seed(0)
     imgs = (torch.rand(16, 1, 32, 32, generator=g) > 0.8).float()
-    assert m(imgs).shape == (16, 64, 16)
-    assert m.encode(imgs[:3, 0].numpy()).shape == (3, 64, 16)
+    assert m.dense(imgs).shape == (16, 64, 16)                                 # the targets' 8 x 8 patches
+    assert m(imgs).shape == (16, 16, 16)                                       # pooled to 4 x 4 for the DiT
+    torch.testing.assert_close(m(imgs)[:, 0], m.dense(imgs).reshape(16, 8, 8, 16)[:, :2, :2].mean((1, 2)))
+    assert m.encode(imgs[:3, 0].numpy()).shape == (3, 16, 16)
     # learnable targets: a patch is "label 1" where it holds ink, the category is the ink amount's half
     patch = torch.nn.functional.avg_pool2d(imgs, 4).flatten(1).unsqueeze(-1).gt(0.2).float()
     patch = torch.cat([patch, 1 - patch, torch.zeros(16, 64, 14)], -1)
@@ -126,7 +128,7 @@ def test_dinov2_missing_weights_and_a_local_folder(tmp_path):
                              image_size=224, patch_size=14)).save_pretrained(tmp_path / "dino")
     d = load_sketch_encoder("dinov2", dinov2_weights=tmp_path / "dino")
     assert isinstance(d, DinoSketchEncoder) and d.dim == 32
-    assert d.encode(np.zeros((2, 128, 128), np.float32)).shape == (2, 64, 32)
+    assert d.encode(np.zeros((2, 128, 128), np.float32)).shape == (2, 16, 32)
 
 
 def test_prepare_points_normalisation_and_errors():
