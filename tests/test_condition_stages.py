@@ -170,5 +170,5 @@ def test_pyfunc_rows_with_sketch_array_and_points_path(tiny_multi, tmp_path):
     out = py.predict(None, df)
     assert len(out) == 2 and list(out["prompt"]) == ["", "dress"]
     assert all(r.ndim == 4 and r.shape[-1] == 4 for r in out["images"])
-    with pytest.raises(ValueError, match="a prompt, a sketch or points"):
+    with pytest.raises(ValueError, match="non-empty prompt, a sketch or points"):
         py.predict(None, pd.DataFrame({"prompt": [None], "sketch": [None]}))
