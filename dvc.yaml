@@ -645,6 +645,7 @@ stages:
     - evaluate.guidance
     - evaluate.cond_samples
     - evaluate.min_reference
+    - evaluate.condition_garments
     - evaluate.seed
     outs:
     - outputs/evaluate

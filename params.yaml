@@ -218,6 +218,7 @@ evaluate:
   guidance: 2.0
   cond_samples: 4                # garments per prompt in the length / sleeve checks
   min_reference: 64
+  condition_garments: 20         # held-out garments whose sketch / points condition the fidelity check (0 = all)
   seed: 0
   threads: 0
   device: cpu

@@ -54,6 +54,8 @@ class EvaluateConfig:
     repeats : candidate sets drawn per method. steps, guidance : sampling of the DiT.
     cond_samples : garments per prompt of the length and sleeve checks. min_reference : fewer reference
     garments than this is said in the report (the split decides how many there are).
+    condition_garments : reference garments whose sketch / point cloud condition a generated garment in the
+    sketch and point-cloud fidelity checks (0 = all; the MMD / COV / JSD there use the whole reference).
     """
 
     points: int = 2000
@@ -64,6 +66,7 @@ class EvaluateConfig:
     guidance: float = 2.0
     cond_samples: int = 4
     min_reference: int = 64
+    condition_garments: int = 20
     seed: int = 0
     threads: int = 0
     device: str = "cpu"
@@ -214,7 +217,8 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
     from stages.evaluate_conditions import evaluate_conditions
 
     conditions = evaluate_conditions(gen, garmages_dir, ref, train, ref_pts, (lo, hi), ref_occ, points=P,
-                                     grid=cfg.grid, steps=cfg.steps, guidance=cfg.guidance, seed=cfg.seed)
+                                     grid=cfg.grid, steps=cfg.steps, guidance=cfg.guidance, seed=cfg.seed,
+                                     garments=cfg.condition_garments)
     d, c_, u, tc = table["dit"], table["panel_shuffle"], table["untrained"], table["train_copy"]
     targets = {
         "beats_panel_shuffle": bool(d["mmd"] < c_["mmd"] and d["cov"] > c_["cov"] and d["jsd"] < c_["jsd"]),

@@ -61,11 +61,13 @@ def _tokens(gen, name: str, items: list[Any]) -> np.ndarray:
 
 def evaluate_conditions(gen, garmages_dir, ref: list[dict[str, Any]], train: list[dict[str, Any]],
                         ref_pts: list[np.ndarray], box: tuple[np.ndarray, np.ndarray], ref_occ: np.ndarray, *,
-                        points: int, grid: int, steps: int, guidance: float, seed: int) -> dict[str, Any]:
+                        points: int, grid: int, steps: int, guidance: float, seed: int,
+                        garments: int = 0) -> dict[str, Any]:
     """Per condition (sketch, points) the generation metrics and the fidelity table (module docstring).
 
     ref / train : ``evaluate``'s garments (``id``, ``panels``); ref_pts : (points, 3) per reference garment;
-    box, ref_occ : the JSD grid's box and the reference occupancy. Returns ``{}`` for a DiT without these
+    box, ref_occ : the JSD grid's box and the reference occupancy. garments : condition only the first this
+    many reference garments (evenly spread over the reference order; 0 = all). Returns ``{}`` for a DiT without these
     conditions, else ``{name: {...}, "seconds": s}``.
     """
     import time
@@ -84,10 +86,13 @@ def evaluate_conditions(gen, garmages_dir, ref: list[dict[str, Any]], train: lis
     tr_ids, tr_sk, tr_pc = _inputs(garmages_dir, ("train",))
     where = {g: i for i, g in enumerate(ref_ids)}
     twhere = {g: i for i, g in enumerate(tr_ids)}
-    rows = [where[r["id"]] for r in ref if r["id"] in where]
+    pick = [j for j, r in enumerate(ref) if r["id"] in where]
+    if garments and len(pick) > garments:
+        pick = [pick[int(k)] for k in np.linspace(0, len(pick) - 1, garments).round().astype(int)]
+    rows = [where[ref[j]["id"]] for j in pick]
     trows = [twhere[t["id"]] for t in train if t["id"] in twhere]
     rng = np.random.default_rng([seed, 31])
-    src_pts = [ref_pts[j] for j, r in enumerate(ref) if r["id"] in where]
+    src_pts = [ref_pts[j] for j in pick]
     n = len(rows)
     out: dict[str, Any] = {}
     with torch.no_grad():
