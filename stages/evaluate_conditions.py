@@ -94,6 +94,8 @@ def evaluate_conditions(gen, garmages_dir, ref: list[dict[str, Any]], train: lis
     rng = np.random.default_rng([seed, 31])
     src_pts = [ref_pts[j] for j in pick]
     n = len(rows)
+    if n == 0 or not trows:
+        return {"skipped": "no held-out (val/test) or training garments with sketches and point clouds"}
     out: dict[str, Any] = {}
     with torch.no_grad():
         unc = gen.to_garments(gen.sample_tokens(None, None, n, seed=seed + 50, steps=steps, guidance=1.0))

@@ -172,3 +172,19 @@ def test_pyfunc_rows_with_sketch_array_and_points_path(tiny_multi, tmp_path):
     assert all(r.ndim == 4 and r.shape[-1] == 4 for r in out["images"])
     with pytest.raises(ValueError, match="non-empty prompt, a sketch or points"):
         py.predict(None, pd.DataFrame({"prompt": [None], "sketch": [None]}))
+
+
+def test_evaluate_reports_condition_fidelity(tiny_multi, tmp_path):
+    from stages.evaluate import EvaluateConfig, evaluate
+
+    root, _, _, _ = tiny_multi
+    rep = evaluate(EvaluateConfig(points=64, nn_points=16, repeats=1, steps=2, cond_samples=1, threads=1,
+                                  condition_garments=1), root / "ckpt" / "dit", root / "ckpt" / "vae",
+                   root / "garmages", tmp_path / "ev")
+    c = rep.info["report"]["conditions"]
+    flat = json.loads((tmp_path / "ev" / "generation.json").read_text())
+    for name in ("sketch", "points"):
+        assert c[name]["garments"] == 1.0
+        for k in ("chamfer_mm_generated", "chamfer_mm_unconditional", "chamfer_mm_retrieval", "mmd", "cov", "jsd"):
+            assert np.isfinite(c[name][k]) and flat[f"cond_{name}_{k}"] == c[name][k], (name, k)
+        assert 0 < c[name]["chamfer_mm_generated"] < 5000
