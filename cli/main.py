@@ -7,6 +7,7 @@
 ``garmage params``   print a profile merged with the params file it extends
 ``garmage flow``     run the end-to-end Prefect flow once, or serve it on its cron schedule
 ``garmage stitch``   predict the stitches of Garmage ``.npz`` files with the trained GarmageJigsaw
+``garmage generate --pattern F`` the 3D garment of a flat pattern; ``garmage edit`` keep panels, regenerate the rest
 
 Exit codes: 0 success; 1 a batch finished but some inputs failed (each reported on one stderr line, the
 good outputs written); 2 bad usage, bad params, an unreadable input, an output folder the command refuses
@@ -390,6 +391,8 @@ def cmd_ingest(args: argparse.Namespace) -> int:
 
 def cmd_generate(args: argparse.Namespace) -> int:
     """Garments for one prompt: ``OUT/<garment>/{garmage.npz, tokens.npz, preview.png}`` + ``OUT/index.json``."""
+    if getattr(args, "pattern", None):
+        return cmd_generate_pattern(args)
     prompt = (args.prompt or "").strip()
     if not prompt:
         _err("generate: --prompt is empty")
@@ -425,6 +428,98 @@ def cmd_generate(args: argparse.Namespace) -> int:
     atomic_write_json(out / "index.json", {"garments": items, "steps": args.steps, "guidance": args.guidance,
                                            "sampler": "ddim", "model": str(model)})
     print(json.dumps({"out": str(out), "garments": len(items), "panels": [it["panels"] for it in items]}))
+    return 0
+
+
+def _sampling_args_ok(args: argparse.Namespace, cmd: str) -> bool:
+    for bad, msg in ((args.n < 1 if hasattr(args, "n") else False, f"--n must be >= 1, got {getattr(args, 'n', 0)}"),
+                     (not 1 <= args.steps <= 1000, f"--steps must be in [1, 1000], got {args.steps}"),
+                     (args.guidance < 0, f"--guidance must be >= 0, got {args.guidance}")):
+        if bad:
+            _err(f"{cmd}: {msg}")
+            return False
+    return True
+
+
+def _load_generator(model: Path, cmd: str):
+    from stages.generate import GarmentGenerator
+
+    try:
+        return GarmentGenerator.from_dirs(model / "dit", model / "vae")
+    except (FileNotFoundError, KeyError, ValueError, OSError, ImportError) as e:
+        _err(f"{cmd}: {one_line(e)}")
+        return None
+
+
+def cmd_generate_pattern(args: argparse.Namespace) -> int:
+    """``generate --pattern F``: the garment of a flat pattern (D, silhouettes known; B generated)."""
+    if not _sampling_args_ok(args, "generate"):
+        return 2
+    import torch
+
+    from garmage.io.atomic import atomic_write_json
+    from garmage.io.flat_pattern import read_flat_pattern
+    from garmage.io.obj import FormatError
+    from stages.pattern import write_pattern_outputs
+
+    torch.set_num_threads(args.threads) if args.threads else None
+    try:
+        pattern = read_flat_pattern(args.pattern)
+    except (FormatError, OSError, ValueError) as e:
+        _err(_named(one_line(e), args.pattern))
+        return 2
+    gen = _load_generator(Path(args.model), "generate")
+    if gen is None:
+        return 2
+    prompt = (args.prompt or "").strip() or None
+    out = Path(args.out)
+    try:
+        items = write_pattern_outputs(out, gen, pattern, prompt, args.n, args.seed, args.steps, args.guidance)
+    except ValueError as e:
+        _err(f"generate: {_named(one_line(e), args.pattern)}")
+        return 2
+    atomic_write_json(out / "index.json", {"garments": items, "steps": args.steps, "guidance": args.guidance,
+                                           "sampler": "ddim", "model": str(args.model), "pattern": str(args.pattern)})
+    print(json.dumps({"out": str(out), "garments": len(items), "panels": [it["panels"] for it in items],
+                      "pattern": str(args.pattern)}))
+    return 0
+
+
+def cmd_edit(args: argparse.Namespace) -> int:
+    """``edit --garment G.npz --prompt P [--keep 0,3]``: keep panels, regenerate the rest for the new prompt."""
+    prompt = (args.prompt or "").strip()
+    if not prompt:
+        _err("edit: --prompt is empty")
+        return 2
+    if not _sampling_args_ok(args, "edit"):
+        return 2
+    from garmage.io.atomic import atomic_write_json
+    from stages.pattern import parse_keep, write_edit_outputs
+
+    try:
+        keep = parse_keep(args.keep)
+    except ValueError as e:
+        _err(f"edit: {one_line(e)}")
+        return 2
+    src = Path(args.garment)
+    if not src.is_file():
+        _err(f"{src}: no such file")
+        return 2
+    import torch
+
+    torch.set_num_threads(args.threads) if args.threads else None
+    gen = _load_generator(Path(args.model), "edit")
+    if gen is None:
+        return 2
+    out = Path(args.out)
+    try:
+        item = write_edit_outputs(out, gen, src, prompt, keep, args.seed, args.steps, args.guidance, tol=args.tol)
+    except (ValueError, OSError, KeyError) as e:
+        _err(f"edit: {_named(one_line(e), src)}")
+        return 2
+    atomic_write_json(out / "index.json", {"garments": [item], "steps": args.steps, "guidance": args.guidance,
+                                           "sampler": "ddim", "model": str(args.model)})
+    print(json.dumps({"out": str(out), "garment": item["id"], "panels": item["panels"], "kept": item["kept_panels"]}))
     return 0
 
 
@@ -565,8 +660,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("profile", help="e.g. profiles/paper.yaml (then: garmage params profiles/paper.yaml > params.yaml)")
     p.set_defaults(func=cmd_params)
 
-    p = sub.add_parser("generate", help="garments from a text prompt with the trained DiT + VAE")
-    p.add_argument("--prompt", required=True, help='e.g. "dress, a-line, mini length"')
+    p = sub.add_parser("generate", help="garments from a text prompt (or a flat pattern) with the trained DiT + VAE")
+    p.add_argument("--prompt", help='e.g. "dress, a-line, mini length" (required without --pattern)')
+    p.add_argument("--pattern", help="a flat sewing pattern (GarmentCode .json, GarmageSet .obj vt, DXF-AAMA .dxf): "
+                                     "its D and silhouettes are kept, the DiT places the panels in 3D")
     p.add_argument("--n", type=int, default=4, help="garments to generate (default 4)")
     p.add_argument("--seed", type=int, default=0, help="the same seed gives the same bytes (default 0)")
     p.add_argument("--out", required=True, help="output folder")
@@ -575,6 +672,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default="checkpoints", help="folder holding dit/ and vae/ (default: checkpoints)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
     p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("edit", help="edit a garment towards a new prompt, keeping some panels (inpainting)")
+    p.add_argument("--garment", required=True, help="a Garmage .npz (a garmage generate output's garmage.npz, or "
+                                                    "any Garmage at the VAE's resolution)")
+    p.add_argument("--prompt", required=True, help="the new prompt")
+    p.add_argument("--keep", help="panel indices to keep, e.g. 0,3,4 (default: the panels similar in D and B "
+                                  "to a fresh sample for the prompt)")
+    p.add_argument("--tol", type=float, default=0.05, help="similarity of the default keep rule, m (default 0.05)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--steps", type=int, default=50, help="DDIM steps K (default 50)")
+    p.add_argument("--guidance", type=float, default=2.0, help="classifier-free guidance scale (default 2)")
+    p.add_argument("--model", default="checkpoints", help="folder holding dit/ and vae/ (default: checkpoints)")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
+    p.set_defaults(func=cmd_edit)
 
     p = sub.add_parser("flow", help="run the end-to-end Prefect flow, or serve it on its schedule")
     p.add_argument("action", choices=("run", "serve"))

@@ -161,8 +161,9 @@ class GarmentGenerator:
         return self.encoder.encode(list(prompts))
 
     def sample_tokens(self, cond, cond_mask, n: int, *, seed: int, steps: int = 50, guidance: float = 2.0,
-                      sampler: str = "ddim", model=None):
-        """(n, N, 72) normalised tokens for conditions (n or 1, L, C); one generator seeded ``seed``."""
+                      sampler: str = "ddim", model=None, known=None, known_mask=None):
+        """(n, N, 72) normalised tokens for conditions (n or 1, L, C); one generator seeded ``seed``.
+        ``known`` / ``known_mask``: inpainting (:meth:`models.diffusion.Diffusion.sample`, :mod:`models.inpaint`)."""
         import torch
 
         from models.diffusion import Diffusion, DiffusionConfig
@@ -171,19 +172,21 @@ class GarmentGenerator:
         return d.sample(model or self.model, n, cond=cond, cond_mask=cond_mask, steps=steps, guidance=guidance,
                         sampler=sampler, generator=torch.Generator().manual_seed(int(seed)),
                         n_panels=int(self.gen["max_panels"]), token_dim=int(self.gen["token_dim"]),
-                        clip=float(self.gen["clip"]))
+                        clip=float(self.gen["clip"]), known=known, known_mask=known_mask)
 
-    def to_garments(self, tokens) -> list[dict[str, np.ndarray]]:
+    def to_garments(self, tokens, keep=None) -> list[dict[str, np.ndarray]]:
         """Normalised tokens (n, N, 72) -> per garment ``dims (P, 2)``, ``bbox (P, 6)``, ``images (P, R, R, 4)``,
         ``keep (N,)`` bool, ``raw (N, 72)``, ``tokens (N, 72)``. A garment keeps at least one panel (its
-        slot of largest latent variance) so that every sample decodes to something."""
+        slot of largest latent variance) so that every sample decodes to something. ``keep`` (n, N) bool
+        overrides :func:`models.dit.keep_mask` (e.g. a pattern's panels are its slots)."""
         import torch
 
         from models.dit import keep_mask, split_tokens
         from models.vae import postprocess
 
         raw = self.stats.denormalise(tokens.double()).float()                          # (n, N, 72)
-        keep = keep_mask(tokens.double(), self.stats, latent_var=float(self.gen["latent_var"]))  # (n, N)
+        keep = keep_mask(tokens.double(), self.stats, latent_var=float(self.gen["latent_var"])) if keep is None \
+            else torch.as_tensor(keep, dtype=torch.bool).clone()                       # (n, N)
         var = raw[..., 8:].var(-1, unbiased=False)
         none = torch.nonzero(~keep.any(1))[:, 0]                                       # garments with no panel
         keep[none, var[none].argmax(-1)] = True

@@ -1,0 +1,182 @@
+"""Raw sewing pattern -> garment, and progressive editing (paper §6), on the trained generator.
+
+Both run :class:`stages.generate.GarmentGenerator`'s sampler with inpainting (:mod:`models.inpaint`):
+
+* :func:`pattern_garments` — a :class:`garmage.io.flat_pattern.FlatPattern` (GarmentCode JSON, GarmageSet
+  OBJ ``vt``, DXF-AAMA): D and the silhouette of each panel from the pattern
+  (:func:`garmage.pattern_raster.rasterize_pattern`), Z₀ from the VAE on the silhouette alone, the DiT
+  generates B only (optionally guided by a prompt; without one the unconditional branch), the VAE decodes
+  Z₀ into the geometry images. Panel ``i`` of the result is panel ``i`` of the pattern.
+* :func:`edit_garment` — a garment's tokens and a new prompt: the kept panels (given, or the paper's
+  similarity rule) are known, the rest is regenerated.
+
+``garmage generate --pattern F --out DIR [--prompt ...]`` and ``garmage edit --garment G.npz --prompt ...
+[--keep 0,3] --out DIR`` (:mod:`cli.main`) write, per garment, what ``garmage generate`` writes
+(:func:`stages.generate.write_garment`: ``garmage.npz``, ``tokens.npz``, ``preview.png``) plus ``index.json``.
+Stitches: ``garmage stitch --input DIR/<garment>/garmage.npz`` (GarmageJigsaw) as for any Garmage.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from stages.generate import GarmentGenerator, slug, write_garment
+
+__all__ = ["PatternResult", "pattern_garments", "garment_tokens", "edit_garment", "write_pattern_outputs",
+           "write_edit_outputs", "parse_keep"]
+
+
+@dataclass
+class PatternResult:
+    """Garments from one pattern: ``garments`` (as :meth:`GarmentGenerator.to_garments`), the pattern's D and
+    silhouettes (``raster``), and the Z₀ of the silhouettes ``(P, 64)``."""
+
+    garments: list[dict[str, np.ndarray]]
+    raster: Any
+    latents: np.ndarray
+
+
+def pattern_garments(gen: GarmentGenerator, pattern, prompt: str | None = None, *, n: int = 1, seed: int = 0,
+                     steps: int = 50, guidance: float = 2.0, sampler: str = "ddim") -> PatternResult:
+    """``n`` garments for a flat pattern (see the module docstring); one generator seeded ``seed``."""
+    import torch
+
+    from garmage.pattern_raster import rasterize_pattern
+    from models.inpaint import pattern_known, silhouette_latents
+
+    N = int(gen.gen["max_panels"])
+    if len(pattern.panels) > N:
+        raise ValueError(f"{pattern.source or pattern.id}: {len(pattern.panels)} panels, the DiT takes at most {N}")
+    R = int(gen.vae.config.resolution)
+    raster = rasterize_pattern(pattern, resolution=R)
+    z = silhouette_latents(gen.vae, raster.alpha)                                      # (P, 64)
+    known, mask = pattern_known(raster.dims, z, gen.stats, N)                          # (N, 72) each
+    cond = cond_mask = None
+    if prompt:
+        emb = gen.encode([prompt])
+        cond, cond_mask = emb.tokens, emb.mask
+    with torch.no_grad():
+        toks = gen.sample_tokens(cond, cond_mask, n, seed=seed, steps=steps, guidance=guidance if prompt else 1.0,
+                                 sampler=sampler, known=known, known_mask=mask)
+        keep = torch.zeros(n, N, dtype=torch.bool)
+        keep[:, :len(pattern.panels)] = True
+        gs = gen.to_garments(toks, keep=keep)
+    return PatternResult(gs, raster, z.numpy())
+
+
+def garment_tokens(gen: GarmentGenerator, garmage_path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """A garment's normalised tokens ``(N, 72)`` float32 and real-slot mask ``(N,)`` bool: from the
+    ``tokens.npz`` beside a generated ``garmage.npz`` when there is one (exact), else encoded like the
+    ``encode`` stage (D, B from the Garmage, Z from the VAE on its images)."""
+    import torch
+
+    from garmage.garmage_image import load_garmage
+    from models.inpaint import garmage_latents, raw_tokens
+
+    path = Path(garmage_path)
+    side = path.parent / "tokens.npz"
+    N = int(gen.gen["max_panels"])
+    if side.is_file():
+        with np.load(side, allow_pickle=False) as t:
+            tok, keep = np.asarray(t["tokens"], np.float32), np.asarray(t["keep"], bool)
+        if tok.shape == (N, 72) and keep.shape == (N,):
+            return tok, keep
+    g = load_garmage(path)
+    if g.resolution != int(gen.vae.config.resolution):
+        raise ValueError(f"{path}: a {g.resolution}² Garmage, the VAE takes {int(gen.vae.config.resolution)}²")
+    raw = raw_tokens(g.dims, g.bbox, garmage_latents(gen.vae, g.images), N)
+    keep = np.zeros(N, bool)
+    keep[:g.n_panels] = True
+    return gen.stats.normalise(raw).float().numpy(), keep
+
+
+def edit_garment(gen: GarmentGenerator, tokens: np.ndarray, real: np.ndarray, prompt: str, *,
+                 keep: Sequence[int] | None = None, tol: float = 0.05, seed: int = 0, steps: int = 50,
+                 guidance: float = 2.0, sampler: str = "ddim") -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Edit a garment (normalised ``tokens (N, 72)``, real slots ``real (N,)``) towards ``prompt``.
+
+    keep : indices of the garment's panels (0 .. P-1, in slot order) to keep; None = the paper's rule
+        (:func:`models.inpaint.similar_panels` against a fresh sample for the prompt, within ``tol`` m).
+    Returns the edited garment (:meth:`GarmentGenerator.to_garments`) and the kept slots ``(N,)`` bool.
+    """
+    import torch
+
+    from models.inpaint import panel_known, similar_panels
+
+    tok = torch.as_tensor(tokens, dtype=torch.float32)
+    slots = np.flatnonzero(real)
+    emb = gen.encode([prompt])
+    kept = np.zeros(len(tok), bool)
+    if keep is None:
+        with torch.no_grad():
+            fresh = gen.sample_tokens(emb.tokens, emb.mask, 1, seed=seed, steps=steps, guidance=guidance,
+                                      sampler=sampler)
+        fg = gen.to_garments(fresh)[0]
+        old = gen.stats.denormalise(tok.double()).numpy()[slots, :8]
+        new = fg["raw"][fg["keep"], :8]
+        kept[slots[similar_panels(old, new, tol)]] = True
+    else:
+        idx = np.asarray(list(keep), np.int64)
+        if len(idx) and (idx.min() < 0 or idx.max() >= len(slots)):
+            raise ValueError(f"--keep: panel indices must be in [0, {len(slots) - 1}], got {list(keep)}")
+        kept[slots[idx]] = True
+    known, mask = panel_known(tok, kept)
+    with torch.no_grad():
+        out = gen.sample_tokens(emb.tokens, emb.mask, 1, seed=seed, steps=steps, guidance=guidance, sampler=sampler,
+                                known=known, known_mask=mask)
+        k = None
+        if kept.any():  # kept panels stay panels whatever the latent-variance rule says of them
+            from models.dit import keep_mask
+
+            k = keep_mask(out.double(), gen.stats, latent_var=float(gen.gen["latent_var"])) | torch.from_numpy(kept)
+        g = gen.to_garments(out, keep=k)[0]
+    return g, kept
+
+
+def parse_keep(text: str | None) -> list[int] | None:
+    """``"0,3,4"`` -> [0, 3, 4]; None or "" -> None (the similarity rule); ValueError with one line otherwise."""
+    if text is None or not text.strip():
+        return None
+    try:
+        return sorted({int(t) for t in text.split(",") if t.strip()})
+    except ValueError:
+        raise ValueError(f"--keep: expected comma-separated panel indices, got {text!r}") from None
+
+
+def write_pattern_outputs(folder: Path, gen: GarmentGenerator, pattern, prompt: str | None, n: int, seed: int,
+                          steps: int, guidance: float, sampler: str = "ddim") -> list[dict[str, Any]]:
+    """Garments for one pattern into ``folder/<garment>/`` (as ``garmage generate``); the ``index.json`` items."""
+    res = pattern_garments(gen, pattern, prompt, n=n, seed=seed, steps=steps, guidance=guidance, sampler=sampler)
+    items = []
+    text = prompt or pattern.caption or pattern.category
+    for k, g in enumerate(res.garments):
+        gid = f"{slug(pattern.id)}-s{seed}-{k}"
+        files = write_garment(folder, g, gid, text, seed, k, steps=steps, guidance=guidance, sampler=sampler,
+                              pattern=pattern.source or pattern.id, pattern_panels=[p.id for p in pattern.panels],
+                              pattern_labels=pattern.labels, prompted=bool(prompt))
+        items.append({"id": gid, "prompt": prompt or "", "pattern": pattern.source or pattern.id, "seed": int(seed),
+                      "sample": k, "panels": int(len(g["images"])), "files": files})
+    return items
+
+
+def write_edit_outputs(folder: Path, gen: GarmentGenerator, garmage_path: str | os.PathLike, prompt: str,
+                       keep: Sequence[int] | None, seed: int, steps: int, guidance: float, tol: float = 0.05,
+                       sampler: str = "ddim") -> dict[str, Any]:
+    """The edited garment into ``folder/<garment>/``; its ``index.json`` item (with the kept panels)."""
+    tok, real = garment_tokens(gen, garmage_path)
+    g, kept = edit_garment(gen, tok, real, prompt, keep=keep, tol=tol, seed=seed, steps=steps, guidance=guidance,
+                           sampler=sampler)
+    slots = np.flatnonzero(real)
+    kept_idx = [int(i) for i in np.flatnonzero(kept[slots])]
+    src = Path(garmage_path)
+    gid = f"{slug(src.parent.name if src.name == 'garmage.npz' else src.stem)}-edit-{slug(prompt, 24)}-s{seed}"
+    files = write_garment(folder, g, gid, prompt, seed, 0, steps=steps, guidance=guidance, sampler=sampler,
+                          edited_from=str(src), kept_panels=kept_idx, keep_rule="given" if keep is not None else
+                          f"similar D+B within {tol} m")
+    return {"id": gid, "prompt": prompt, "edited_from": str(src), "seed": int(seed), "kept_panels": kept_idx,
+            "panels": int(len(g["images"])), "files": files}
