@@ -29,7 +29,7 @@ from torch import Tensor
 from models.dit import GEOMETRY_DIM, TOKEN_DIM, TokenStats
 
 __all__ = ["silhouette_latents", "garmage_latents", "raw_tokens", "pattern_known", "panel_known",
-           "geometry_distance", "match_panels", "similar_panels", "KNOWN_PATTERN_CHANNELS"]
+           "geometry_distance", "match_panels", "similar_panels", "repaint_sample", "KNOWN_PATTERN_CHANNELS"]
 
 #: The channels known for a pattern panel: D (0:2) and Z (8:72); B (2:8) is generated.
 KNOWN_PATTERN_CHANNELS = np.r_[np.arange(0, 2), np.arange(GEOMETRY_DIM, TOKEN_DIM)]
@@ -125,3 +125,51 @@ def similar_panels(old_geom: np.ndarray, new_geom: np.ndarray, tol: float = 0.05
     r, _, d = match_panels(old_geom, new_geom)
     keep[r[d <= tol]] = True
     return keep
+
+
+@torch.no_grad()
+def repaint_sample(diffusion, model, known: Tensor, known_mask: Tensor, n: int = 1, *, cond: Tensor | None = None,
+                   cond_mask: Tensor | None = None, steps: int = 50, resample: int = 1, guidance: float = 1.0,
+                   generator: torch.Generator | None = None, clip: float | None = None) -> Tensor:
+    """Inpainting by DDIM with RePaint resampling (Lugmayr et al. 2022), (n, N, 72) normalised tokens.
+
+    Each of the ``steps`` DDIM updates ``t -> t'`` is done ``resample`` times: update, replace the known
+    entries by ``q_sample(known, ε, t')``, and (but the last time) diffuse the whole state back to ``t``
+    (``x_t = sqrt(ᾱ_t / ᾱ_t') x_t' + sqrt(1 - ᾱ_t / ᾱ_t') ε``), so the generated part is re-denoised
+    against known parts it has already seen. ``resample = 1`` is exactly :meth:`Diffusion.sample`'s
+    replacement. After the last step the known entries are exactly ``known``.
+    known : (N, 72) or (n, N, 72); known_mask : bool broadcastable to it.
+    """
+    from models.diffusion import guided_eps
+
+    dev = next(model.parameters()).device
+    N, C = known.shape[-2:]
+    shape = (n, N, C)
+    known = known.to(dev, torch.float32).expand(shape)
+    km = known_mask.to(dev, torch.bool).expand(shape)
+    if cond is not None:
+        cond = cond.to(dev).expand(n, *cond.shape[1:])
+        cond_mask = None if cond_mask is None else cond_mask.to(dev).expand(n, *cond_mask.shape[1:])
+    sched = diffusion._scheduler("ddim", steps, clip)
+    ac = diffusion.alphas_cumprod.to(dev)
+    ts = [int(t) for t in sched.timesteps]
+
+    def randn() -> Tensor:
+        return torch.randn(shape, generator=generator, device="cpu").to(dev)
+
+    def at(t: int) -> Tensor:
+        return torch.full((n,), t, device=dev, dtype=torch.long)
+
+    x = torch.where(km, diffusion.q_sample(known, randn(), at(ts[0])), randn())
+    for i, t in enumerate(ts):
+        t_prev = ts[i + 1] if i + 1 < len(ts) else -1
+        for r in range(max(1, int(resample))):
+            pred = guided_eps(model, x, at(t), cond, cond_mask, guidance).float()
+            x_prev = sched.step(pred, t, x, eta=0.0).prev_sample
+            x_prev = torch.where(km, diffusion.q_sample(known, randn(), at(t_prev)) if t_prev >= 0 else known, x_prev)
+            if r + 1 < resample and t_prev >= 0:
+                a = (ac[t] / ac[t_prev]).to(x.dtype)
+                x = a.sqrt() * x_prev + (1 - a).sqrt() * randn()
+            else:
+                x = x_prev
+    return x.float()

@@ -112,6 +112,12 @@ def _polyline(e, tol: float) -> tuple[np.ndarray, bool] | None:
     from ezdxf import path as ezpath
 
     try:
+        if e.dxftype() == "SPLINE":   # evaluated on the B-spline itself (make_path approximates by Béziers)
+            pts = np.array([(v.x, v.y) for v in e.flattening(tol)], np.float64)
+            closed = bool(e.closed) or (len(pts) > 2 and np.allclose(pts[0], pts[-1]))
+            if closed and np.allclose(pts[0], pts[-1]):
+                pts = pts[:-1]
+            return (pts, closed) if len(pts) >= 2 and np.isfinite(pts).all() else None
         p = ezpath.make_path(e)
         pts = np.array([(v.x, v.y) for v in p.flattening(tol)], np.float64)
     except Exception:  # noqa: BLE001 — a broken entity is skipped, the piece may still have a boundary

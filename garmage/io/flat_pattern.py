@@ -154,6 +154,8 @@ def read_obj_pattern(path: str | os.PathLike) -> FlatPattern:
 
     path = Path(path)
     text = read_text(path, errors="replace")
+    if not re.search(r"^[ \t]*vt[ \t]", text, re.M):
+        raise FormatError(f"{path}: no 'vt' lines: the 2D pattern of a GarmageSet OBJ is its vt")
     vt: list[str] = []
     groups: dict[str, list[list[int]]] = {}
     order: list[str] = []
