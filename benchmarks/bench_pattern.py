@@ -9,7 +9,9 @@ Pattern -> garment, on every ``val`` + ``test`` garment of ``data/garmages`` (it
   would give: the error left is the VAE's, from the silhouette alone);
 * ``rigid`` — GarmentCode-style rigid placement by label (:mod:`garmage.rigid_placement`, templates fitted
   on the training garments);
-* ``dit_caption`` / ``dit_uncond`` — the DiT without the pattern (caption-guided / unconditional).
+* ``dit_caption`` / ``dit_uncond`` — the DiT without the pattern (caption-guided / unconditional);
+* ``pattern_dit`` — our addition: the DiT fine-tuned for B given clean D, Z (``--finetune SECONDS`` here
+  on the train split, or ``--pattern-dit DIR`` from ``garmage pattern-dit``), no prompt.
 
 Figures: 3D Chamfer (mm; ``garmage.metrics.chamfer_distance`` on 2,000 points per garment spread over its
 panels; ground truth = the Garmage's touched pixels), per-panel B error (mm: bbox centre distance and
@@ -114,7 +116,10 @@ def main() -> None:
     ap.add_argument("--art", default="/work/art", help="folder with checkpoints/ and data/")
     ap.add_argument("--out", default="/tmp/bench_pattern", help="pictures and report.json")
     ap.add_argument("--limit", type=int, default=0, help="held-out garments to use (0 = all val + test)")
-    ap.add_argument("--steps", type=int, default=50)
+    ap.add_argument("--steps", type=int, default=25, help="DDIM steps (evaluate's default, 25)")
+    ap.add_argument("--finetune", type=float, default=0.0, help="fine-tune a pattern DiT for this many seconds")
+    ap.add_argument("--pattern-dit", help="an existing pattern DiT folder (garmage pattern-dit)")
+    ap.add_argument("--no-edit", action="store_true", help="skip the editing part")
     ap.add_argument("--guidance", type=float, default=2.0)
     ap.add_argument("--tol", type=float, default=0.05, help="similarity of the paper's keep rule, m")
     ap.add_argument("--threads", type=int, default=1)
@@ -147,7 +152,24 @@ def main() -> None:
         held = held[: args.limit]
     tpl = fit_templates((p.id, p.label, p.uv, p.xyz, p.warp) for gid, _ in train for p in read_obj(raw_dir / f"{gid}.obj").panels)
     rep["setup"] = {"train": len(train), "held_out": len(held), "templates": len(tpl.centre),
-                    "seconds": round(time.perf_counter() - t0, 1)}
+                    "steps": args.steps, "seconds": round(time.perf_counter() - t0, 1)}
+    pgen = None
+    if args.pattern_dit:
+        pgen = GarmentGenerator.from_dirs(args.pattern_dit, art / "checkpoints/vae")
+    elif args.finetune > 0:
+        from models.train import TrainConfig
+        from stages.pattern import finetune_known, known_training_data, save_pattern_dit
+
+        t = time.perf_counter()
+        data = known_training_data(gen, [(a["dims"], a["bbox"], a["images"]) for _, a in train])
+        cfg = TrainConfig(steps=100000, max_seconds=args.finetune, lr=1e-3, batch_size=32, warmup_steps=20,
+                          ema_decay=0.0, precision="fp32", progress=False, val_every=0, checkpoint_every=0)
+        model, res = finetune_known(gen, data, cfg)
+        save_pattern_dit(gen, model, art / "checkpoints/dit", out / "pattern_dit", {"seconds": args.finetune})
+        pgen = GarmentGenerator.from_dirs(out / "pattern_dit", art / "checkpoints/vae")
+        rep["finetune"] = {"seconds": round(time.perf_counter() - t, 1), "garments": int(len(data[0])), "steps": res.step,
+                           "loss_first": float(res.history[0]["loss"]) if getattr(res, "history", None) else None,
+                           "loss_last": float(res.history[-1]["loss"]) if getattr(res, "history", None) else None}
 
     # ------------------------------------------------------------------ pattern -> garment
     rng = np.random.default_rng(0)
@@ -173,6 +195,10 @@ def main() -> None:
         for name, g in (("pattern", g0), ("pattern_caption", g1)):
             ce, se = box_err(g["bbox"], arr["bbox"])
             add(name, chamfer_mm=cd_mm(gen_panels(g), gt, rng), centre_mm=ce, half_extent_mm=se)
+        if pgen is not None:
+            gp = pattern_garments(pgen, pat, None, seed=gi, steps=args.steps).garments[0]
+            ce, se = box_err(gp["bbox"], arr["bbox"])
+            add("pattern_dit", chamfer_mm=cd_mm(gen_panels(gp), gt, rng), centre_mm=ce, half_extent_mm=se)
         gb = dict(g0, bbox=np.asarray(arr["bbox"], np.float64))
         add("pattern_gt_box", chamfer_mm=cd_mm(gen_panels(gb), gt, rng), centre_mm=0.0, half_extent_mm=0.0)
         rig_pts, rig_box = [], []
@@ -191,8 +217,9 @@ def main() -> None:
             ce, se, dn = matched_box_err(g, arr["dims"], arr["bbox"])
             add(name, chamfer_mm=cd_mm(gen_panels(g), gt, rng), centre_mm=ce, half_extent_mm=se, panel_count_error=dn)
         if gi < 6:
-            pics.append((gid, [("ground truth", gt), ("pattern", gen_panels(g0)), ("pattern+caption", gen_panels(g1)),
-                               ("rigid", rig_pts), ("DiT caption", gen_panels(gd))]))
+            pics.append((gid, [("ground truth", gt), ("pattern", gen_panels(g0)), ("pattern+caption", gen_panels(g1))]
+                         + ([("pattern DiT", gen_panels(gp))] if pgen is not None else [])
+                         + [("rigid", rig_pts), ("DiT caption", gen_panels(gd))]))
     table = {m: {k: {"mean": float(np.mean(v)), "median": float(np.median(v))} for k, v in r.items()}
              for m, r in rows.items()}
     rep["pattern_to_garment"] = table
@@ -225,7 +252,7 @@ def main() -> None:
     from garmage.garment import LABELS
 
     edits = []
-    for gi, (gid, arr) in enumerate(held):
+    for gi, (gid, arr) in enumerate([] if args.no_edit else held):
         meta = json.loads(str(arr["meta"]))
         cap, cat = meta.get("caption", ""), meta.get("category", "unknown")
         labs = [LABELS[int(k)] for k in arr["labels"]]
@@ -298,10 +325,17 @@ def main() -> None:
         tag = CAT_TAG.get(g.meta.category, "")
         r0 = pattern_garments(gen, pat, None, seed=0, steps=args.steps).garments[0]
         r1 = pattern_garments(gen, pat, tag or None, seed=0, steps=args.steps, guidance=args.guidance).garments[0]
+        extra = []
+        if pgen is not None:
+            r2 = pattern_garments(pgen, pat, None, seed=0, steps=args.steps).garments[0]
+            extra = [("pattern DiT", gen_panels(r2))]
         gc_rows[pat.id] = {"panels": len(pat.panels), "category": g.meta.category, "prompt": tag,
                            "chamfer_to_gc_rigid_mm": cd_mm(gen_panels(r0), rigid, rng),
                            "chamfer_to_gc_rigid_mm_prompted": cd_mm(gen_panels(r1), rigid, rng)}
-        gc_pics.append([("GarmentCode rigid", rigid), ("pattern", gen_panels(r0)), (f"pattern+'{tag}'", gen_panels(r1))])
+        if extra:
+            gc_rows[pat.id]["chamfer_to_gc_rigid_mm_pattern_dit"] = cd_mm(extra[0][1], rigid, rng)
+        gc_pics.append([("GarmentCode rigid", rigid), ("pattern", gen_panels(r0)), (f"pattern+'{tag}'", gen_panels(r1))]
+                       + extra)
     rep["garmentcode_samples"] = gc_rows
     write_png(out / "pattern_garmentcode.png", np.concatenate([strip(s) for s in gc_pics], 0))
     rep["seconds"] = round(time.perf_counter() - t0, 1)

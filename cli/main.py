@@ -441,11 +441,11 @@ def _sampling_args_ok(args: argparse.Namespace, cmd: str) -> bool:
     return True
 
 
-def _load_generator(model: Path, cmd: str):
+def _load_generator(model: Path, cmd: str, dit: str | None = None):
     from stages.generate import GarmentGenerator
 
     try:
-        return GarmentGenerator.from_dirs(model / "dit", model / "vae")
+        return GarmentGenerator.from_dirs(Path(dit) if dit else model / "dit", model / "vae")
     except (FileNotFoundError, KeyError, ValueError, OSError, ImportError) as e:
         _err(f"{cmd}: {one_line(e)}")
         return None
@@ -468,10 +468,12 @@ def cmd_generate_pattern(args: argparse.Namespace) -> int:
     except (FormatError, OSError, ValueError) as e:
         _err(_named(one_line(e), args.pattern))
         return 2
-    gen = _load_generator(Path(args.model), "generate")
+    gen = _load_generator(Path(args.model), "generate", getattr(args, "pattern_dit", None))
     if gen is None:
         return 2
     prompt = (args.prompt or "").strip() or None
+    if prompt and gen.gen.get("pattern_known") == "clean":
+        _err(f"generate: {args.pattern_dit} is a pattern DiT (D, Z given clean); it does not take the prompt")
     out = Path(args.out)
     try:
         items = write_pattern_outputs(out, gen, pattern, prompt, args.n, args.seed, args.steps, args.guidance)
@@ -482,6 +484,38 @@ def cmd_generate_pattern(args: argparse.Namespace) -> int:
                                            "sampler": "ddim", "model": str(args.model), "pattern": str(args.pattern)})
     print(json.dumps({"out": str(out), "garments": len(items), "panels": [it["panels"] for it in items],
                       "pattern": str(args.pattern)}))
+    return 0
+
+
+def cmd_pattern_dit(args: argparse.Namespace) -> int:
+    """``pattern-dit``: fine-tune the DiT into B | clean (D, Z) on a Garmage dataset's train split."""
+    import time
+
+    import torch
+
+    from garmage.shards import GarmageDataset
+    from models.train import TrainConfig
+    from stages.pattern import finetune_known, known_training_data, save_pattern_dit
+
+    torch.set_num_threads(args.threads) if args.threads else None
+    gen = _load_generator(Path(args.model), "pattern-dit")
+    if gen is None:
+        return 2
+    try:
+        ds = GarmageDataset(args.garmages)
+        data = known_training_data(gen, [(a["dims"], a["bbox"], a["images"]) for _, a in
+                                         ds.iter_arrays("train", names=["dims", "bbox", "images"])])
+    except (OSError, ValueError, KeyError) as e:
+        _err(f"pattern-dit: {_named(one_line(e), args.garmages)}")
+        return 2
+    t = time.perf_counter()
+    cfg = TrainConfig(steps=args.steps, max_seconds=args.seconds, lr=args.lr, batch_size=32, warmup_steps=20,
+                      ema_decay=0.0, precision="fp32", progress=False, val_every=0, checkpoint_every=0, seed=args.seed)
+    model, res = finetune_known(gen, data, cfg)
+    info = {"seconds": args.seconds, "steps": args.steps, "lr": args.lr, "garments": int(len(data[0])),
+            "from": str(Path(args.model) / "dit"), "dataset": str(args.garmages), "seed": args.seed}
+    save_pattern_dit(gen, model, Path(args.model) / "dit", args.out, info)
+    print(json.dumps({"out": str(args.out), "garments": info["garments"], "seconds": round(time.perf_counter() - t, 1)}))
     return 0
 
 
@@ -664,6 +698,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--prompt", help='e.g. "dress, a-line, mini length" (required without --pattern)')
     p.add_argument("--pattern", help="a flat sewing pattern (GarmentCode .json, GarmageSet .obj vt, DXF-AAMA .dxf): "
                                      "its D and silhouettes are kept, the DiT places the panels in 3D")
+    p.add_argument("--pattern-dit", help="with --pattern: a pattern DiT folder (garmage pattern-dit) instead of MODEL/dit")
     p.add_argument("--n", type=int, default=4, help="garments to generate (default 4)")
     p.add_argument("--seed", type=int, default=0, help="the same seed gives the same bytes (default 0)")
     p.add_argument("--out", required=True, help="output folder")
@@ -687,6 +722,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default="checkpoints", help="folder holding dit/ and vae/ (default: checkpoints)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
     p.set_defaults(func=cmd_edit)
+
+    p = sub.add_parser("pattern-dit", help="fine-tune the DiT for generate --pattern: B given clean D and Z")
+    p.add_argument("--garmages", default="data/garmages", help="Garmage dataset (its train split)")
+    p.add_argument("--model", default="checkpoints", help="folder holding dit/ and vae/ (default: checkpoints)")
+    p.add_argument("--out", required=True, help="output folder (e.g. checkpoints/pattern_dit)")
+    p.add_argument("--seconds", type=float, default=150.0, help="wall-clock budget (default 150)")
+    p.add_argument("--steps", type=int, default=3000, help="at most this many steps (default 3000)")
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
+    p.set_defaults(func=cmd_pattern_dit)
 
     p = sub.add_parser("flow", help="run the end-to-end Prefect flow, or serve it on its schedule")
     p.add_argument("action", choices=("run", "serve"))

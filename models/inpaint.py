@@ -22,14 +22,18 @@ Z (64)`` (:data:`models.dit.TOKEN_LAYOUT`).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 from torch import Tensor
 
+from models.diffusion import TokenBatch
+
 from models.dit import GEOMETRY_DIM, TOKEN_DIM, TokenStats
 
 __all__ = ["silhouette_latents", "garmage_latents", "raw_tokens", "pattern_known", "panel_known",
-           "geometry_distance", "match_panels", "similar_panels", "repaint_sample", "KNOWN_PATTERN_CHANNELS"]
+           "geometry_distance", "match_panels", "similar_panels", "repaint_sample", "KnownDiTLoss", "KnownTokenBatch", "KNOWN_PATTERN_CHANNELS"]
 
 #: The channels known for a pattern panel: D (0:2) and Z (8:72); B (2:8) is generated.
 KNOWN_PATTERN_CHANNELS = np.r_[np.arange(0, 2), np.arange(GEOMETRY_DIM, TOKEN_DIM)]
@@ -130,7 +134,8 @@ def similar_panels(old_geom: np.ndarray, new_geom: np.ndarray, tol: float = 0.05
 @torch.no_grad()
 def repaint_sample(diffusion, model, known: Tensor, known_mask: Tensor, n: int = 1, *, cond: Tensor | None = None,
                    cond_mask: Tensor | None = None, steps: int = 50, resample: int = 1, guidance: float = 1.0,
-                   generator: torch.Generator | None = None, clip: float | None = None) -> Tensor:
+                   generator: torch.Generator | None = None, clip: float | None = None,
+                   renoise: bool = True) -> Tensor:
     """Inpainting by DDIM with RePaint resampling (Lugmayr et al. 2022), (n, N, 72) normalised tokens.
 
     Each of the ``steps`` DDIM updates ``t -> t'`` is done ``resample`` times: update, replace the known
@@ -139,6 +144,8 @@ def repaint_sample(diffusion, model, known: Tensor, known_mask: Tensor, n: int =
     against known parts it has already seen. ``resample = 1`` is exactly :meth:`Diffusion.sample`'s
     replacement. After the last step the known entries are exactly ``known``.
     known : (N, 72) or (n, N, 72); known_mask : bool broadcastable to it.
+    renoise : False = the known entries are given clean at every step (for a model fine-tuned that way,
+        :class:`KnownDiTLoss`), not re-noised.
     """
     from models.diffusion import guided_eps
 
@@ -160,16 +167,60 @@ def repaint_sample(diffusion, model, known: Tensor, known_mask: Tensor, n: int =
     def at(t: int) -> Tensor:
         return torch.full((n,), t, device=dev, dtype=torch.long)
 
-    x = torch.where(km, diffusion.q_sample(known, randn(), at(ts[0])), randn())
+    def known_at(t: int) -> Tensor:
+        return diffusion.q_sample(known, randn(), at(t)) if renoise and t >= 0 else known
+
+    x = torch.where(km, known_at(ts[0]), randn())
     for i, t in enumerate(ts):
         t_prev = ts[i + 1] if i + 1 < len(ts) else -1
         for r in range(max(1, int(resample))):
             pred = guided_eps(model, x, at(t), cond, cond_mask, guidance).float()
             x_prev = sched.step(pred, t, x, eta=0.0).prev_sample
-            x_prev = torch.where(km, diffusion.q_sample(known, randn(), at(t_prev)) if t_prev >= 0 else known, x_prev)
+            x_prev = torch.where(km, known_at(t_prev), x_prev)
             if r + 1 < resample and t_prev >= 0:
                 a = (ac[t] / ac[t_prev]).to(x.dtype)
                 x = a.sqrt() * x_prev + (1 - a).sqrt() * randn()
             else:
                 x = x_prev
     return x.float()
+
+
+@dataclass
+class KnownTokenBatch(TokenBatch):
+    """A :class:`models.diffusion.TokenBatch` plus ``sil`` (B, N, 72) (the tokens with silhouette Z₀) and
+    ``known_mask`` (B, N, 72) bool, for :class:`KnownDiTLoss`."""
+
+    sil: Tensor | None = None
+    known_mask: Tensor | None = None
+
+
+class KnownDiTLoss:
+    """``loss_fn(model, batch)`` fine-tuning the DiT into B | clean (D, Z) — a *pattern DiT* (our addition; the
+    paper re-noises the known values and uses the generic DiT, :func:`pattern_known`).
+
+    batch : :class:`models.diffusion.TokenBatch` whose ``tokens`` are x0 (B, N, 72) with full-geometry Z and
+    ``cond`` None, plus attributes ``sil`` (B, N, 72): the same tokens with the silhouette Z₀
+    (:func:`silhouette_latents`) and ``known_mask`` (B, N, 72) bool (:func:`pattern_known`'s). With probability
+    ``sil_prob`` per garment the known Z is the silhouette one (what a raw pattern gives). x_t is noised as
+    usual, then the known entries are set to their clean values; the loss is the x0 MSE over the unknown
+    entries (B of the real panels). Returns ``{"loss"}``.
+    """
+
+    def __init__(self, cfg=None, sil_prob: float = 0.5):
+        from models.diffusion import Diffusion, DiffusionConfig
+
+        self.diffusion = Diffusion(cfg or DiffusionConfig())
+        if self.diffusion.cfg.prediction != "sample":
+            raise ValueError("KnownDiTLoss: the DiT must predict x0 (DiffusionConfig.prediction='sample')")
+        self.sil_prob = float(sil_prob)
+
+    def __call__(self, model, batch) -> dict[str, Tensor]:
+        x0, km = batch.tokens, batch.known_mask
+        B = x0.shape[0]
+        use = (torch.rand(B) < self.sil_prob).to(x0.device)[:, None, None]
+        x0 = torch.where(use, batch.sil, x0)                                        # (B, N, 72)
+        t = torch.randint(0, self.diffusion.cfg.train_steps, (B,)).to(x0.device)
+        xt = torch.where(km, x0, self.diffusion.q_sample(x0, torch.randn_like(x0), t))
+        pred = model(xt, t, None, None, None)                                      # (B, N, 72)
+        err = (pred.float() - x0.float()).pow(2) * (~km)
+        return {"loss": err.sum() / (~km).sum().clamp_min(1)}

@@ -7,6 +7,9 @@ Both run :class:`stages.generate.GarmentGenerator`'s sampler with inpainting (:m
   (:func:`garmage.pattern_raster.rasterize_pattern`), Z₀ from the VAE on the silhouette alone, the DiT
   generates B only (optionally guided by a prompt; without one the unconditional branch), the VAE decodes
   Z₀ into the geometry images. Panel ``i`` of the result is panel ``i`` of the pattern.
+* the *pattern DiT* (our addition, :func:`finetune_known`, :func:`save_pattern_dit`): the DiT fine-tuned
+  for B given clean D and Z (:class:`models.inpaint.KnownDiTLoss`); a checkpoint folder whose
+  ``generator.json`` says ``"pattern_known": "clean"`` is sampled that way (the prompt is not used).
 * :func:`edit_garment` — a garment's tokens and a new prompt: the kept panels (given, or the paper's
   similarity rule) are known, the rest is regenerated.
 
@@ -57,12 +60,22 @@ def pattern_garments(gen: GarmentGenerator, pattern, prompt: str | None = None, 
     z = silhouette_latents(gen.vae, raster.alpha)                                      # (P, 64)
     known, mask = pattern_known(raster.dims, z, gen.stats, N)                          # (N, 72) each
     cond = cond_mask = None
-    if prompt:
+    clean = gen.gen.get("pattern_known") == "clean"
+    if prompt and not clean:
         emb = gen.encode([prompt])
         cond, cond_mask = emb.tokens, emb.mask
     with torch.no_grad():
-        toks = gen.sample_tokens(cond, cond_mask, n, seed=seed, steps=steps, guidance=guidance if prompt else 1.0,
-                                 sampler=sampler, known=known, known_mask=mask)
+        if clean:   # a pattern DiT (finetune_known): the known D, Z given clean at every step, no prompt
+            from models.diffusion import Diffusion, DiffusionConfig
+            from models.inpaint import repaint_sample
+
+            toks = repaint_sample(Diffusion(DiffusionConfig(**gen.gen["diffusion"])), gen.model, known, mask, n,
+                                  steps=steps, generator=torch.Generator().manual_seed(int(seed)),
+                                  clip=float(gen.gen["clip"]), renoise=False)
+        else:
+            toks = gen.sample_tokens(cond, cond_mask, n, seed=seed, steps=steps,
+                                     guidance=guidance if prompt else 1.0, sampler=sampler, known=known,
+                                     known_mask=mask)
         keep = torch.zeros(n, N, dtype=torch.bool)
         keep[:, :len(pattern.panels)] = True
         gs = gen.to_garments(toks, keep=keep)
@@ -180,3 +193,67 @@ def write_edit_outputs(folder: Path, gen: GarmentGenerator, garmage_path: str | 
                           f"similar D+B within {tol} m")
     return {"id": gid, "prompt": prompt, "edited_from": str(src), "seed": int(seed), "kept_panels": kept_idx,
             "panels": int(len(g["images"])), "files": files}
+
+
+# ------------------------------------------------------------------ the pattern DiT (our addition)
+
+
+def known_training_data(gen: GarmentGenerator, garments) -> Any:
+    """:class:`models.inpaint.KnownTokenBatch` tensors of garments ``[(dims (P, 2), bbox (P, 6), images (P, R, R,
+    4)), ...]``: tokens with full Z, the same with silhouette Z₀, and the pattern known-mask; (G, N, 72) each."""
+    import torch
+
+    from models.inpaint import garmage_latents, pattern_known, raw_tokens, silhouette_latents
+
+    N = int(gen.gen["max_panels"])
+    T, S, K = [], [], []
+    for dims, bbox, images in garments:
+        dims, bbox, images = dims[:N], bbox[:N], images[:N]
+        zs = silhouette_latents(gen.vae, images[..., 3])
+        T.append(gen.stats.normalise(raw_tokens(dims, bbox, garmage_latents(gen.vae, images), N)).float())
+        S.append(gen.stats.normalise(raw_tokens(dims, bbox, zs, N)).float())
+        K.append(pattern_known(dims, zs, gen.stats, N)[1])
+    return torch.stack(T), torch.stack(S), torch.stack(K)
+
+
+def finetune_known(gen: GarmentGenerator, data, cfg, *, sil_prob: float = 0.5):
+    """A copy of ``gen.model`` fine-tuned by :class:`models.inpaint.KnownDiTLoss` on ``data``
+    (:func:`known_training_data`) under ``cfg`` (:class:`models.train.TrainConfig`); returns (model, result)."""
+    import copy
+
+    import torch
+
+    from models.diffusion import DiffusionConfig
+    from models.inpaint import KnownDiTLoss, KnownTokenBatch
+    from models.train import EpochBatches, train
+
+    T, S, K = data
+    ones = torch.ones(T.shape[:2], dtype=torch.bool)
+
+    def make(idx: np.ndarray) -> KnownTokenBatch:
+        i = torch.from_numpy(idx)
+        return KnownTokenBatch(T[i], ones[i], sil=S[i], known_mask=K[i])
+
+    model = copy.deepcopy(gen.model).train()
+    res = train(model, KnownDiTLoss(DiffusionConfig(**gen.gen["diffusion"]), sil_prob),
+                EpochBatches(len(T), min(cfg.batch_size, len(T)), make, seed=cfg.seed), cfg)
+    return model.eval(), res
+
+
+def save_pattern_dit(gen: GarmentGenerator, model, dit_dir: str | os.PathLike, out_dir: str | os.PathLike,
+                     info: dict[str, Any]) -> Path:
+    """``out_dir``: the ``dit_dir`` checkpoint folder with the fine-tuned weights and ``generator.json`` saying
+    ``"pattern_known": "clean"`` (:func:`pattern_garments` then gives the known values clean, not re-noised)."""
+    import shutil
+
+    import torch
+
+    from garmage.io.atomic import atomic_write_json
+    from stages.common import staged_output
+
+    with staged_output(out_dir) as tmp:
+        for f in ("config.json", "stats.json", "text.json"):
+            shutil.copy2(Path(dit_dir) / f, tmp / f)
+        torch.save(model.state_dict(), tmp / "model.pt")
+        atomic_write_json(tmp / "generator.json", {**gen.gen, "pattern_known": "clean", "finetune": info})
+    return Path(out_dir)

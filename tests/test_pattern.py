@@ -372,3 +372,35 @@ def test_cli_generate_pattern_and_edit(tiny_gen, toy_garment, tmp_path, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and who in err[0], err
+
+
+def test_pattern_dit_finetune_loss_drops_and_clean_known_sampling(tiny_gen, toy_garment, tmp_path):
+    """The pattern DiT (our addition): the B loss on 4 toy garments drops >= 2x in 60 steps; a checkpoint
+    saved with ``pattern_known: clean`` samples with the pattern's D and Z exact."""
+    from dataclasses import replace as dreplace
+
+    from garmage.io.flat_pattern import flat_from_garment
+    from garmage.rasterize import rasterize_garment
+    from models.train import TrainConfig
+    from stages.generate import GarmentGenerator
+    from stages.pattern import finetune_known, known_training_data, pattern_garments
+
+    gms = []
+    for k in range(4):
+        g = dreplace(toy_garment, panels=tuple(dreplace(p, xyz=p.xyz + [0.0, 0.05 * k, 0.0]) for p in toy_garment.panels))
+        gm = rasterize_garment(g, resolution=16, supersample=2)
+        gms.append((gm.dims, gm.bbox, gm.images))
+    data = known_training_data(tiny_gen, gms)
+    assert data[0].shape == (4, 6, 72) and data[2][:, :3, 2:8].sum() == 0 and data[2][:, 3:].all()
+    cfg = TrainConfig(steps=60, lr=3e-3, batch_size=4, warmup_steps=5, ema_decay=0.0, precision="fp32",
+                      progress=False, val_every=0, checkpoint_every=0, log_every=5)
+    model, res = finetune_known(tiny_gen, data, cfg)
+    first, last = res.history[0]["loss"], np.mean([h["loss"] for h in res.history[-3:]])
+    assert last < first / 2, (first, last)
+    pg = GarmentGenerator(model, {**tiny_gen.gen, "pattern_known": "clean"}, tiny_gen.stats, tiny_gen.text,
+                          tiny_gen.vae, encoder=tiny_gen._encoder)
+    res = pattern_garments(pg, flat_from_garment(toy_garment), None, n=1, seed=0, steps=4)
+    g = res.garments[0]
+    np.testing.assert_allclose(g["raw"][:3, :2], res.raster.dims, atol=1e-5)
+    np.testing.assert_allclose(g["raw"][:3, 8:], res.latents, atol=1e-5)
+    np.testing.assert_allclose(g["raw"][3:], 0.0, atol=1e-5)
