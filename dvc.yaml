@@ -459,6 +459,8 @@ stages:
     - garmage/generation_metrics.py
     - garmage/io/__init__.py
     - garmage/io/atomic.py
+    - garmage/io/dxf.py
+    - garmage/io/flat_pattern.py
     - garmage/io/garmageset.py
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
@@ -473,6 +475,9 @@ stages:
     - garmage/modalities/pointcloud.py
     - garmage/modalities/preview.py
     - garmage/modalities/sketch.py
+    - garmage/pattern_raster.py
+    - garmage/raster_kernels.py
+    - garmage/rasterize.py
     - garmage/shards.py
     - garmage/stitch_codec.py
     - garmage/triangulate.py
@@ -480,6 +485,7 @@ stages:
     - models/data.py
     - models/diffusion.py
     - models/dit.py
+    - models/inpaint.py
     - models/text.py
     - models/train.py
     - models/vae.py
@@ -488,6 +494,7 @@ stages:
     - stages/embed_text.py
     - stages/evaluate.py
     - stages/generate.py
+    - stages/pattern.py
     - stages/train_dit.py
     - stages/train_vae.py
     params:
@@ -499,6 +506,7 @@ stages:
     - evaluate.guidance
     - evaluate.cond_samples
     - evaluate.min_reference
+    - evaluate.pattern_garments
     - evaluate.seed
     outs:
     - outputs/evaluate

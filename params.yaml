@@ -166,6 +166,7 @@ evaluate:
   guidance: 2.0
   cond_samples: 4                # garments per prompt in the length / sleeve checks
   min_reference: 64
+  pattern_garments: 16           # held-out garments of the raw-pattern -> garment check (0 = off)
   seed: 0
   threads: 0
   device: cpu

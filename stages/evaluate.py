@@ -46,6 +46,7 @@ class EvaluateConfig:
 
     points : points per garment (release: 2,000). grid : JSD occupancy grid (release: 28).
     nn_points : points per garment for the nearest-training-garment search of the category accuracy.
+    pattern_garments : held-out garments of the raw-pattern -> garment check (report ``pattern``; 0 = off).
     repeats : candidate sets drawn per method. steps, guidance : sampling of the DiT.
     cond_samples : garments per prompt of the length and sleeve checks. min_reference : fewer reference
     garments than this is said in the report (the split decides how many there are).
@@ -59,6 +60,7 @@ class EvaluateConfig:
     guidance: float = 2.0
     cond_samples: int = 4
     min_reference: int = 64
+    pattern_garments: int = 16
     seed: int = 0
     threads: int = 0
     device: str = "cpu"
@@ -220,10 +222,17 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
         "reference_garments": float(n), "points": float(P), "repeats": float(cfg.repeats),
         "targets_met": float(sum(targets.values())), "targets": float(len(targets)),
     }
+    if cfg.pattern_garments:   # raw sewing pattern -> garment (stages.pattern.pattern_metrics): report["pattern"]
+        from stages.pattern import pattern_metrics
+
+        pm = pattern_metrics(gen, garmages_dir, limit=cfg.pattern_garments, steps=cfg.steps, seed=cfg.seed,
+                             points=P)
+        metrics.update(pm)
     said = []
     if n < cfg.min_reference:
         said.append(f"the reference set (val + test) holds {n} garments, fewer than {cfg.min_reference}")
-    report = {"methods": table, "conditioning": cond, "targets": targets, "reference": {
+    report = {"methods": table, "conditioning": cond, "targets": targets,
+              "pattern": {k: v for k, v in metrics.items() if k.startswith("pattern_")}, "reference": {
         "garments": n, "splits": ["val", "test"], "dataset": str(garmages_dir),
         "sleeve_threshold_m": thr, "warnings": said}, "config": to_dict(cfg)}
     with staged_output(out_dir) as tmp:

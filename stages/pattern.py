@@ -257,3 +257,48 @@ def save_pattern_dit(gen: GarmentGenerator, model, dit_dir: str | os.PathLike, o
         torch.save(model.state_dict(), tmp / "model.pt")
         atomic_write_json(tmp / "generator.json", {**gen.gen, "pattern_known": "clean", "finetune": info})
     return Path(out_dir)
+
+
+def pattern_metrics(gen: GarmentGenerator, garmages_dir: str | os.PathLike, *, splits: Sequence[str] = ("val", "test"),
+                    limit: int = 16, steps: int = 25, seed: int = 0, points: int = 2000) -> dict[str, float]:
+    """Pattern -> garment on held-out Garmages (D and the silhouettes read from the Garmage itself, which is
+    bit-identical to rasterizing its pattern): 3D Chamfer (mm, ``garmage.metrics.chamfer_distance`` on
+    ``points`` points) of the decoded garment to the ground truth, and per-panel bbox centre / half-extent
+    errors (mm), without a prompt, over the first ``limit`` garments (0 = all)."""
+    import torch
+
+    from garmage.decode import image_points
+    from garmage.garmage_image import INSIDE, TOUCHED
+    from garmage.generation_metrics import panel_points
+    from garmage.metrics import chamfer_distance
+    from garmage.shards import GarmageDataset
+    from models.inpaint import pattern_known, silhouette_latents
+
+    ds = GarmageDataset(garmages_dir)
+    N = int(gen.gen["max_panels"])
+    rng = np.random.default_rng(seed)
+    cd, ce, se = [], [], []
+    k = 0
+    for split in splits:
+        for gid, a in ds.iter_arrays(split, names=["images", "bbox", "dims"]):
+            if limit and k >= limit:
+                break
+            P = min(len(a["dims"]), N)
+            known, mask = pattern_known(a["dims"][:P], silhouette_latents(gen.vae, a["images"][:P, ..., 3]), gen.stats, N)
+            with torch.no_grad():
+                toks = gen.sample_tokens(None, None, 1, seed=seed + k, steps=steps, guidance=1.0, known=known,
+                                         known_mask=mask)
+                keep = torch.zeros(1, N, dtype=torch.bool)
+                keep[:, :P] = True
+                g = gen.to_garments(toks, keep=keep)[0]
+            gt = [image_points(im, bb, threshold=TOUCHED) for im, bb in zip(a["images"][:P], a["bbox"][:P])]
+            pr = [image_points(im, bb, threshold=INSIDE) for im, bb in zip(g["images"], g["bbox"])]
+            pa, pb = panel_points(pr, points, rng), panel_points(gt, points, rng)
+            cd.append(1e3 * chamfer_distance(pa if len(pa) else np.zeros((1, 3)), pb))
+            ce.append(1e3 * float(np.linalg.norm(g["bbox"][:, :3] - a["bbox"][:P, :3], axis=1).mean()))
+            se.append(1e3 * float(np.linalg.norm(g["bbox"][:, 3:] - a["bbox"][:P, 3:], axis=1).mean()))
+            k += 1
+    if not cd:
+        return {}
+    return {"pattern_chamfer_mm": float(np.mean(cd)), "pattern_centre_mm": float(np.mean(ce)),
+            "pattern_half_extent_mm": float(np.mean(se)), "pattern_garments": float(len(cd))}
