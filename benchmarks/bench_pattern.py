@@ -164,7 +164,7 @@ def main() -> None:
         data = known_training_data(gen, [(a["dims"], a["bbox"], a["images"]) for _, a in train])
         cfg = TrainConfig(steps=100000, max_seconds=args.finetune, lr=1e-3, batch_size=32, warmup_steps=20,
                           ema_decay=0.0, precision="fp32", progress=False, val_every=0, checkpoint_every=0)
-        model, res = finetune_known(gen, data, cfg)
+        model, res = finetune_known(gen, data, cfg, warn=lambda m: print(json.dumps({"warning": m}), flush=True))
         save_pattern_dit(gen, model, art / "checkpoints/dit", out / "pattern_dit", {"seconds": args.finetune})
         pgen = GarmentGenerator.from_dirs(out / "pattern_dit", art / "checkpoints/vae")
         rep["finetune"] = {"seconds": round(time.perf_counter() - t, 1), "garments": int(len(data[0])), "steps": res.step,

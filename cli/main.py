@@ -511,11 +511,12 @@ def cmd_pattern_dit(args: argparse.Namespace) -> int:
     t = time.perf_counter()
     cfg = TrainConfig(steps=args.steps, max_seconds=args.seconds, lr=args.lr, batch_size=32, warmup_steps=20,
                       ema_decay=0.0, precision="fp32", progress=False, val_every=0, checkpoint_every=0, seed=args.seed)
-    model, res = finetune_known(gen, data, cfg)
+    model, res = finetune_known(gen, data, cfg, warn=lambda m: _err(f"pattern-dit: {one_line(m)}"))
     info = {"seconds": args.seconds, "steps": args.steps, "lr": args.lr, "garments": int(len(data[0])),
             "from": str(Path(args.model) / "dit"), "dataset": str(args.garmages), "seed": args.seed}
     save_pattern_dit(gen, model, Path(args.model) / "dit", args.out, info)
-    print(json.dumps({"out": str(args.out), "garments": info["garments"], "seconds": round(time.perf_counter() - t, 1)}))
+    print(json.dumps({"out": str(args.out), "garments": info["garments"], "steps": int(res.step),
+                      "seconds": round(time.perf_counter() - t, 1)}))
     return 0
 
 

@@ -216,9 +216,10 @@ def known_training_data(gen: GarmentGenerator, garments) -> Any:
     return torch.stack(T), torch.stack(S), torch.stack(K)
 
 
-def finetune_known(gen: GarmentGenerator, data, cfg, *, sil_prob: float = 0.5):
+def finetune_known(gen: GarmentGenerator, data, cfg, *, sil_prob: float = 0.5, warn=None):
     """A copy of ``gen.model`` fine-tuned by :class:`models.inpaint.KnownDiTLoss` on ``data``
-    (:func:`known_training_data`) under ``cfg`` (:class:`models.train.TrainConfig`); returns (model, result)."""
+    (:func:`known_training_data`) under ``cfg`` (:class:`models.train.TrainConfig`); returns (model, result).
+    ``warn`` gets the loop's one-line notices (e.g. the clock cutting the planned steps)."""
     import copy
 
     import torch
@@ -236,7 +237,7 @@ def finetune_known(gen: GarmentGenerator, data, cfg, *, sil_prob: float = 0.5):
 
     model = copy.deepcopy(gen.model).train()
     res = train(model, KnownDiTLoss(DiffusionConfig(**gen.gen["diffusion"]), sil_prob),
-                EpochBatches(len(T), min(cfg.batch_size, len(T)), make, seed=cfg.seed), cfg)
+                EpochBatches(len(T), min(cfg.batch_size, len(T)), make, seed=cfg.seed), cfg, warn=warn)
     return model.eval(), res
 
 
