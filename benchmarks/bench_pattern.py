@@ -10,8 +10,9 @@ Pattern -> garment, on every ``val`` + ``test`` garment of ``data/garmages`` (it
 * ``rigid`` — GarmentCode-style rigid placement by label (:mod:`garmage.rigid_placement`, templates fitted
   on the training garments);
 * ``dit_caption`` / ``dit_uncond`` — the DiT without the pattern (caption-guided / unconditional);
-* ``pattern_dit`` — our addition: the DiT fine-tuned for B given clean D, Z (``--finetune SECONDS`` here
-  on the train split, or ``--pattern-dit DIR`` from ``garmage pattern-dit``), no prompt.
+* ``pattern_dit`` / ``pattern_dit_caption`` — our addition: the DiT fine-tuned to denoise the unknown part
+  given the known part clean (``--finetune SECONDS`` here on the train split with its captions, or
+  ``--pattern-dit DIR`` from ``garmage pattern-dit``), without / with the caption.
 
 Figures: 3D Chamfer (mm; ``garmage.metrics.chamfer_distance`` on 2,000 points per garment spread over its
 panels; ground truth = the Garmage's touched pixels), per-panel B error (mm: bbox centre distance and
@@ -22,7 +23,8 @@ Editing, on the same garments: sleeve edits (a sleeved top / dress / jacket -> "
 one -> "long sleeves"; kept = the non-sleeve, non-cuff panels) and length edits (dress / skirt mini or knee
 -> "maxi length", midi or maxi -> "mini length"; kept = the panels that are not skirt / hem panels), each
 by three keep rules: ``given`` (the label-marked panels), ``similar`` (the paper's rule, D ⊕ B within
-``--tol``) and ``regenerate`` (nothing kept: plain generation with the new prompt). Figures: kept panels'
+``--tol``) and ``regenerate`` (nothing kept: plain generation with the new prompt), and ``given_pattern_dit``
+(the label-marked panels, sampled by the fine-tuned DiT with the kept panels clean). Figures: kept panels'
 movement (max |Δ D, B| in mm and max decoded-point displacement, mm; the tolerance is 0.01 mm), the
 success of the geometric checks of ``stages/evaluate.py`` (sleeve presence by arm span against the
 midpoint of the training medians; hem height moved by >= 5 cm the right way) and the category of the
@@ -158,16 +160,16 @@ def main() -> None:
         pgen = GarmentGenerator.from_dirs(args.pattern_dit, art / "checkpoints/vae")
     elif args.finetune > 0:
         from models.train import TrainConfig
-        from stages.pattern import finetune_known, known_training_data, save_pattern_dit
+        from stages.pattern import dataset_training_data, finetune_known, save_pattern_dit
 
         t = time.perf_counter()
-        data = known_training_data(gen, [(a["dims"], a["bbox"], a["images"]) for _, a in train])
+        data = dataset_training_data(gen, art / "data/garmages", art / "data/text")
         cfg = TrainConfig(steps=100000, max_seconds=args.finetune, lr=1e-3, batch_size=32, warmup_steps=20,
                           ema_decay=0.0, precision="fp32", progress=False, val_every=0, checkpoint_every=0)
         model, res = finetune_known(gen, data, cfg, warn=lambda m: print(json.dumps({"warning": m}), flush=True))
         save_pattern_dit(gen, model, art / "checkpoints/dit", out / "pattern_dit", {"seconds": args.finetune})
         pgen = GarmentGenerator.from_dirs(out / "pattern_dit", art / "checkpoints/vae")
-        rep["finetune"] = {"seconds": round(time.perf_counter() - t, 1), "garments": int(len(data[0])), "steps": res.step,
+        rep["finetune"] = {"seconds": round(time.perf_counter() - t, 1), "garments": int(len(data["tokens"])), "steps": res.step,
                            "loss_first": float(res.history[0]["loss"]) if getattr(res, "history", None) else None,
                            "loss_last": float(res.history[-1]["loss"]) if getattr(res, "history", None) else None}
 
@@ -199,6 +201,9 @@ def main() -> None:
             gp = pattern_garments(pgen, pat, None, seed=gi, steps=args.steps).garments[0]
             ce, se = box_err(gp["bbox"], arr["bbox"])
             add("pattern_dit", chamfer_mm=cd_mm(gen_panels(gp), gt, rng), centre_mm=ce, half_extent_mm=se)
+            gq = pattern_garments(pgen, pat, cap, seed=gi, steps=args.steps, guidance=args.guidance).garments[0]
+            ce, se = box_err(gq["bbox"], arr["bbox"])
+            add("pattern_dit_caption", chamfer_mm=cd_mm(gen_panels(gq), gt, rng), centre_mm=ce, half_extent_mm=se)
         gb = dict(g0, bbox=np.asarray(arr["bbox"], np.float64))
         add("pattern_gt_box", chamfer_mm=cd_mm(gen_panels(gb), gt, rng), centre_mm=0.0, half_extent_mm=0.0)
         rig_pts, rig_box = [], []
@@ -279,10 +284,10 @@ def main() -> None:
         real[: len(arr["dims"])] = True
         old = gen.to_garments(torch.from_numpy(tok)[None], keep=torch.from_numpy(real)[None])[0]
         old_pts = np.concatenate([p for p in gen_panels(old) if len(p)])
-        for rule in ("given", "similar", "regenerate"):
-            k = keep if rule == "given" else (None if rule == "similar" else [])
-            g, kept = edit_garment(gen, tok, real, prompt, keep=k, tol=args.tol, seed=gi, steps=args.steps,
-                                   guidance=args.guidance)
+        for rule in ("given", "similar", "regenerate") + (("given_pattern_dit",) if pgen is not None else ()):
+            k = keep if rule.startswith("given") else (None if rule == "similar" else [])
+            g, kept = edit_garment(pgen if rule == "given_pattern_dit" else gen, tok, real, prompt, keep=k,
+                                   tol=args.tol, seed=gi, steps=args.steps, guidance=args.guidance)
             pts = np.concatenate([p for p in gen_panels(g) if len(p)] or [np.zeros((1, 3))])
             slots_new = np.flatnonzero(g["keep"])
             mv_tok, mv_pts = 0.0, 0.0
@@ -306,8 +311,8 @@ def main() -> None:
                             ("kept_panels", float(kept.sum())), ("kept_move_token_mm", mv_tok),
                             ("kept_move_points_mm", mv_pts), ("panels", float(len(g["images"])))):
                 er.setdefault(key, {}).setdefault(name, []).append(v)
-            if rule == "given" and len(epics) < 6:
-                epics.append((gid, [("before", gen_panels(old)), (f"{new} (given keep)", gen_panels(g))]))
+            if rule.startswith("given") and len(epics) < 12:
+                epics.append((gid, [("before", gen_panels(old)), (f"{new} ({rule})", gen_panels(g))]))
     rep["editing"] = {k: {n: float(np.mean(v)) if "move" not in n else float(np.max(v)) for n, v in r.items()} | {"cases": len(r["success"])}
                       for k, r in er.items()}
     rep["editing_sleeve_threshold_m"] = thr

@@ -472,8 +472,6 @@ def cmd_generate_pattern(args: argparse.Namespace) -> int:
     if gen is None:
         return 2
     prompt = (args.prompt or "").strip() or None
-    if prompt and gen.gen.get("pattern_known") == "clean":
-        _err(f"generate: {args.pattern_dit} is a pattern DiT (D, Z given clean); it does not take the prompt")
     out = Path(args.out)
     try:
         items = write_pattern_outputs(out, gen, pattern, prompt, args.n, args.seed, args.steps, args.guidance)
@@ -493,18 +491,15 @@ def cmd_pattern_dit(args: argparse.Namespace) -> int:
 
     import torch
 
-    from garmage.shards import GarmageDataset
     from models.train import TrainConfig
-    from stages.pattern import finetune_known, known_training_data, save_pattern_dit
+    from stages.pattern import dataset_training_data, finetune_known, save_pattern_dit
 
     torch.set_num_threads(args.threads) if args.threads else None
     gen = _load_generator(Path(args.model), "pattern-dit")
     if gen is None:
         return 2
     try:
-        ds = GarmageDataset(args.garmages)
-        data = known_training_data(gen, [(a["dims"], a["bbox"], a["images"]) for _, a in
-                                         ds.iter_arrays("train", names=["dims", "bbox", "images"])])
+        data = dataset_training_data(gen, args.garmages, args.text or None)
     except (OSError, ValueError, KeyError) as e:
         _err(f"pattern-dit: {_named(one_line(e), args.garmages)}")
         return 2
@@ -512,7 +507,8 @@ def cmd_pattern_dit(args: argparse.Namespace) -> int:
     cfg = TrainConfig(steps=args.steps, max_seconds=args.seconds, lr=args.lr, batch_size=32, warmup_steps=20,
                       ema_decay=0.0, precision="fp32", progress=False, val_every=0, checkpoint_every=0, seed=args.seed)
     model, res = finetune_known(gen, data, cfg, warn=lambda m: _err(f"pattern-dit: {one_line(m)}"))
-    info = {"seconds": args.seconds, "steps": args.steps, "lr": args.lr, "garments": int(len(data[0])),
+    info = {"seconds": args.seconds, "steps": args.steps, "lr": args.lr, "garments": int(len(data["tokens"])),
+            "text": args.text or None, "edit_prob": 0.5 if args.text else 0.0,
             "from": str(Path(args.model) / "dit"), "dataset": str(args.garmages), "seed": args.seed}
     save_pattern_dit(gen, model, Path(args.model) / "dit", args.out, info)
     print(json.dumps({"out": str(args.out), "garments": info["garments"], "steps": int(res.step),
@@ -724,8 +720,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
     p.set_defaults(func=cmd_edit)
 
-    p = sub.add_parser("pattern-dit", help="fine-tune the DiT for generate --pattern: B given clean D and Z")
+    p = sub.add_parser("pattern-dit", help="fine-tune the DiT for generate --pattern and edit: unknown part given "
+                                           "the known part clean")
     p.add_argument("--garmages", default="data/garmages", help="Garmage dataset (its train split)")
+    p.add_argument("--text", default="data/text", help="embed_text output (caption conditions and editing masks "
+                                                       "are trained with it; '' = pattern task only, no prompt)")
     p.add_argument("--model", default="checkpoints", help="folder holding dit/ and vae/ (default: checkpoints)")
     p.add_argument("--out", required=True, help="output folder (e.g. checkpoints/pattern_dit)")
     p.add_argument("--seconds", type=float, default=150.0, help="wall-clock budget (default 150)")

@@ -187,40 +187,53 @@ def repaint_sample(diffusion, model, known: Tensor, known_mask: Tensor, n: int =
 
 @dataclass
 class KnownTokenBatch(TokenBatch):
-    """A :class:`models.diffusion.TokenBatch` plus ``sil`` (B, N, 72) (the tokens with silhouette Z₀) and
-    ``known_mask`` (B, N, 72) bool, for :class:`KnownDiTLoss`."""
+    """A :class:`models.diffusion.TokenBatch` (``tokens`` = x0 with full-geometry Z, ``mask`` = real slots,
+    ``cond`` (B, V, L, C) caption variants or None, ``cond_mask`` (B, V, L)) plus ``sil`` (B, N, 72): the same
+    tokens with the silhouette Z₀, and ``known_mask`` (B, N, 72) bool: :func:`pattern_known`'s mask."""
 
     sil: Tensor | None = None
     known_mask: Tensor | None = None
 
 
 class KnownDiTLoss:
-    """``loss_fn(model, batch)`` fine-tuning the DiT into B | clean (D, Z) — a *pattern DiT* (our addition; the
-    paper re-noises the known values and uses the generic DiT, :func:`pattern_known`).
+    """``loss_fn(model, batch)`` fine-tuning the DiT to denoise the unknown part given the known part *clean*
+    — our addition (the paper re-noises the known values and uses the generic DiT, :func:`pattern_known`).
 
-    batch : :class:`models.diffusion.TokenBatch` whose ``tokens`` are x0 (B, N, 72) with full-geometry Z and
-    ``cond`` None, plus attributes ``sil`` (B, N, 72): the same tokens with the silhouette Z₀
-    (:func:`silhouette_latents`) and ``known_mask`` (B, N, 72) bool (:func:`pattern_known`'s). With probability
-    ``sil_prob`` per garment the known Z is the silhouette one (what a raw pattern gives). x_t is noised as
+    Per garment one of two tasks: with probability ``edit_prob`` *editing* (a random subset of the real
+    panels, each with probability ~U(0.2, 0.8), whole tokens known; the other panels and the empty slots
+    free, so the count of new panels is learned), else *pattern* (D and Z of every real panel and the empty
+    slots known, B free; the known Z is the silhouette Z₀ with probability ``sil_prob``). x_t is noised as
     usual, then the known entries are set to their clean values; the loss is the x0 MSE over the unknown
-    entries (B of the real panels). Returns ``{"loss"}``.
+    entries. With ``batch.cond`` a random caption variant per garment conditions it, dropped with
+    ``cond_drop`` (classifier-free guidance). Random draws use the global torch RNG (seeded by the loop).
+    batch : :class:`KnownTokenBatch`. Returns ``{"loss"}``.
     """
 
-    def __init__(self, cfg=None, sil_prob: float = 0.5):
+    def __init__(self, cfg=None, sil_prob: float = 0.5, edit_prob: float = 0.0):
         from models.diffusion import Diffusion, DiffusionConfig
 
         self.diffusion = Diffusion(cfg or DiffusionConfig())
         if self.diffusion.cfg.prediction != "sample":
             raise ValueError("KnownDiTLoss: the DiT must predict x0 (DiffusionConfig.prediction='sample')")
-        self.sil_prob = float(sil_prob)
+        self.sil_prob, self.edit_prob = float(sil_prob), float(edit_prob)
 
     def __call__(self, model, batch) -> dict[str, Tensor]:
-        x0, km = batch.tokens, batch.known_mask
-        B = x0.shape[0]
-        use = (torch.rand(B) < self.sil_prob).to(x0.device)[:, None, None]
-        x0 = torch.where(use, batch.sil, x0)                                        # (B, N, 72)
-        t = torch.randint(0, self.diffusion.cfg.train_steps, (B,)).to(x0.device)
+        x0, km, real = batch.tokens, batch.known_mask, batch.mask
+        B, dev = x0.shape[0], x0.device
+        use = (torch.rand(B) < self.sil_prob).to(dev)[:, None, None]
+        edit = (torch.rand(B) < self.edit_prob).to(dev)                             # (B,)
+        x0 = torch.where(use & ~edit[:, None, None], batch.sil, x0)                  # (B, N, 72)
+        frac = 0.2 + 0.6 * torch.rand(B, 1).to(dev)
+        kept = (torch.rand(real.shape).to(dev) < frac) & real                        # (B, N)
+        km = torch.where(edit[:, None, None], kept[..., None].expand_as(km), km)
+        t = torch.randint(0, self.diffusion.cfg.train_steps, (B,)).to(dev)
         xt = torch.where(km, x0, self.diffusion.q_sample(x0, torch.randn_like(x0), t))
-        pred = model(xt, t, None, None, None)                                      # (B, N, 72)
+        cond = cm = drop = None
+        if batch.cond is not None:
+            v = torch.randint(0, batch.cond.shape[1], (B,)).to(dev)
+            cond = batch.cond[torch.arange(B, device=dev), v]                          # (B, L, C)
+            cm = None if batch.cond_mask is None else batch.cond_mask[torch.arange(B, device=dev), v]
+            drop = (torch.rand(B) < self.diffusion.cfg.cond_drop).to(dev)
+        pred = model(xt, t, cond, cm, drop)                                          # (B, N, 72)
         err = (pred.float() - x0.float()).pow(2) * (~km)
         return {"loss": err.sum() / (~km).sum().clamp_min(1)}

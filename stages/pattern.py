@@ -9,7 +9,9 @@ Both run :class:`stages.generate.GarmentGenerator`'s sampler with inpainting (:m
   Z₀ into the geometry images. Panel ``i`` of the result is panel ``i`` of the pattern.
 * the *pattern DiT* (our addition, :func:`finetune_known`, :func:`save_pattern_dit`): the DiT fine-tuned
   for B given clean D and Z (:class:`models.inpaint.KnownDiTLoss`); a checkpoint folder whose
-  ``generator.json`` says ``"pattern_known": "clean"`` is sampled that way (the prompt is not used).
+  ``generator.json`` says ``"pattern_known": "clean"`` is sampled that way, by :func:`pattern_garments` and
+  :func:`edit_garment` alike (fine-tuned with caption conditions and editing masks too, see
+  :func:`finetune_known`).
 * :func:`edit_garment` — a garment's tokens and a new prompt: the kept panels (given, or the paper's
   similarity rule) are known, the rest is regenerated.
 
@@ -61,17 +63,12 @@ def pattern_garments(gen: GarmentGenerator, pattern, prompt: str | None = None, 
     known, mask = pattern_known(raster.dims, z, gen.stats, N)                          # (N, 72) each
     cond = cond_mask = None
     clean = gen.gen.get("pattern_known") == "clean"
-    if prompt and not clean:
+    if prompt:
         emb = gen.encode([prompt])
         cond, cond_mask = emb.tokens, emb.mask
     with torch.no_grad():
-        if clean:   # a pattern DiT (finetune_known): the known D, Z given clean at every step, no prompt
-            from models.diffusion import Diffusion, DiffusionConfig
-            from models.inpaint import repaint_sample
-
-            toks = repaint_sample(Diffusion(DiffusionConfig(**gen.gen["diffusion"])), gen.model, known, mask, n,
-                                  steps=steps, generator=torch.Generator().manual_seed(int(seed)),
-                                  clip=float(gen.gen["clip"]), renoise=False)
+        if clean:   # a pattern DiT (finetune_known): the known D, Z given clean at every step
+            toks = _clean_sample(gen, known, mask, n, cond, cond_mask, seed, steps, guidance if prompt else 1.0)
         else:
             toks = gen.sample_tokens(cond, cond_mask, n, seed=seed, steps=steps,
                                      guidance=guidance if prompt else 1.0, sampler=sampler, known=known,
@@ -80,6 +77,19 @@ def pattern_garments(gen: GarmentGenerator, pattern, prompt: str | None = None, 
         keep[:, :len(pattern.panels)] = True
         gs = gen.to_garments(toks, keep=keep)
     return PatternResult(gs, raster, z.numpy())
+
+
+def _clean_sample(gen: GarmentGenerator, known, mask, n: int, cond, cond_mask, seed: int, steps: int, guidance: float):
+    """DDIM with the known entries given clean at every step (a checkpoint of :func:`save_pattern_dit`)."""
+    import torch
+
+    from models.diffusion import Diffusion, DiffusionConfig
+    from models.inpaint import repaint_sample
+
+    return repaint_sample(Diffusion(DiffusionConfig(**gen.gen["diffusion"])), gen.model, known, mask, n, cond=cond,
+                          cond_mask=cond_mask, steps=steps, guidance=guidance,
+                          generator=torch.Generator().manual_seed(int(seed)), clip=float(gen.gen["clip"]),
+                          renoise=False)
 
 
 def garment_tokens(gen: GarmentGenerator, garmage_path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
@@ -140,8 +150,11 @@ def edit_garment(gen: GarmentGenerator, tokens: np.ndarray, real: np.ndarray, pr
         kept[slots[idx]] = True
     known, mask = panel_known(tok, kept)
     with torch.no_grad():
-        out = gen.sample_tokens(emb.tokens, emb.mask, 1, seed=seed, steps=steps, guidance=guidance, sampler=sampler,
-                                known=known, known_mask=mask)
+        if gen.gen.get("pattern_known") == "clean":       # an inpainting-tuned DiT: kept panels given clean
+            out = _clean_sample(gen, known, mask, 1, emb.tokens, emb.mask, seed, steps, guidance)
+        else:
+            out = gen.sample_tokens(emb.tokens, emb.mask, 1, seed=seed, steps=steps, guidance=guidance,
+                                    sampler=sampler, known=known, known_mask=mask)
         k = None
         if kept.any():  # kept panels stay panels whatever the latent-variance rule says of them
             from models.dit import keep_mask
@@ -198,27 +211,63 @@ def write_edit_outputs(folder: Path, gen: GarmentGenerator, garmage_path: str | 
 # ------------------------------------------------------------------ the pattern DiT (our addition)
 
 
-def known_training_data(gen: GarmentGenerator, garments) -> Any:
-    """:class:`models.inpaint.KnownTokenBatch` tensors of garments ``[(dims (P, 2), bbox (P, 6), images (P, R, R,
-    4)), ...]``: tokens with full Z, the same with silhouette Z₀, and the pattern known-mask; (G, N, 72) each."""
+def known_training_data(gen: GarmentGenerator, garments, cond: np.ndarray | None = None,
+                        cond_mask: np.ndarray | None = None) -> dict[str, Any]:
+    """Tensors for :class:`models.inpaint.KnownTokenBatch` from garments ``[(dims (P, 2), bbox (P, 6), images
+    (P, R, R, 4)), ...]``: ``tokens`` (full Z), ``sil`` (silhouette Z₀), ``known_mask`` (the pattern mask),
+    all (G, N, 72), ``real`` (G, N) bool, and ``cond`` (G, V, L, C) / ``cond_mask`` (G, V, L) when given."""
     import torch
 
     from models.inpaint import garmage_latents, pattern_known, raw_tokens, silhouette_latents
 
     N = int(gen.gen["max_panels"])
-    T, S, K = [], [], []
+    T, S, K, M = [], [], [], []
     for dims, bbox, images in garments:
         dims, bbox, images = dims[:N], bbox[:N], images[:N]
         zs = silhouette_latents(gen.vae, images[..., 3])
         T.append(gen.stats.normalise(raw_tokens(dims, bbox, garmage_latents(gen.vae, images), N)).float())
         S.append(gen.stats.normalise(raw_tokens(dims, bbox, zs, N)).float())
         K.append(pattern_known(dims, zs, gen.stats, N)[1])
-    return torch.stack(T), torch.stack(S), torch.stack(K)
+        M.append(torch.arange(N) < len(dims))
+    out = {"tokens": torch.stack(T), "sil": torch.stack(S), "known_mask": torch.stack(K), "real": torch.stack(M),
+           "cond": None if cond is None else torch.as_tensor(np.asarray(cond, np.float32)),
+           "cond_mask": None if cond_mask is None else torch.as_tensor(np.asarray(cond_mask, bool))}
+    return out
 
 
-def finetune_known(gen: GarmentGenerator, data, cfg, *, sil_prob: float = 0.5, warn=None):
+def dataset_training_data(gen: GarmentGenerator, garmages_dir: str | os.PathLike, text_dir: str | os.PathLike | None,
+                          split: str = "train") -> dict[str, Any]:
+    """:func:`known_training_data` of a Garmage dataset's ``split``, with the ``embed_text`` caption variants
+    (``text_dir/captions.npz``, aligned by garment id) when ``text_dir`` is given."""
+    from garmage.shards import GarmageDataset
+
+    ds = GarmageDataset(garmages_dir)
+    ids, garments = [], []
+    for gid, a in ds.iter_arrays(split, names=["dims", "bbox", "images"]):
+        ids.append(gid)
+        garments.append((a["dims"], a["bbox"], a["images"]))
+    if not ids:
+        raise ValueError(f"{garmages_dir}: split {split!r} holds no garments")
+    cond = cond_mask = None
+    if text_dir is not None:
+        from stages.embed_text import load_captions
+
+        cap = load_captions(text_dir)
+        where = {g: i for i, g in enumerate(cap["ids"].tolist())}
+        miss = [g for g in ids if g not in where]
+        if miss:
+            raise ValueError(f"{Path(text_dir) / 'captions.npz'}: no caption for {len(miss)} garment(s), e.g. {miss[0]!r}")
+        idx = np.array([where[g] for g in ids])
+        cond = np.swapaxes(cap["tokens"][:, idx], 0, 1)                                # (G, V, L, C)
+        cond_mask = np.swapaxes(cap["mask"][:, idx], 0, 1)
+    return known_training_data(gen, garments, cond, cond_mask)
+
+
+def finetune_known(gen: GarmentGenerator, data: dict[str, Any], cfg, *, sil_prob: float = 0.5,
+                   edit_prob: float = 0.5, warn=None):
     """A copy of ``gen.model`` fine-tuned by :class:`models.inpaint.KnownDiTLoss` on ``data``
     (:func:`known_training_data`) under ``cfg`` (:class:`models.train.TrainConfig`); returns (model, result).
+    ``edit_prob`` is the share of editing masks (0 without conditions: editing needs the new prompt).
     ``warn`` gets the loop's one-line notices (e.g. the clock cutting the planned steps)."""
     import copy
 
@@ -228,16 +277,16 @@ def finetune_known(gen: GarmentGenerator, data, cfg, *, sil_prob: float = 0.5, w
     from models.inpaint import KnownDiTLoss, KnownTokenBatch
     from models.train import EpochBatches, train
 
-    T, S, K = data
-    ones = torch.ones(T.shape[:2], dtype=torch.bool)
+    T, S, K, M, C, CM = (data[k] for k in ("tokens", "sil", "known_mask", "real", "cond", "cond_mask"))
 
     def make(idx: np.ndarray) -> KnownTokenBatch:
         i = torch.from_numpy(idx)
-        return KnownTokenBatch(T[i], ones[i], sil=S[i], known_mask=K[i])
+        return KnownTokenBatch(T[i], M[i], None if C is None else C[i], None if CM is None else CM[i],
+                               sil=S[i], known_mask=K[i])
 
     model = copy.deepcopy(gen.model).train()
-    res = train(model, KnownDiTLoss(DiffusionConfig(**gen.gen["diffusion"]), sil_prob),
-                EpochBatches(len(T), min(cfg.batch_size, len(T)), make, seed=cfg.seed), cfg, warn=warn)
+    loss = KnownDiTLoss(DiffusionConfig(**gen.gen["diffusion"]), sil_prob, edit_prob if C is not None else 0.0)
+    res = train(model, loss, EpochBatches(len(T), min(cfg.batch_size, len(T)), make, seed=cfg.seed), cfg, warn=warn)
     return model.eval(), res
 
 

@@ -375,8 +375,9 @@ def test_cli_generate_pattern_and_edit(tiny_gen, toy_garment, tmp_path, capsys):
 
 
 def test_pattern_dit_finetune_loss_drops_and_clean_known_sampling(tiny_gen, toy_garment, tmp_path):
-    """The pattern DiT (our addition): the B loss on 4 toy garments drops >= 2x in 60 steps; a checkpoint
-    saved with ``pattern_known: clean`` samples with the pattern's D and Z exact."""
+    """The pattern DiT (our addition): the loss of the unknown part (pattern and editing masks, caption
+    conditions) on 4 toy garments drops >= 2x in 60 steps; a checkpoint saved with ``pattern_known: clean``
+    samples with the pattern's D and Z exact, and edits with the kept panels exact."""
     from dataclasses import replace as dreplace
 
     from garmage.io.flat_pattern import flat_from_garment
@@ -390,13 +391,18 @@ def test_pattern_dit_finetune_loss_drops_and_clean_known_sampling(tiny_gen, toy_
         g = dreplace(toy_garment, panels=tuple(dreplace(p, xyz=p.xyz + [0.0, 0.05 * k, 0.0]) for p in toy_garment.panels))
         gm = rasterize_garment(g, resolution=16, supersample=2)
         gms.append((gm.dims, gm.bbox, gm.images))
-    data = known_training_data(tiny_gen, gms)
-    assert data[0].shape == (4, 6, 72) and data[2][:, :3, 2:8].sum() == 0 and data[2][:, 3:].all()
+    cond = torch.randn(4, 2, 3, 8).numpy()                                             # 2 caption variants
+    data = known_training_data(tiny_gen, gms, cond, np.ones((4, 2, 3), bool))
+    km = data["known_mask"]
+    assert data["tokens"].shape == (4, 6, 72) and km[:, :3, 2:8].sum() == 0 and km[:, 3:].all()
+    assert data["real"][:, :3].all() and not data["real"][:, 3:].any()
     cfg = TrainConfig(steps=60, lr=3e-3, batch_size=4, warmup_steps=5, ema_decay=0.0, precision="fp32",
                       progress=False, val_every=0, checkpoint_every=0, log_every=5)
-    model, res = finetune_known(tiny_gen, data, cfg)
+    model, res = finetune_known(tiny_gen, data, cfg, edit_prob=0.0)                  # the pattern task alone
     first, last = res.history[0]["loss"], np.mean([h["loss"] for h in res.history[-3:]])
     assert last < first / 2, (first, last)
+    _, r2 = finetune_known(tiny_gen, data, dreplace(cfg, steps=4, warmup_steps=1, log_every=1), edit_prob=1.0)
+    assert all(np.isfinite(h["loss"]) and h["loss"] > 0 for h in r2.history)        # editing masks + captions
     pg = GarmentGenerator(model, {**tiny_gen.gen, "pattern_known": "clean"}, tiny_gen.stats, tiny_gen.text,
                           tiny_gen.vae, encoder=tiny_gen._encoder)
     res = pattern_garments(pg, flat_from_garment(toy_garment), None, n=1, seed=0, steps=4)
@@ -404,3 +410,8 @@ def test_pattern_dit_finetune_loss_drops_and_clean_known_sampling(tiny_gen, toy_
     np.testing.assert_allclose(g["raw"][:3, :2], res.raster.dims, atol=1e-5)
     np.testing.assert_allclose(g["raw"][:3, 8:], res.latents, atol=1e-5)
     np.testing.assert_allclose(g["raw"][3:], 0.0, atol=1e-5)
+    from stages.pattern import edit_garment
+
+    tok = data["tokens"][0].numpy()
+    out, kept = edit_garment(pg, tok, data["real"][0].numpy(), "top, long sleeves", keep=[1], seed=0, steps=4)
+    np.testing.assert_array_equal(out["tokens"][1], tok[1])
