@@ -16,6 +16,12 @@ known values themselves, so they are exact in the result. This module builds wha
   fresh garment for the new prompt, match its panels to the old ones on ``D ⊕ B`` (Hungarian), keep the
   old panels whose match is within ``tol`` metres.
 
+Our addition, measured side by side (``benchmarks/bench_pattern.py``): the generic DiT placing B by
+replacement alone is weak on our small corpus (its B error is worse than a label-based rigid placement), so
+:class:`KnownDiTLoss` fine-tunes a copy to denoise the unknown part given the known part *clean* (pattern
+masks and editing masks, caption conditions); :func:`repaint_sample` with ``renoise=False`` samples it.
+:func:`repaint_sample` with ``resample > 1`` is RePaint's resampling for the generic DiT.
+
 Tokens are normalised (``stats``) as everywhere in the DiT; raw tokens are ``D (2) ⊕ B = (o (3), s (3)) ⊕
 Z (64)`` (:data:`models.dit.TOKEN_LAYOUT`).
 """
