@@ -121,6 +121,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=25, help="DDIM steps (evaluate's default, 25)")
     ap.add_argument("--finetune", type=float, default=0.0, help="fine-tune a pattern DiT for this many seconds")
     ap.add_argument("--pattern-dit", help="an existing pattern DiT folder (garmage pattern-dit)")
+    ap.add_argument("--finetune-text", action="store_true",
+                    help="with --finetune: also train caption conditions and editing masks (data/text)")
     ap.add_argument("--no-edit", action="store_true", help="skip the editing part")
     ap.add_argument("--guidance", type=float, default=2.0)
     ap.add_argument("--tol", type=float, default=0.05, help="similarity of the paper's keep rule, m")
@@ -163,7 +165,7 @@ def main() -> None:
         from stages.pattern import dataset_training_data, finetune_known, save_pattern_dit
 
         t = time.perf_counter()
-        data = dataset_training_data(gen, art / "data/garmages", art / "data/text")
+        data = dataset_training_data(gen, art / "data/garmages", art / "data/text" if args.finetune_text else None)
         cfg = TrainConfig(steps=100000, max_seconds=args.finetune, lr=1e-3, batch_size=32, warmup_steps=20,
                           ema_decay=0.0, precision="fp32", progress=False, val_every=0, checkpoint_every=0)
         model, res = finetune_known(gen, data, cfg, warn=lambda m: print(json.dumps({"warning": m}), flush=True))

@@ -723,8 +723,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("pattern-dit", help="fine-tune the DiT for generate --pattern and edit: unknown part given "
                                            "the known part clean")
     p.add_argument("--garmages", default="data/garmages", help="Garmage dataset (its train split)")
-    p.add_argument("--text", default="data/text", help="embed_text output (caption conditions and editing masks "
-                                                       "are trained with it; '' = pattern task only, no prompt)")
+    p.add_argument("--text", default="", help="embed_text output, e.g. data/text: also train caption conditions and "
+                                              "editing masks (default: the pattern task alone, which measured "
+                                              "better at a few-minute budget: benchmarks/bench_pattern.py)")
     p.add_argument("--model", default="checkpoints", help="folder holding dit/ and vae/ (default: checkpoints)")
     p.add_argument("--out", required=True, help="output folder (e.g. checkpoints/pattern_dit)")
     p.add_argument("--seconds", type=float, default=150.0, help="wall-clock budget (default 150)")
