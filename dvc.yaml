@@ -599,6 +599,8 @@ stages:
     - garmage/generation_metrics.py
     - garmage/io/__init__.py
     - garmage/io/atomic.py
+    - garmage/io/dxf.py
+    - garmage/io/flat_pattern.py
     - garmage/io/garmageset.py
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
@@ -613,6 +615,9 @@ stages:
     - garmage/modalities/pointcloud.py
     - garmage/modalities/preview.py
     - garmage/modalities/sketch.py
+    - garmage/pattern_raster.py
+    - garmage/raster_kernels.py
+    - garmage/rasterize.py
     - garmage/shards.py
     - garmage/stitch_codec.py
     - garmage/triangulate.py
@@ -621,6 +626,7 @@ stages:
     - models/data.py
     - models/diffusion.py
     - models/dit.py
+    - models/inpaint.py
     - models/point_encoder.py
     - models/point_ops.py
     - models/sketch_encoder.py
@@ -633,6 +639,7 @@ stages:
     - stages/evaluate.py
     - stages/evaluate_conditions.py
     - stages/generate.py
+    - stages/pattern.py
     - stages/train_dit.py
     - stages/train_encoders.py
     - stages/train_vae.py
@@ -646,6 +653,7 @@ stages:
     - evaluate.cond_samples
     - evaluate.min_reference
     - evaluate.condition_garments
+    - evaluate.pattern_garments
     - evaluate.seed
     outs:
     - outputs/evaluate

@@ -219,6 +219,7 @@ evaluate:
   cond_samples: 4                # garments per prompt in the length / sleeve checks
   min_reference: 64
   condition_garments: 20         # held-out garments whose sketch / points condition the fidelity check (0 = all)
+  pattern_garments: 16           # held-out garments of the raw-pattern -> garment check (0 = off)
   seed: 0
   threads: 0
   device: cpu

@@ -7,6 +7,7 @@
 ``garmage params``   print a profile merged with the params file it extends
 ``garmage flow``     run the end-to-end Prefect flow once, or serve it on its cron schedule
 ``garmage stitch``   predict the stitches of Garmage ``.npz`` files with the trained GarmageJigsaw
+``garmage generate --pattern F`` the 3D garment of a flat pattern; ``garmage edit`` keep panels, regenerate the rest
 
 Exit codes: 0 success; 1 a batch finished but some inputs failed (each reported on one stderr line, the
 good outputs written); 2 bad usage, bad params, an unreadable input, an output folder the command refuses
@@ -389,8 +390,10 @@ def cmd_ingest(args: argparse.Namespace) -> int:
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
-    """Garments from a prompt, a sketch and/or a point cloud: ``OUT/<garment>/{garmage.npz, tokens.npz,
-    preview.png}`` + ``OUT/index.json``."""
+    """Garments from a prompt, a sketch, a point cloud and/or a flat pattern: ``OUT/<garment>/{garmage.npz,
+    tokens.npz, preview.png}`` + ``OUT/index.json``."""
+    if getattr(args, "pattern", None):
+        return cmd_generate_pattern(args)
     prompt = None if args.prompt is None else args.prompt.strip()
     if prompt is not None and not prompt:
         _err("generate: --prompt is empty")
@@ -432,6 +435,129 @@ def cmd_generate(args: argparse.Namespace) -> int:
     atomic_write_json(out / "index.json", {"garments": items, "steps": args.steps, "guidance": args.guidance,
                                            "sampler": "ddim", "model": str(model)})
     print(json.dumps({"out": str(out), "garments": len(items), "panels": [it["panels"] for it in items]}))
+    return 0
+
+
+def _sampling_args_ok(args: argparse.Namespace, cmd: str) -> bool:
+    for bad, msg in ((args.n < 1 if hasattr(args, "n") else False, f"--n must be >= 1, got {getattr(args, 'n', 0)}"),
+                     (not 1 <= args.steps <= 1000, f"--steps must be in [1, 1000], got {args.steps}"),
+                     (args.guidance < 0, f"--guidance must be >= 0, got {args.guidance}")):
+        if bad:
+            _err(f"{cmd}: {msg}")
+            return False
+    return True
+
+
+def _load_generator(model: Path, cmd: str, dit: str | None = None):
+    from stages.generate import GarmentGenerator
+
+    try:
+        return GarmentGenerator.from_dirs(Path(dit) if dit else model / "dit", model / "vae")
+    except (FileNotFoundError, KeyError, ValueError, OSError, ImportError) as e:
+        _err(f"{cmd}: {one_line(e)}")
+        return None
+
+
+def cmd_generate_pattern(args: argparse.Namespace) -> int:
+    """``generate --pattern F``: the garment of a flat pattern (D, silhouettes known; B generated)."""
+    if not _sampling_args_ok(args, "generate"):
+        return 2
+    import torch
+
+    from garmage.io.atomic import atomic_write_json
+    from garmage.io.flat_pattern import read_flat_pattern
+    from garmage.io.obj import FormatError
+    from stages.pattern import write_pattern_outputs
+
+    torch.set_num_threads(args.threads) if args.threads else None
+    try:
+        pattern = read_flat_pattern(args.pattern)
+    except (FormatError, OSError, ValueError) as e:
+        _err(_named(one_line(e), args.pattern))
+        return 2
+    gen = _load_generator(Path(args.model), "generate", getattr(args, "pattern_dit", None))
+    if gen is None:
+        return 2
+    prompt = (args.prompt or "").strip() or None
+    out = Path(args.out)
+    try:
+        items = write_pattern_outputs(out, gen, pattern, prompt, args.n, args.seed, args.steps, args.guidance)
+    except ValueError as e:
+        _err(f"generate: {_named(one_line(e), args.pattern)}")
+        return 2
+    atomic_write_json(out / "index.json", {"garments": items, "steps": args.steps, "guidance": args.guidance,
+                                           "sampler": "ddim", "model": str(args.model), "pattern": str(args.pattern)})
+    print(json.dumps({"out": str(out), "garments": len(items), "panels": [it["panels"] for it in items],
+                      "pattern": str(args.pattern)}))
+    return 0
+
+
+def cmd_pattern_dit(args: argparse.Namespace) -> int:
+    """``pattern-dit``: fine-tune the DiT into B | clean (D, Z) on a Garmage dataset's train split."""
+    import time
+
+    import torch
+
+    from models.train import TrainConfig
+    from stages.pattern import dataset_training_data, finetune_known, save_pattern_dit
+
+    torch.set_num_threads(args.threads) if args.threads else None
+    gen = _load_generator(Path(args.model), "pattern-dit")
+    if gen is None:
+        return 2
+    try:
+        data = dataset_training_data(gen, args.garmages, args.text or None)
+    except (OSError, ValueError, KeyError) as e:
+        _err(f"pattern-dit: {_named(one_line(e), args.garmages)}")
+        return 2
+    t = time.perf_counter()
+    cfg = TrainConfig(steps=args.steps, max_seconds=args.seconds, lr=args.lr, batch_size=32, warmup_steps=20,
+                      ema_decay=0.0, precision="fp32", progress=False, val_every=0, checkpoint_every=0, seed=args.seed)
+    model, res = finetune_known(gen, data, cfg, warn=lambda m: _err(f"pattern-dit: {one_line(m)}"))
+    info = {"seconds": args.seconds, "steps": args.steps, "lr": args.lr, "garments": int(len(data["tokens"])),
+            "text": args.text or None, "edit_prob": 0.5 if args.text else 0.0,
+            "from": str(Path(args.model) / "dit"), "dataset": str(args.garmages), "seed": args.seed}
+    save_pattern_dit(gen, model, Path(args.model) / "dit", args.out, info)
+    print(json.dumps({"out": str(args.out), "garments": info["garments"], "steps": int(res.step),
+                      "seconds": round(time.perf_counter() - t, 1)}))
+    return 0
+
+
+def cmd_edit(args: argparse.Namespace) -> int:
+    """``edit --garment G.npz --prompt P [--keep 0,3]``: keep panels, regenerate the rest for the new prompt."""
+    prompt = (args.prompt or "").strip()
+    if not prompt:
+        _err("edit: --prompt is empty")
+        return 2
+    if not _sampling_args_ok(args, "edit"):
+        return 2
+    from garmage.io.atomic import atomic_write_json
+    from stages.pattern import parse_keep, write_edit_outputs
+
+    try:
+        keep = parse_keep(args.keep)
+    except ValueError as e:
+        _err(f"edit: {one_line(e)}")
+        return 2
+    src = Path(args.garment)
+    if not src.is_file():
+        _err(f"{src}: no such file")
+        return 2
+    import torch
+
+    torch.set_num_threads(args.threads) if args.threads else None
+    gen = _load_generator(Path(args.model), "edit")
+    if gen is None:
+        return 2
+    out = Path(args.out)
+    try:
+        item = write_edit_outputs(out, gen, src, prompt, keep, args.seed, args.steps, args.guidance, tol=args.tol)
+    except (ValueError, OSError, KeyError) as e:
+        _err(f"edit: {_named(one_line(e), src)}")
+        return 2
+    atomic_write_json(out / "index.json", {"garments": [item], "steps": args.steps, "guidance": args.guidance,
+                                           "sampler": "ddim", "model": str(args.model)})
+    print(json.dumps({"out": str(out), "garment": item["id"], "panels": item["panels"], "kept": item["kept_panels"]}))
     return 0
 
 
@@ -572,10 +698,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("profile", help="e.g. profiles/paper.yaml (then: garmage params profiles/paper.yaml > params.yaml)")
     p.set_defaults(func=cmd_params)
 
-    p = sub.add_parser("generate", help="garments from a prompt, a line-art sketch and/or a point cloud (DiT + VAE)")
+    p = sub.add_parser("generate", help="garments from a prompt, a line-art sketch, a point cloud and/or a flat "
+                                        "pattern (DiT + VAE)")
     p.add_argument("--prompt", help='e.g. "dress, a-line, mini length"')
     p.add_argument("--sketch", help="a line drawing (PNG/JPEG, any size, dark lines on white)")
     p.add_argument("--points", help="a point cloud (.ply/.obj/.xyz/.pcd) in metres, avatar frame (Y up, feet at 0)")
+    p.add_argument("--pattern", help="a flat sewing pattern (GarmentCode .json, GarmageSet .obj vt, DXF-AAMA .dxf): "
+                                     "its D and silhouettes are kept, the DiT places the panels in 3D")
+    p.add_argument("--pattern-dit", help="with --pattern: a pattern DiT folder (garmage pattern-dit) instead of MODEL/dit")
     p.add_argument("--n", type=int, default=4, help="garments to generate (default 4)")
     p.add_argument("--seed", type=int, default=0, help="the same seed gives the same bytes (default 0)")
     p.add_argument("--out", required=True, help="output folder")
@@ -584,6 +714,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default="checkpoints", help="folder holding dit/ and vae/ (default: checkpoints)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
     p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("edit", help="edit a garment towards a new prompt, keeping some panels (inpainting)")
+    p.add_argument("--garment", required=True, help="a Garmage .npz (a garmage generate output's garmage.npz, or "
+                                                    "any Garmage at the VAE's resolution)")
+    p.add_argument("--prompt", required=True, help="the new prompt")
+    p.add_argument("--keep", help="panel indices to keep, e.g. 0,3,4 (default: the panels similar in D and B "
+                                  "to a fresh sample for the prompt)")
+    p.add_argument("--tol", type=float, default=0.05, help="similarity of the default keep rule, m (default 0.05)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--steps", type=int, default=50, help="DDIM steps K (default 50)")
+    p.add_argument("--guidance", type=float, default=2.0, help="classifier-free guidance scale (default 2)")
+    p.add_argument("--model", default="checkpoints", help="folder holding dit/ and vae/ (default: checkpoints)")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
+    p.set_defaults(func=cmd_edit)
+
+    p = sub.add_parser("pattern-dit", help="fine-tune the DiT for generate --pattern and edit: unknown part given "
+                                           "the known part clean")
+    p.add_argument("--garmages", default="data/garmages", help="Garmage dataset (its train split)")
+    p.add_argument("--text", default="", help="embed_text output, e.g. data/text: also train caption conditions and "
+                                              "editing masks (default: the pattern task alone, which measured "
+                                              "better at a few-minute budget: benchmarks/bench_pattern.py)")
+    p.add_argument("--model", default="checkpoints", help="folder holding dit/ and vae/ (default: checkpoints)")
+    p.add_argument("--out", required=True, help="output folder (e.g. checkpoints/pattern_dit)")
+    p.add_argument("--seconds", type=float, default=150.0, help="wall-clock budget (default 150)")
+    p.add_argument("--steps", type=int, default=3000, help="at most this many steps (default 3000)")
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
+    p.set_defaults(func=cmd_pattern_dit)
 
     p = sub.add_parser("flow", help="run the end-to-end Prefect flow, or serve it on its schedule")
     p.add_argument("action", choices=("run", "serve"))
