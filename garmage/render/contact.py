@@ -32,6 +32,17 @@ def _rgb(c: str) -> np.ndarray:
     return np.array(to_rgb(c))
 
 
+def _panel_rgb(garment: Garment, k: int) -> np.ndarray:
+    """The colour of panel ``k``: its label's, or when no panel is labelled (a generated garment) one colour
+    per panel (tab10), so that panels stay apart from each other and from the grey avatar."""
+    p = garment.panels[k]
+    if all(q.label == "unknown" for q in garment.panels):
+        from matplotlib import colormaps
+
+        return np.array(colormaps["tab10"](k % 10)[:3])
+    return _rgb(LABEL_COLORS.get(p.label, "#808080"))
+
+
 def _shade(tri: np.ndarray, base: np.ndarray, light: np.ndarray) -> np.ndarray:
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
@@ -43,8 +54,11 @@ def _shade(tri: np.ndarray, base: np.ndarray, light: np.ndarray) -> np.ndarray:
 def _view(ax, garment: Garment, body, view: str) -> None:
     from matplotlib.collections import PolyCollection
 
+    sign = 1.0
     if view == "front":
         axes, depth, light = (0, 1), 2, np.array([0.3, 0.4, 0.86])
+    elif view == "back":  # seen from -z: screen x = -x, nearer = smaller z
+        axes, depth, light, sign = (0, 1), 2, np.array([-0.3, 0.4, -0.86]), -1.0
     else:  # side: seen from the avatar's left (+x), front (+z) to the right
         axes, depth, light = (2, 1), 0, np.array([0.86, 0.4, 0.3])
     light = light / np.linalg.norm(light)
@@ -53,12 +67,12 @@ def _view(ax, garment: Garment, body, view: str) -> None:
         bt = body.vertices[body.faces]
         tris.append(bt)
         cols.append(_shade(bt, np.array([0.82, 0.82, 0.82]), light))
-        dep.append(bt[:, :, depth].mean(axis=1))
-    for p in garment.panels:
+        dep.append(sign * bt[:, :, depth].mean(axis=1))
+    for k, p in enumerate(garment.panels):
         t = p.xyz[p.faces]
         tris.append(t)
-        cols.append(_shade(t, _rgb(LABEL_COLORS.get(p.label, "#808080")), light))
-        dep.append(t[:, :, depth].mean(axis=1) + 0.001)
+        cols.append(_shade(t, _panel_rgb(garment, k), light))
+        dep.append(sign * t[:, :, depth].mean(axis=1) + 0.001)
     T = np.concatenate(tris)
     C = np.concatenate(cols)
     D = np.concatenate(dep)
@@ -66,9 +80,12 @@ def _view(ax, garment: Garment, body, view: str) -> None:
     if view != "front":
         order = order  # increasing x: far (-x) first when viewed from +x
     P = T[order][:, :, list(axes)]
+    if view == "back":
+        P = P * np.array([-1.0, 1.0])
     pc = PolyCollection(P, facecolors=C[order], edgecolors="none", antialiased=False)
     ax.add_collection(pc)
-    ax.set_xlim(-0.75 if view == "front" else -0.45, 0.75 if view == "front" else 0.45)
+    wide = view in ("front", "back")
+    ax.set_xlim(-0.75 if wide else -0.45, 0.75 if wide else 0.45)
     ax.set_ylim(-0.02, 1.72)
     ax.set_aspect("equal")
     ax.axis("off")
@@ -79,9 +96,9 @@ def _pattern(ax, garment: Garment) -> None:
     from matplotlib.collections import LineCollection, PolyCollection
 
     polys, fcs = [], []
-    for p in garment.panels:
+    for k, p in enumerate(garment.panels):
         polys.append(p.uv[p.faces])
-        c = _rgb(LABEL_COLORS.get(p.label, "#808080"))
+        c = _panel_rgb(garment, k)
         fcs.append(np.repeat((0.55 + 0.45 * c)[None], len(p.faces), axis=0))
     ax.add_collection(PolyCollection(np.concatenate(polys), facecolors=np.concatenate(fcs), edgecolors="none"))
     segs = []
@@ -117,8 +134,10 @@ def _pattern(ax, garment: Garment) -> None:
 
 
 def contact_sheet(garments: Sequence[Garment], out_png: str | os.PathLike, cols: int = 6, body=None,
-                  dpi: int = 100, cell: tuple[float, float] = (4.2, 2.3)) -> Path:
-    """Render ``garments`` into one PNG (atomically). ``body`` defaults to the shared avatar."""
+                  dpi: int = 100, cell: tuple[float, float] = (4.2, 2.3),
+                  views: tuple[str, str] = ("front", "side")) -> Path:
+    """Render ``garments`` into one PNG (atomically). ``body`` defaults to the shared avatar; ``views`` are
+    the two 3D views drawn before the flat pattern (``front``, ``back`` or ``side``)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -140,11 +159,12 @@ def contact_sheet(garments: Sequence[Garment], out_png: str | os.PathLike, cols:
         x0, y0 = c / cols, 1 - (r + 1) / rows
         w, h = 1 / cols, 1 / rows
         title_h = 0.14 * h
-        ax1 = fig.add_axes([x0 + 0.00 * w, y0, 0.27 * w, h - title_h])
-        ax2 = fig.add_axes([x0 + 0.27 * w, y0, 0.17 * w, h - title_h])
-        ax3 = fig.add_axes([x0 + 0.45 * w, y0 + 0.02 * h, 0.54 * w, h - title_h - 0.04 * h])
-        _view(ax1, g, body, "front")
-        _view(ax2, g, body, "side")
+        w1, w2 = (0.27 if v != "side" else 0.17 for v in views)
+        ax1 = fig.add_axes([x0 + 0.00 * w, y0, w1 * w, h - title_h])
+        ax2 = fig.add_axes([x0 + w1 * w, y0, w2 * w, h - title_h])
+        ax3 = fig.add_axes([x0 + (w1 + w2 + 0.01) * w, y0 + 0.02 * h, (0.98 - w1 - w2) * w, h - title_h - 0.04 * h])
+        _view(ax1, g, body, views[0])
+        _view(ax2, g, body, views[1])
         _pattern(ax3, g)
         cap = g.meta.caption or g.id
         if len(cap) > 70:
