@@ -7,6 +7,8 @@
 ``garmage params``   print a profile merged with the params file it extends
 ``garmage flow``     run the end-to-end Prefect flow once, or serve it on its cron schedule
 ``garmage stitch``   predict the stitches of Garmage ``.npz`` files with the trained GarmageJigsaw
+``garmage generate`` garments for one prompt: mesh, pattern, stitches, Garmage, preview
+``garmage export``   a Garmage ``.npz`` -> garment files (OBJ + sidecar, GLB, GarmentCode JSON, USD)
 
 Exit codes: 0 success; 1 a batch finished but some inputs failed (each reported on one stderr line, the
 good outputs written); 2 bad usage, bad params, an unreadable input, an output folder the command refuses
@@ -389,7 +391,9 @@ def cmd_ingest(args: argparse.Namespace) -> int:
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
-    """Garments for one prompt: ``OUT/<garment>/{garmage.npz, tokens.npz, preview.png}`` + ``OUT/index.json``."""
+    """Garments for one prompt: ``OUT/<garment>/{garment.obj, garment.json, garment.glb, pattern.json,
+    garmage.npz, tokens.npz, preview.png}`` + ``OUT/index.json`` (a garment that cannot be post-processed is
+    listed with its error; exit 1 then)."""
     prompt = (args.prompt or "").strip()
     if not prompt:
         _err("generate: --prompt is empty")
@@ -403,17 +407,26 @@ def cmd_generate(args: argparse.Namespace) -> int:
     if args.guidance < 0:
         _err(f"generate: --guidance must be >= 0, got {args.guidance}")
         return 2
+    from garmage.export import ExportConfig, parse_formats
+
+    try:
+        formats = parse_formats(f"{args.formats},npz")
+        export = ExportConfig(particle_distance=args.particle_distance, min_angle=args.min_angle, alpha="soft")
+    except ValueError as e:
+        _err(f"generate: {one_line(e)}")
+        return 2
     import torch
 
     from garmage.io.atomic import atomic_write_json
-    from stages.generate import GarmentGenerator, write_outputs
+    from stages.generate import GarmentGenerator, Stitcher, write_outputs
 
     torch.set_num_threads(args.threads) if args.threads else None
     model = Path(args.model)
     try:
         gen = GarmentGenerator.from_dirs(model / "dit", model / "vae")
+        stitcher = Stitcher.from_dir(Path(args.jigsaw) if args.jigsaw else model / "jigsaw")
         emb = gen.encode([prompt])
-    except (FileNotFoundError, KeyError, ValueError, OSError, ImportError) as e:
+    except (FileNotFoundError, KeyError, ValueError, OSError, ImportError, RuntimeError) as e:
         _err(f"generate: {one_line(e)}")
         return 2
     if bool(emb.truncated[0]):
@@ -421,11 +434,79 @@ def cmd_generate(args: argparse.Namespace) -> int:
              f"truncated")
     out = Path(args.out)
     with torch.no_grad():
-        items = write_outputs(out, gen, [prompt], args.n, [args.seed], args.steps, args.guidance)
+        items = write_outputs(out, gen, [prompt], args.n, [args.seed], args.steps, args.guidance,
+                              stitcher=stitcher, export=export, formats=formats)
     atomic_write_json(out / "index.json", {"garments": items, "steps": args.steps, "guidance": args.guidance,
                                            "sampler": "ddim", "model": str(model)})
-    print(json.dumps({"out": str(out), "garments": len(items), "panels": [it["panels"] for it in items]}))
-    return 0
+    for it in items:
+        if it["error"]:
+            _err(f"generate: {it['id']}: {it['error']}")
+    print(json.dumps({"out": str(out), "garments": len(items), "panels": [it["panels"] for it in items],
+                      "stitches": [it.get("garment_stitches", 0) for it in items],
+                      "failed": sum(bool(it["error"]) for it in items)}))
+    return 1 if any(it["error"] for it in items) else 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """A Garmage ``.npz`` (or a folder of them) -> garment files: ``OUT/`` (``OUT/<stem>/`` for a folder)
+    with the ``--format`` files; stitches from the file, or predicted with ``--stitch``."""
+    from garmage.export import ExportConfig, export_garmage, parse_formats, summary
+    from garmage.garmage_image import load_garmage
+
+    try:
+        formats = parse_formats(args.format)
+        cfg = ExportConfig(particle_distance=args.particle_distance, min_angle=args.min_angle, alpha=args.alpha)
+    except ValueError as e:
+        _err(f"export: {one_line(e)}")
+        return 2
+    src, out = Path(args.input), Path(args.out)
+    if not src.exists():
+        _err(f"{src}: no such file or folder")
+        return 2
+    batch = src.is_dir()
+    files = sorted(src.glob("*.npz")) if batch else [src]
+    if not files:
+        _err(f"{src}: no .npz Garmages")
+        return 2
+    if os.path.lexists(out) and not out.is_dir():
+        _err(f"{out}: exists and is not a folder")
+        return 2
+    stitcher = None
+    if args.stitch:
+        from stages.generate import Stitcher
+
+        try:
+            stitcher = Stitcher.from_dir(args.model)
+        except (OSError, KeyError, ValueError, RuntimeError) as e:
+            _err(f"export: {args.model}: cannot load the GarmageJigsaw checkpoint ({one_line(e)})")
+            return 2
+    rows, failed = [], 0
+    for f in files:
+        dst = out / f.stem if batch else out
+        try:
+            g = load_garmage(f)
+            st = prob = None
+            if stitcher is not None:
+                st, prob = stitcher.predict(g.images, g.bbox)
+            else:
+                with np.load(f, allow_pickle=False) as z:
+                    prob = z["stitch_prob"] if "stitch_prob" in z.files else None
+            res = export_garmage(g, dst, stitches=st, stitch_prob=prob, formats=formats, cfg=cfg,
+                                 title=g.caption or g.id)
+            rows.append({"input": str(f), "out": str(dst), "files": res.files,
+                         "stitches_from": "jigsaw" if stitcher is not None else "file", **summary(res)})
+        except Exception as e:  # noqa: BLE001 — a bad input is one line, never a traceback
+            from stages.common import is_own_bug
+
+            if is_own_bug(e):
+                raise
+            failed += 1
+            _err(f"export: {_named(one_line(e), f)}")
+    if not batch and failed:
+        return 2
+    _print_json({"out": str(out), "garments": len(rows), "failed": failed,
+                 "rows": rows} if batch else rows[0])
+    return 1 if failed else 0
 
 
 def cmd_flow(args: argparse.Namespace) -> int:
@@ -572,9 +653,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--steps", type=int, default=50, help="DDIM steps K (default 50)")
     p.add_argument("--guidance", type=float, default=2.0, help="classifier-free guidance scale (default 2)")
-    p.add_argument("--model", default="checkpoints", help="folder holding dit/ and vae/ (default: checkpoints)")
+    p.add_argument("--model", default="checkpoints",
+                   help="folder holding dit/, vae/ and jigsaw/ (default: checkpoints)")
+    p.add_argument("--jigsaw", help="train_jigsaw output folder (default: MODEL/jigsaw)")
+    p.add_argument("--particle-distance", type=_ranged(float, 0.001, 0.1), default=0.01,
+                   help="garment mesh: boundary spacing / triangle edge, m, in [0.001, 0.1] (default 0.01; paper 0.006)")
+    p.add_argument("--min-angle", type=_ranged(float, 0.0, 34.0), default=25.0, help="Delaunay quality bound, degrees")
+    p.add_argument("--formats", default="obj,glb,json,png",
+                   help="files per garment, comma-separated from obj,glb,json,usd,png (garmage.npz always)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
     p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("export", help="a Garmage .npz -> garment files (OBJ + sidecar, GLB, GarmentCode JSON, USD)")
+    p.add_argument("input", help="a Garmage .npz (garmage rasterize / generate / stitch), or a folder of them")
+    p.add_argument("--format", default="obj",
+                   help="comma-separated: obj (garment.obj + sidecar), glb, json (pattern.json), usd (garment.usda), "
+                        "npz (garmage.npz), png (preview.png); default obj")
+    p.add_argument("--out", required=True, help="output folder (OUT/<stem>/ per file when the input is a folder)")
+    p.add_argument("--stitch", action="store_true", help="predict the stitches with the GarmageJigsaw (default: "
+                                                          "the file's own stitches)")
+    p.add_argument("--model", default="checkpoints/jigsaw", help="with --stitch: the train_jigsaw folder")
+    p.add_argument("--particle-distance", type=_ranged(float, 0.001, 0.1), default=0.01,
+                   help="boundary spacing / triangle edge, m, in [0.001, 0.1] (default 0.01; paper 0.006)")
+    p.add_argument("--min-angle", type=_ranged(float, 0.0, 34.0), default=25.0, help="Delaunay quality bound, degrees")
+    p.add_argument("--alpha", choices=("auto", "coverage", "soft"), default="auto",
+                   help="which pixels hold geometry: coverage (rasterized), soft (decoded), auto (by content)")
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("flow", help="run the end-to-end Prefect flow, or serve it on its schedule")
     p.add_argument("action", choices=("run", "serve"))

@@ -7,21 +7,32 @@ garments: encode the prompts, sample tokens (DDIM with classifier-free guidance,
 slots (:func:`models.dit.keep_mask`), decode each kept latent into a geometry image.
 
 The ``generate`` stage runs it for the prompts of its params (``samples`` each; prompt ``i`` seeded
-``seed + i``) and writes ``outputs/generate/``::
+``seed + i``), predicts the stitches of every garment with the GarmageJigsaw (``checkpoints/jigsaw/``, its
+own decoding settings) and post-processes it into a simulation-ready garment (:mod:`garmage.export`:
+contours, B-spline edges, seams, constrained Delaunay, 3D lift). It writes ``outputs/generate/``::
 
-    index.json                 every garment: id, prompt, seed, sample, panels, files, truncated
-    <garment>/garmage.npz      the Garmage, exactly as ``garmage rasterize`` writes it (dims, bbox, images,
-                               labels = unknown, stitches empty, uv_center, warp_angle, meta with caption,
-                               prompt, seed, sample)
+    index.json                 every garment: id, prompt, seed, sample, panels, stitches, files, error, seconds
+    <garment>/garment.obj      GarmageSet OBJ (mm; ``g`` per panel; ``vt`` the pattern; ``l i j`` stitches)
+    <garment>/garment.json     its sidecar (labels = unknown, warp, caption = the prompt)
+    <garment>/garment.glb      one mesh per panel, TEXCOORD_0 = the pattern (mm), stitches in the extras
+    <garment>/pattern.json     GarmentCode-style specification (``garmage ingest --source garmentcode``)
+    <garment>/garmage.npz      the Garmage as ``garmage rasterize`` writes it, with the predicted
+                               ``stitches (M, 2, 2)`` + ``stitch_prob (M,)``; panels laid out flat
+                               (``uv_center``, :func:`garmage.export.layout_pattern`), meta with prompt, seed
     <garment>/tokens.npz       tokens (N, 72) normalised, raw (N, 72), keep (N,) bool
-    <garment>/preview.png      decoded points from the front and the side + the flat panels laid out by D
+    <garment>/preview.png      the mesh on the avatar from the front and the back + the flat pattern with
+                               seams coloured by stitch pair
     manifest.json
+
+A garment whose post-processing fails keeps ``garmage.npz``, ``tokens.npz`` and a point preview; its
+``error`` in ``index.json`` (and the stage's failures) says why, and the batch goes on.
 
 ``garmage generate --prompt ... --n 4 --seed 0 --out DIR`` (:mod:`cli.main`) writes the same for one prompt.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
@@ -33,7 +44,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from garmage.config import ConfigError, check_device, to_dict
-from garmage.io.atomic import atomic_path, atomic_write_json
+from garmage.export import DEFAULT_FORMATS, save_npz
+from garmage.io.atomic import atomic_write_json
 from stages.common import StageReport, staged_output, write_manifest
 
 #: The default prompts: every one of the 5 categories, lengths and sleeves the captions carry.
@@ -65,6 +77,9 @@ class GenerateConfig:
     seed : prompt ``i`` is sampled with seed ``seed + i``.
     steps : DDIM steps K; guidance : classifier-free guidance scale (1 = plain conditional).
     sampler : ``ddim`` or ``ddpm``.
+    particle_distance : boundary spacing / triangle edge of the garment mesh (m; paper 6 mm).
+    min_angle : constrained-Delaunay quality bound (degrees).
+    formats : files per garment (:data:`garmage.export.FORMATS`; ``npz`` is always written).
     """
 
     prompts: tuple[str, ...] = DEFAULT_PROMPTS
@@ -73,11 +88,21 @@ class GenerateConfig:
     steps: int = 50
     guidance: float = 2.0
     sampler: str = "ddim"
+    particle_distance: float = 0.01
+    min_angle: float = 25.0
+    formats: tuple[str, ...] = ("obj", "glb", "json", "npz", "png")
     threads: int = 0
     device: str = "cpu"
 
     def __post_init__(self) -> None:
+        from garmage.export import ExportConfig, parse_formats
+
         object.__setattr__(self, "prompts", tuple(str(p) for p in self.prompts))
+        try:
+            object.__setattr__(self, "formats", parse_formats(tuple(self.formats) + ("npz",)))
+            ExportConfig(particle_distance=self.particle_distance, min_angle=self.min_angle)
+        except ValueError as e:
+            raise ConfigError(f"generate: {e}") from None
         if not self.prompts or any(not p.strip() for p in self.prompts):
             raise ConfigError("generate.prompts: must list at least one non-empty prompt")
         if self.samples < 1:
@@ -89,6 +114,11 @@ class GenerateConfig:
         if self.sampler not in ("ddim", "ddpm"):
             raise ConfigError(f"generate.sampler: must be ddim or ddpm, got {self.sampler!r}")
         check_device(self.device, "generate")
+
+    def export(self):
+        from garmage.export import ExportConfig
+
+        return ExportConfig(particle_distance=self.particle_distance, min_angle=self.min_angle, alpha="soft")
 
 
 def category_of(prompt: str) -> str:
@@ -218,13 +248,14 @@ class GarmentGenerator:
 
 def garmage_of(g: dict[str, np.ndarray], gid: str, prompt: str, seed: int, sample: int, **meta: Any):
     """A generated garment as a :class:`garmage.garmage_image.Garmage` plus its ``meta`` JSON (prompt, seed)."""
+    from garmage.export import layout_pattern
     from garmage.garment import LABELS
     from garmage.garmage_image import Garmage
 
     P = len(g["images"])
     gm = Garmage(id=gid, dims=g["dims"], bbox=g["bbox"], images=g["images"],
                  labels=np.full(P, LABELS.index("unknown"), np.int64), stitches=np.zeros((0, 2, 2), np.float32),
-                 uv_center=np.zeros((P, 2)), warp_angle=np.zeros(P),
+                 uv_center=layout_pattern(g["dims"], g["bbox"]), warp_angle=np.zeros(P),
                  panel_ids=tuple(f"panel_{i}" for i in range(P)), caption=prompt, category=category_of(prompt))
     m = json.loads(str(gm.arrays()["meta"]))
     m.update(prompt=prompt, seed=int(seed), sample=int(sample), generator="garmage-dit", **meta)
@@ -280,54 +311,105 @@ def preview_image(g: dict[str, np.ndarray], title: str = "", size: int = 300, px
     return np.concatenate([head, top, *strips])
 
 
-def save_npz(path: Path, arrays: dict[str, np.ndarray], compress: bool = True) -> Path:
-    """An ``.npz`` (``np.load``-readable, no pickle) whose bytes depend on the arrays only: members in name
-    order with a fixed timestamp (``np.savez`` stamps the current time, so the same arrays would differ)."""
-    import zipfile
+class Stitcher:
+    """The GarmageJigsaw of a ``train_jigsaw`` folder with the decoding and boundary settings it was
+    evaluated with (its ``config.json``): :meth:`predict` gives a Garmage's point stitches."""
 
-    with atomic_path(path) as tmp:
-        with zipfile.ZipFile(tmp, "w", allowZip64=True) as zf:
-            for k in sorted(arrays):
-                info = zipfile.ZipInfo(k + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
-                info.compress_type = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
-                info.external_attr = 0o644 << 16
-                with zf.open(info, "w", force_zip64=True) as f:
-                    np.lib.format.write_array(f, np.asanyarray(arrays[k]), allow_pickle=False)
-    return path
+    def __init__(self, model, decode, spacing: float = 0.01, smooth_px: int = 2, device: str = "cpu"):
+        self.model, self.decode, self.spacing, self.smooth_px, self.device = model, decode, spacing, smooth_px, device
+
+    @classmethod
+    def from_dir(cls, jigsaw_dir: str | os.PathLike, device: str = "cpu") -> "Stitcher":
+        from models.jigsaw import StitchDecodeConfig
+        from stages.train_jigsaw import load_jigsaw
+
+        d = Path(jigsaw_dir)
+        if not (d / "model.pt").is_file() or not (d / "config.json").is_file():
+            raise FileNotFoundError(f"{d / 'model.pt'}: missing (not a train_jigsaw checkpoint folder)")
+        st = json.loads((d / "config.json").read_text()).get("model", {}).get("stage", {})
+        dec = StitchDecodeConfig(cls_threshold=float(st.get("cls_threshold", 0.5)),
+                                 method=str(st.get("match_method", "hungarian")),
+                                 min_prob=float(st.get("min_prob", 0.1)),
+                                 max_length=float(st.get("max_length", 0.12)) or None)
+        return cls(load_jigsaw(d), dec, float(st.get("spacing", 0.01)), int(st.get("smooth_px", 2)), device)
+
+    def predict(self, images: np.ndarray, bbox: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``images (N, R, R, 4)``, ``bbox (N, 6)`` -> ``stitches (M, 2, 2) float32`` (panel–pixel domain),
+        ``stitch_prob (M,) float32``."""
+        import torch
+
+        from stages.train_jigsaw import stitch_garmage
+
+        with torch.no_grad():
+            st, prob, _ = stitch_garmage(self.model, images, bbox, self.decode, spacing=self.spacing,
+                                         smooth_px=self.smooth_px, device=self.device)
+        return st, prob
 
 
 def write_garment(folder: Path, g: dict[str, np.ndarray], gid: str, prompt: str, seed: int, sample: int,
-                  **meta: Any) -> list[str]:
-    """``folder/<gid>/`` with garmage.npz, tokens.npz and preview.png; returns the relative file names."""
+                  stitcher: Stitcher | None = None, export=None, formats: Sequence[str] = DEFAULT_FORMATS,
+                  body=None, **meta: Any) -> dict[str, Any]:
+    """``folder/<gid>/``: the garment files (:mod:`garmage.export`) + ``tokens.npz``. Returns the
+    ``index.json`` fields of this garment: ``files`` (relative names), ``stitches``, ``error`` (``""`` when
+    the post-processing succeeded), ``seconds`` per step."""
+    import time
+
+    from garmage.export import ExportConfig, export_garmage, summary
     from garmage.modalities.preview import write_png
 
     d = folder / gid
     d.mkdir(parents=True, exist_ok=True)
     gm, m = garmage_of(g, gid, prompt, seed, sample, **meta)
-    save_npz(d / "garmage.npz", {**gm.arrays(), "meta": m})             # the arrays of save_garmage
+    t = time.perf_counter()
+    st, prob = stitcher.predict(gm.images, gm.bbox) if stitcher is not None else \
+        (np.zeros((0, 2, 2), np.float32), np.zeros(0, np.float32))
+    jig_s = time.perf_counter() - t
     save_npz(d / "tokens.npz", {"tokens": g["tokens"], "raw": g["raw"], "keep": g["keep"]}, compress=False)
-    write_png(d / "preview.png", preview_image(g, f"{prompt} (seed {seed}, #{sample})"))
-    return [f"{gid}/garmage.npz", f"{gid}/tokens.npz", f"{gid}/preview.png"]
+    out: dict[str, Any] = {"stitches": int(len(st)), "error": ""}
+    try:
+        res = export_garmage(gm, d, stitches=st, stitch_prob=prob, formats=formats, cfg=export or ExportConfig(alpha="soft"),
+                             npz_extra={"meta": m}, body=body, title=f"{prompt} (seed {seed}, #{sample})")
+        info = summary(res)
+        files = res.files
+        out.update(garment_stitches=info["stitches"], vertices=info["vertices"], seams=info["seams"],
+                   skipped_panels=info["skipped"], seconds={"jigsaw": round(jig_s, 4), **info["seconds"]})
+    except (ValueError, RuntimeError, np.linalg.LinAlgError) as e:  # GarmentError, MeshError, Triangle: the batch goes on
+        from stages.common import one_line
+
+        save_npz(d / "garmage.npz", {**dataclasses.replace(gm, stitches=st).arrays(), "meta": m,
+                                     "stitch_prob": prob})
+        write_png(d / "preview.png", preview_image(g, f"{prompt} (seed {seed}, #{sample})"))
+        files = ["garmage.npz", "preview.png"]
+        out["error"] = f"post-processing failed: {one_line(e)}"
+    out["files"] = [f"{gid}/{f}" for f in files] + [f"{gid}/tokens.npz"]
+    return out
 
 
 def write_outputs(folder: Path, generator: GarmentGenerator, prompts: Sequence[str], samples: int, seeds: Sequence[int],
-                  steps: int, guidance: float, sampler: str = "ddim") -> list[dict[str, Any]]:
-    """Generate ``samples`` garments per prompt (prompt ``i`` seeded ``seeds[i]``) into ``folder``; the
+                  steps: int, guidance: float, sampler: str = "ddim", stitcher: Stitcher | None = None,
+                  export=None, formats: Sequence[str] = DEFAULT_FORMATS) -> list[dict[str, Any]]:
+    """Generate ``samples`` garments per prompt (prompt ``i`` seeded ``seeds[i]``) into ``folder``, stitched
+    by ``stitcher`` and post-processed (``export``: a :class:`garmage.export.ExportConfig`); the
     ``index.json`` entries."""
+    from garmage.synthetic.body import get_body
+
+    body = get_body() if "png" in formats else None
     items = []
     for i, (p, s) in enumerate(zip(prompts, seeds)):
         gs, trunc = generator.generate([p] * samples, seed=s, steps=steps, guidance=guidance, sampler=sampler)
         for k, g in enumerate(gs):
             gid = f"{i:02d}-{slug(p)}-s{s}-{k}" if len(prompts) > 1 else f"{slug(p)}-s{s}-{k}"
-            files = write_garment(folder, g, gid, p, s, k, steps=steps, guidance=guidance, sampler=sampler)
+            info = write_garment(folder, g, gid, p, s, k, stitcher, export, formats, body,
+                                 steps=steps, guidance=guidance, sampler=sampler)
             items.append({"id": gid, "prompt": p, "category": category_of(p), "seed": int(s), "sample": k,
-                          "panels": int(len(g["images"])), "truncated": bool(trunc[k]), "files": files})
+                          "panels": int(len(g["images"])), "truncated": bool(trunc[k]), **info})
     return items
 
 
 def generate(cfg: GenerateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.PathLike,
-             out_dir: str | os.PathLike) -> StageReport:
-    """Generate ``samples`` garments for each prompt of ``cfg``; see the module docstring."""
+             jigsaw_dir: str | os.PathLike, out_dir: str | os.PathLike) -> StageReport:
+    """Generate ``samples`` garments for each prompt of ``cfg``, stitch and post-process them; see the module
+    docstring."""
     import torch
 
     from stages.train_vae import set_threads
@@ -335,21 +417,33 @@ def generate(cfg: GenerateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
     t0 = time.perf_counter()
     set_threads(cfg.threads)
     gen = GarmentGenerator.from_dirs(dit_dir, vae_dir)
+    stitcher = Stitcher.from_dir(jigsaw_dir)
     with staged_output(out_dir) as tmp:
         t1 = time.perf_counter()
         with torch.no_grad():
             items = write_outputs(tmp, gen, cfg.prompts, cfg.samples, [cfg.seed + i for i in range(len(cfg.prompts))],
-                                  cfg.steps, cfg.guidance, cfg.sampler)
+                                  cfg.steps, cfg.guidance, cfg.sampler, stitcher, cfg.export(), cfg.formats)
         gen_s = time.perf_counter() - t1
         atomic_write_json(tmp / "index.json", {"garments": items, "steps": cfg.steps, "guidance": cfg.guidance,
-                                               "sampler": cfg.sampler, "dit": str(dit_dir), "vae": str(vae_dir)})
+                                               "sampler": cfg.sampler, "dit": str(dit_dir), "vae": str(vae_dir),
+                                               "jigsaw": str(jigsaw_dir)})
+        ok = [it for it in items if not it["error"]]
+        post = [sum(v for k, v in it["seconds"].items() if k not in ("jigsaw", "png")) for it in ok]
         figures = {"garments": float(len(items)), "prompts": float(len(cfg.prompts)),
                    "panels_mean": float(np.mean([it["panels"] for it in items])),
                    "truncated_prompts": float(sum(it["truncated"] for it in items) / cfg.samples),
+                   "postprocess_failures": float(len(items) - len(ok)),
+                   "stitches_mean": float(np.mean([it["stitches"] for it in items])),
+                   "vertices_mean": float(np.mean([it["vertices"] for it in ok])) if ok else 0.0,
+                   "jigsaw_seconds_mean": float(np.mean([it["seconds"]["jigsaw"] for it in ok])) if ok else 0.0,
+                   "postprocess_export_seconds_mean": float(np.mean(post)) if post else 0.0,
+                   "postprocess_export_seconds_max": float(np.max(post)) if post else 0.0,
                    "seconds_per_garment": gen_s / max(len(items), 1)}
-        write_manifest(tmp, "generate", {"dit": str(dit_dir), "vae": str(vae_dir), **to_dict(cfg)}, figures,
-                       [{"id": it["id"], "prompt": it["prompt"], "panels": it["panels"]} for it in items], [])
+        failures = [(it["id"], it["error"]) for it in items if it["error"]]
+        write_manifest(tmp, "generate", {"dit": str(dit_dir), "vae": str(vae_dir), "jigsaw": str(jigsaw_dir),
+                                         **to_dict(cfg)}, figures,
+                       [{"id": it["id"], "prompt": it["prompt"], "panels": it["panels"]} for it in items], failures)
     figures["seconds"] = time.perf_counter() - t0
     out = Path(out_dir)
-    return StageReport("generate", out, figures, [], {
+    return StageReport("generate", out, figures, failures, {
         "artifacts": [str(out / f) for it in items[:4] for f in it["files"] if f.endswith(".png")]})

@@ -176,8 +176,10 @@ STAGES: tuple[StageDef, ...] = (
              inputs={"tokens_dir": "data/tokens", "text_dir": "data/text"}, input_key="tokens_dir", stateful=True,
              doc="the text-conditioned garment DiT on the train split, val loss tracked"),
     StageDef("generate", "stages.generate:generate", "stages.generate:GenerateConfig", "outputs/generate",
-             inputs={"dit_dir": "checkpoints/dit", "vae_dir": "checkpoints/vae"}, input_key="dit_dir",
-             doc="garments from the prompts of params: Garmage .npz, tokens, preview per garment + index.json"),
+             inputs={"dit_dir": "checkpoints/dit", "vae_dir": "checkpoints/vae", "jigsaw_dir": "checkpoints/jigsaw"},
+             input_key="dit_dir", data=("garmage/data/avatar",),
+             doc="garments from the prompts of params: garment.obj/.glb, pattern.json, Garmage .npz with "
+                 "predicted stitches, preview per garment + index.json"),
     StageDef("evaluate", "stages.evaluate:evaluate", "stages.evaluate:EvaluateConfig", "outputs/evaluate",
              inputs={"dit_dir": "checkpoints/dit", "vae_dir": "checkpoints/vae", "garmages_dir": "data/garmages"},
              input_key="dit_dir", metrics=("metrics/generation.json",),

@@ -120,7 +120,7 @@ ORIENTATIONS = ("garmentcode", "distance")
 #: ``n = ceil(L / spacing - _CEIL_EPS)`` so that float noise (0.07 / 0.01 = 7.000000000000001) does not add a
 #: segment.
 _CEIL_EPS = 1e-9
-_STANDARD_STEMS = ("specification", "template", "prediction")
+_STANDARD_STEMS = ("specification", "template", "prediction", "pattern")
 #: Refuse panels that would need more boundary points / triangles than this (a guard against absurd
 #: coordinates or spacings, e.g. a 1 km panel at 1 cm).
 _MAX_BOUNDARY_POINTS = 1_000_000
