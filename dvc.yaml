@@ -395,10 +395,13 @@ stages:
     deps:
     - checkpoints/dit
     - checkpoints/vae
+    - checkpoints/jigsaw
+    - garmage/data/avatar
     - garmage/__init__.py
     - garmage/config.py
     - garmage/curves.py
     - garmage/decode.py
+    - garmage/export.py
     - garmage/frames.py
     - garmage/garmage_image.py
     - garmage/garment.py
@@ -406,10 +409,13 @@ stages:
     - garmage/io/atomic.py
     - garmage/io/garmageset.py
     - garmage/io/garmentcode.py
+    - garmage/io/garmentcode_writer.py
     - garmage/io/glb.py
+    - garmage/io/glb_writer.py
     - garmage/io/obj.py
     - garmage/io/safe.py
     - garmage/io/sidecar.py
+    - garmage/io/usd.py
     - garmage/labels.py
     - garmage/mesh.py
     - garmage/metrics.py
@@ -418,13 +424,38 @@ stages:
     - garmage/modalities/pointcloud.py
     - garmage/modalities/preview.py
     - garmage/modalities/sketch.py
+    - garmage/postprocess/__init__.py
+    - garmage/postprocess/assemble.py
+    - garmage/postprocess/contours.py
+    - garmage/postprocess/mesh.py
+    - garmage/postprocess/seams.py
+    - garmage/postprocess/vectorize.py
+    - garmage/render/__init__.py
+    - garmage/render/contact.py
+    - garmage/sewing_metrics.py
+    - garmage/sewing_transfer.py
     - garmage/shards.py
+    - garmage/split.py
     - garmage/stitch_codec.py
+    - garmage/synthetic/__init__.py
+    - garmage/synthetic/body.py
+    - garmage/synthetic/checks.py
+    - garmage/synthetic/design.py
+    - garmage/synthetic/drafting.py
+    - garmage/synthetic/extras.py
+    - garmage/synthetic/flatten.py
+    - garmage/synthetic/garments.py
+    - garmage/synthetic/panels.py
+    - garmage/synthetic/shapes.py
+    - garmage/synthetic/surfaces.py
     - garmage/triangulate.py
     - models/__init__.py
     - models/data.py
     - models/diffusion.py
     - models/dit.py
+    - models/jigsaw.py
+    - models/matching.py
+    - models/point_ops.py
     - models/text.py
     - models/train.py
     - models/vae.py
@@ -433,6 +464,7 @@ stages:
     - stages/embed_text.py
     - stages/generate.py
     - stages/train_dit.py
+    - stages/train_jigsaw.py
     - stages/train_vae.py
     params:
     - generate.prompts
@@ -449,10 +481,13 @@ stages:
     - checkpoints/dit
     - checkpoints/vae
     - data/garmages
+    - checkpoints/jigsaw
+    - data/garments
     - garmage/__init__.py
     - garmage/config.py
     - garmage/curves.py
     - garmage/decode.py
+    - garmage/export.py
     - garmage/frames.py
     - garmage/garmage_image.py
     - garmage/garment.py
@@ -461,10 +496,13 @@ stages:
     - garmage/io/atomic.py
     - garmage/io/garmageset.py
     - garmage/io/garmentcode.py
+    - garmage/io/garmentcode_writer.py
     - garmage/io/glb.py
+    - garmage/io/glb_writer.py
     - garmage/io/obj.py
     - garmage/io/safe.py
     - garmage/io/sidecar.py
+    - garmage/io/usd.py
     - garmage/labels.py
     - garmage/mesh.py
     - garmage/metrics.py
@@ -473,13 +511,41 @@ stages:
     - garmage/modalities/pointcloud.py
     - garmage/modalities/preview.py
     - garmage/modalities/sketch.py
+    - garmage/postprocess/__init__.py
+    - garmage/postprocess/assemble.py
+    - garmage/postprocess/contours.py
+    - garmage/postprocess/mesh.py
+    - garmage/postprocess/metrics.py
+    - garmage/postprocess/seams.py
+    - garmage/postprocess/vectorize.py
+    - garmage/raster_kernels.py
+    - garmage/rasterize.py
+    - garmage/render/__init__.py
+    - garmage/render/contact.py
+    - garmage/sewing_metrics.py
+    - garmage/sewing_transfer.py
     - garmage/shards.py
+    - garmage/split.py
     - garmage/stitch_codec.py
+    - garmage/synthetic/__init__.py
+    - garmage/synthetic/body.py
+    - garmage/synthetic/checks.py
+    - garmage/synthetic/design.py
+    - garmage/synthetic/drafting.py
+    - garmage/synthetic/extras.py
+    - garmage/synthetic/flatten.py
+    - garmage/synthetic/garments.py
+    - garmage/synthetic/panels.py
+    - garmage/synthetic/shapes.py
+    - garmage/synthetic/surfaces.py
     - garmage/triangulate.py
     - models/__init__.py
     - models/data.py
     - models/diffusion.py
     - models/dit.py
+    - models/jigsaw.py
+    - models/matching.py
+    - models/point_ops.py
     - models/text.py
     - models/train.py
     - models/vae.py
@@ -489,6 +555,7 @@ stages:
     - stages/evaluate.py
     - stages/generate.py
     - stages/train_dit.py
+    - stages/train_jigsaw.py
     - stages/train_vae.py
     params:
     - evaluate.points
@@ -504,4 +571,6 @@ stages:
     - outputs/evaluate
     metrics:
     - metrics/generation.json:
+        cache: false
+    - metrics/garment.json:
         cache: false

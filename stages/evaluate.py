@@ -17,13 +17,34 @@ guessing from the training categories' frequencies), length ordering (Spearman o
 mini > knee > midi > maxi over dress and skirt prompts) and sleeve presence (sleeveless vs long sleeves
 classified by arm span, threshold = the midpoint of the training garments' medians).
 
+Garments (``garment.json`` -> ``metrics/garment.json``), on ``garment_samples`` held-out (val + test)
+garments spread evenly over the reference set, each turned into a simulation-ready garment
+(:func:`garmage.export.reconstruct_garmage`, ``particle_distance``) three ways and measured against its
+source garment in ``data/garments`` (:mod:`garmage.postprocess.metrics`):
+
+* ``gt`` — the ground-truth Garmage with its ground-truth stitches: Panel-IoU vs the source pattern
+  (same panel ids; target >= 0.97), mesh Chamfer vs the source 3D (mm), curve-seam Stitch-F1 (a stitch
+  matches when it joins the same panel pair and both ends lie within ``stitch_tol`` — and ``2 *
+  stitch_tol`` — metres in the pattern, either end order), the 2D/3D area-ratio distribution pooled over
+  all triangles (median, p95 of ``|ratio - 1|``; GarmageSet: 0.996 / 0.062) beside the source's;
+* ``roundtrip`` — every panel through the VAE (encode + decode), stitches predicted by the Jigsaw
+  (``checkpoints/jigsaw``): the same measures;
+* ``generated`` — the DiT's garment for the reference caption (the first MMD repeat's sample), Jigsaw
+  stitches: #Panels accuracy, Panel-IoU over panels matched by 3D box (and strict), seam-graph Stitch-F1
+  and a 3D point-stitch F1 (``stitch_tol_3d``), Chamfer to the source (mm) —
+  :func:`garmage.postprocess.metrics.generated_report`; the paper's GarmageSet row beside them
+  (0.88 / 0.23 / 0.78 / 53.94 mm, line-art-conditioned, Chamfer after a drape).
+
+A garment that fails post-processing counts in ``failures`` and is left out of the means.
+
 Writes ``outputs/evaluate/``: ``generation.json`` (the flat metrics; the runner copies it to the DVC
-metrics file ``metrics/generation.json`` of the registry entry), ``report.json`` (everything, nested) and
-``manifest.json``.
+metrics file ``metrics/generation.json`` of the registry entry), ``garment.json`` (-> ``metrics/garment.json``),
+``report.json`` (everything, nested) and ``manifest.json``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -46,6 +67,9 @@ class EvaluateConfig:
 
     points : points per garment (release: 2,000). grid : JSD occupancy grid (release: 28).
     nn_points : points per garment for the nearest-training-garment search of the category accuracy.
+    garment_samples : held-out garments of ``garment.json`` (0 = none); particle_distance : their mesh (m);
+    iou_resolution, chamfer_samples : Panel-IoU grid and Chamfer samples; stitch_tol : curve-seam Stitch-F1
+    tolerance in the pattern (m); stitch_tol_3d : point-stitch tolerance of generated garments (m).
     repeats : candidate sets drawn per method. steps, guidance : sampling of the DiT.
     cond_samples : garments per prompt of the length and sleeve checks. min_reference : fewer reference
     garments than this is said in the report (the split decides how many there are).
@@ -59,14 +83,28 @@ class EvaluateConfig:
     guidance: float = 2.0
     cond_samples: int = 4
     min_reference: int = 64
+    garment_samples: int = 6
+    particle_distance: float = 0.01
+    iou_resolution: int = 256
+    chamfer_samples: int = 5000
+    stitch_tol: float = 0.01
+    stitch_tol_3d: float = 0.03
     seed: int = 0
     threads: int = 0
     device: str = "cpu"
 
     def __post_init__(self) -> None:
-        for k in ("points", "grid", "nn_points", "repeats", "steps", "cond_samples"):
+        for k in ("points", "grid", "nn_points", "repeats", "steps", "cond_samples", "iou_resolution",
+                  "chamfer_samples"):
             if getattr(self, k) < 1:
                 raise ConfigError(f"evaluate.{k}: must be >= 1, got {getattr(self, k)}")
+        if self.garment_samples < 0:
+            raise ConfigError(f"evaluate.garment_samples: must be >= 0, got {self.garment_samples}")
+        if not 0.001 <= self.particle_distance <= 0.1:
+            raise ConfigError(f"evaluate.particle_distance: must be in [0.001, 0.1] m, got {self.particle_distance}")
+        for k in ("stitch_tol", "stitch_tol_3d"):
+            if not getattr(self, k) > 0:
+                raise ConfigError(f"evaluate.{k}: must be > 0 m, got {getattr(self, k)}")
         check_device(self.device, "evaluate")
 
 
@@ -94,9 +132,144 @@ def _generated_panels(g: dict[str, np.ndarray]) -> list[np.ndarray]:
     return [image_points(im, bb, threshold=INSIDE) for im, bb in zip(g["images"], g["bbox"])]
 
 
+PAPER_GENERATED = {"panel_iou": 0.88, "panel_count_accuracy": 0.23, "stitch_f1": 0.78, "chamfer_mm": 53.94}
+PAPER_AREA_RATIO = {"median": 0.996, "p95_abs_dev": 0.062}
+
+
+def _pooled(rows: list[dict[str, Any]], ratios: list[np.ndarray], src_ratios: list[np.ndarray],
+            tols: tuple[float, ...]) -> dict[str, Any]:
+    """Means over garments of :func:`garmage.postprocess.metrics.reconstruction_report` rows + the pooled
+    per-triangle area ratios."""
+    if not rows:
+        return {"garments": 0}
+    r = np.concatenate(ratios) if ratios else np.zeros(0)
+    q = np.concatenate(src_ratios) if src_ratios else np.zeros(0)
+    out: dict[str, Any] = {
+        "garments": len(rows),
+        "panel_iou_mean": float(np.mean([x["panel_iou_mean"] for x in rows])),
+        "panel_iou_min": float(np.min([x["panel_iou_min"] for x in rows])),
+        "chamfer_mm_mean": float(np.mean([x["chamfer_mm"] for x in rows])),
+        "chamfer_mm_median": float(np.median([x["chamfer_mm"] for x in rows])),
+        "area_ratio_median": float(np.median(r)) if len(r) else float("nan"),
+        "area_ratio_p95_abs_dev": float(np.percentile(np.abs(r - 1), 95)) if len(r) else float("nan"),
+        "source_area_ratio_median": float(np.median(q)) if len(q) else float("nan"),
+        "source_area_ratio_p95_abs_dev": float(np.percentile(np.abs(q - 1), 95)) if len(q) else float("nan"),
+        "stitches_mean": float(np.mean([x["stitches"] for x in rows])),
+        "vertices_mean": float(np.mean([x["vertices"] for x in rows])),
+    }
+    for t in tols:
+        k = f"{t:g}"
+        for m in ("f1", "precision", "recall"):
+            out[f"stitch_{m}_{round(t * 1000)}mm"] = float(np.mean([x["stitch_f1"][k][m] for x in rows]))
+    return out
+
+
+def garment_metrics(cfg: EvaluateConfig, gen, stitcher, garmages_dir: str | os.PathLike,
+                    garments_dir: str | os.PathLike, ref: list[dict[str, Any]],
+                    generated: list[dict[str, np.ndarray]]) -> dict[str, Any]:
+    """``garment.json``: ground-truth, VAE-round-trip and generated garments vs their sources (module doc).
+
+    ref : the reference garments (``_garments``: id, caption, category); generated : the DiT's garment for
+    each reference caption, same order."""
+    import torch
+
+    from garmage.export import ExportConfig, reconstruct_garmage
+    from garmage.io.obj import read_obj
+    from garmage.postprocess.metrics import area_ratios, generated_report, reconstruction_report
+    from garmage.shards import GarmageDataset
+    from stages.common import one_line
+    from stages.generate import garmage_of
+
+    t0 = time.perf_counter()
+    ds = GarmageDataset(garmages_dir)
+    n = min(cfg.garment_samples, len(ref))
+    pick = sorted(set(np.linspace(0, len(ref) - 1, n).round().astype(int).tolist())) if n else []
+    tols = (cfg.stitch_tol, 2 * cfg.stitch_tol)
+    rows: dict[str, list] = {"gt": [], "roundtrip": [], "generated": []}
+    ratios: dict[str, list] = {"gt": [], "roundtrip": []}
+    src_ratios: list[np.ndarray] = []
+    failures: list[dict[str, str]] = []
+    seconds: dict[str, list[float]] = {"gt": [], "roundtrip": [], "generated": [], "jigsaw": []}
+    per: list[dict[str, Any]] = []
+    for k in pick:
+        gid = ref[k]["id"]
+        src_path = Path(garments_dir) / "raw" / f"{gid}.obj"
+        G = ds.get(gid).garmage
+        source = read_obj(src_path)
+        src_ratios.append(area_ratios(source))
+        item: dict[str, Any] = {"id": gid}
+        x = torch.from_numpy(np.ascontiguousarray(G.images.transpose(0, 3, 1, 2)))
+        with torch.no_grad():
+            rt = gen.vae.reconstruct(x).numpy().transpose(0, 2, 3, 1)
+        a = time.perf_counter()
+        st_rt, _ = stitcher.predict(np.ascontiguousarray(rt, np.float32), G.bbox)
+        seconds["jigsaw"].append(time.perf_counter() - a)
+        gm, _ = garmage_of(generated[k], f"gen-{gid}", ref[k]["caption"] or ref[k]["category"], cfg.seed, 0)
+        a = time.perf_counter()
+        st_gen, _ = stitcher.predict(gm.images, gm.bbox)
+        seconds["jigsaw"].append(time.perf_counter() - a)
+        jobs = {"gt": (G, G.stitches, "coverage"),
+                "roundtrip": (dataclasses.replace(G, images=np.ascontiguousarray(rt, np.float32)), st_rt, "soft"),
+                "generated": (gm, st_gen, "soft")}
+        for kind, (garmage, st, alpha) in jobs.items():
+            a = time.perf_counter()
+            try:
+                h = reconstruct_garmage(garmage, st, ExportConfig(particle_distance=cfg.particle_distance,
+                                                                  alpha=alpha)).garment
+            except (ValueError, RuntimeError, np.linalg.LinAlgError) as e:
+                failures.append({"id": gid, "kind": kind, "error": one_line(e)})
+                continue
+            seconds[kind].append(time.perf_counter() - a)
+            if kind == "generated":
+                r = generated_report(h, source, iou_resolution=cfg.iou_resolution, tol_3d=cfg.stitch_tol_3d,
+                                     chamfer_samples=cfg.chamfer_samples)
+            else:
+                r = reconstruction_report(source, h, iou_resolution=cfg.iou_resolution, stitch_tol=tols,
+                                          chamfer_samples=cfg.chamfer_samples)
+                ratios[kind].append(area_ratios(h))
+                r.pop("panel_iou")
+                for key in ("area_ratio", "area_ratio_source"):
+                    r[key].pop("panels")
+            rows[kind].append(r)
+            item[kind] = r
+        per.append(item)
+    gen_rows = rows["generated"]
+    generated_summary: dict[str, Any] = {"garments": len(gen_rows)}
+    if gen_rows:
+        generated_summary.update({
+            "panel_count_accuracy": float(np.mean([r["panels_correct"] for r in gen_rows])),
+            "panel_iou": float(np.mean([r["panel_iou"] for r in gen_rows])),
+            "panel_iou_strict": float(np.mean([r["panel_iou_strict"] for r in gen_rows])),
+            "stitch_f1": float(np.mean([r["stitch_f1"] for r in gen_rows])),
+            "stitch_f1_3d": float(np.mean([r["stitch_f1_3d"] for r in gen_rows])),
+            "chamfer_mm": float(np.mean([r["chamfer_mm"] for r in gen_rows])),
+            "panels_mean": float(np.mean([r["panels"] for r in gen_rows])),
+            "reference_panels_mean": float(np.mean([r["reference_panels"] for r in gen_rows])),
+        })
+    return {
+        "gt": _pooled(rows["gt"], ratios["gt"], src_ratios, tols),
+        "roundtrip": _pooled(rows["roundtrip"], ratios["roundtrip"], src_ratios, tols),
+        "generated": generated_summary,
+        "paper": {"generated": PAPER_GENERATED, "garmageset_area_ratio": PAPER_AREA_RATIO},
+        "targets": {"gt_panel_iou_0.97": bool(rows["gt"]) and
+                    float(np.mean([x["panel_iou_mean"] for x in rows["gt"]])) >= 0.97},
+        "failures": len(failures), "failed": failures,
+        "seconds_per_garment": {k: float(np.mean(v)) if v else float("nan") for k, v in seconds.items()},
+        "seconds": time.perf_counter() - t0,
+        "settings": {"garments": len(pick), "particle_distance": cfg.particle_distance,
+                     "iou_resolution": cfg.iou_resolution, "chamfer_samples": cfg.chamfer_samples,
+                     "stitch_tol_m": list(tols), "stitch_tol_3d_m": cfg.stitch_tol_3d,
+                     "stitch_rule": "curve-seam: same panel pair, both ends within tol in the pattern (either order); "
+                                    "generated: seam graph (stitched panel pairs after 3D-box Hungarian matching)"},
+        "garments": per,
+    }
+
+
 def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.PathLike,
-             garmages_dir: str | os.PathLike, out_dir: str | os.PathLike) -> StageReport:
-    """Score the DiT against the baselines and check its conditioning; see the module docstring."""
+             garmages_dir: str | os.PathLike, out_dir: str | os.PathLike, jigsaw_dir: str | os.PathLike | None = None,
+             garments_dir: str | os.PathLike | None = None) -> StageReport:
+    """Score the DiT against the baselines and check its conditioning, and (with ``jigsaw_dir`` and
+    ``garments_dir``) the garments it leads to; see the module docstring."""
     import torch
 
     from garmage import generation_metrics as gm
@@ -226,16 +399,30 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
     report = {"methods": table, "conditioning": cond, "targets": targets, "reference": {
         "garments": n, "splits": ["val", "test"], "dataset": str(garmages_dir),
         "sleeve_threshold_m": thr, "warnings": said}, "config": to_dict(cfg)}
+    garment = None
+    if jigsaw_dir is not None and garments_dir is not None and cfg.garment_samples:
+        from stages.generate import Stitcher
+
+        garment = garment_metrics(cfg, gen, Stitcher.from_dir(jigsaw_dir), garmages_dir, garments_dir, ref, dit_rep0)
+        report["garment"] = {k: v for k, v in garment.items() if k != "garments"}
     with staged_output(out_dir) as tmp:
         atomic_write_json(tmp / "report.json", report)
         atomic_write_json(tmp / "generation.json", metrics)      # the runner copies it to metrics/
+        if garment is not None:
+            atomic_write_json(tmp / "garment.json", json.loads(json.dumps(garment, default=float)))
         write_manifest(tmp, "evaluate", {"dit": str(dit_dir), "vae": str(vae_dir), "input": str(garmages_dir),
                                          **to_dict(cfg)}, metrics, [], [], extra={"warnings": said})
     figures = {k: v for k, v in metrics.items()}
     figures.update({"seconds": time.perf_counter() - t0, "generation_seconds": t_gen, "metric_seconds": metric_s})
+    if garment is not None:
+        for kind in ("gt", "roundtrip", "generated"):
+            figures.update({f"garment_{kind}_{k}": float(v) for k, v in garment[kind].items()
+                            if isinstance(v, (int, float)) and np.isfinite(v)})
+        figures["garment_seconds"] = garment["seconds"]
     from stages.train_vae import dataset_fingerprint
 
     ref_key = {"dataset": dataset_fingerprint(garmages_dir), "splits": "val+test", "garments": n, "points": P,
                "repeats": cfg.repeats, "grid": cfg.grid, "steps": cfg.steps, "guidance": cfg.guidance, "seed": cfg.seed}
     return StageReport("evaluate", Path(out_dir), figures, [], {
-        "report": report, "dit_dir": str(dit_dir), "vae_dir": str(vae_dir), "reference": ref_key})
+        "report": report, "dit_dir": str(dit_dir), "vae_dir": str(vae_dir), "reference": ref_key,
+        "jigsaw_dir": str(jigsaw_dir) if jigsaw_dir is not None else None, "garment": garment})

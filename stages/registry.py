@@ -181,9 +181,11 @@ STAGES: tuple[StageDef, ...] = (
              doc="garments from the prompts of params: garment.obj/.glb, pattern.json, Garmage .npz with "
                  "predicted stitches, preview per garment + index.json"),
     StageDef("evaluate", "stages.evaluate:evaluate", "stages.evaluate:EvaluateConfig", "outputs/evaluate",
-             inputs={"dit_dir": "checkpoints/dit", "vae_dir": "checkpoints/vae", "garmages_dir": "data/garmages"},
-             input_key="dit_dir", metrics=("metrics/generation.json",),
-             doc="MMD / COV / JSD vs val + test against 3 baselines; category, length, sleeve conditioning"),
+             inputs={"dit_dir": "checkpoints/dit", "vae_dir": "checkpoints/vae", "garmages_dir": "data/garmages",
+                     "jigsaw_dir": "checkpoints/jigsaw", "garments_dir": "data/garments"},
+             input_key="dit_dir", metrics=("metrics/generation.json", "metrics/garment.json"),
+             doc="MMD / COV / JSD vs val + test against 3 baselines; category, length, sleeve conditioning; "
+                 "garments from GT / VAE round trip / DiT vs their sources (Panel-IoU, Chamfer, Stitch-F1)"),
 )
 
 

@@ -33,7 +33,18 @@ def _register_generator(report: StageReport, params: Params, run_id: str) -> dic
     info = report.info
     v = log_generator(info["dit_dir"], info["vae_dir"], {"mmd_chamfer": report.figures["dit_mmd"]},
                       reference=info.get("reference", {}))
-    return dataclasses.asdict(v)
+    out = dataclasses.asdict(v)
+    gen = (info.get("garment") or {}).get("generated") or {}
+    if info.get("jigsaw_dir") and "chamfer_mm" in gen:   # the whole system: prompt -> garment files
+        from tasks.registry import GARMAGENET_METRIC, log_garmagenet
+
+        settings = info["garment"].get("settings", {})
+        ref = {**info.get("reference", {}), "garment_samples": gen.get("garments", 0),
+               "particle_distance": settings.get("particle_distance")}
+        out["garmagenet"] = dataclasses.asdict(log_garmagenet(
+            info["dit_dir"], info["vae_dir"], info["jigsaw_dir"], {GARMAGENET_METRIC: float(gen["chamfer_mm"])},
+            reference=ref))
+    return out
 
 
 #: stage name -> hook(report, params, mlflow run id) run inside the stage's MLflow run after it finished.
