@@ -473,6 +473,9 @@ stages:
     - generate.steps
     - generate.guidance
     - generate.sampler
+    - generate.particle_distance
+    - generate.min_angle
+    - generate.formats
     outs:
     - outputs/generate
   evaluate:
@@ -566,6 +569,12 @@ stages:
     - evaluate.guidance
     - evaluate.cond_samples
     - evaluate.min_reference
+    - evaluate.garment_samples
+    - evaluate.particle_distance
+    - evaluate.iou_resolution
+    - evaluate.chamfer_samples
+    - evaluate.stitch_tol
+    - evaluate.stitch_tol_3d
     - evaluate.seed
     outs:
     - outputs/evaluate

@@ -154,6 +154,9 @@ generate:
   steps: 50                      # DDIM steps K
   guidance: 2.0                  # classifier-free guidance scale
   sampler: ddim
+  particle_distance: 0.01        # m, garment mesh boundary spacing / triangle edge (paper 6 mm; 10 mm keeps export < 1 s)
+  min_angle: 25.0                # degrees, constrained Delaunay quality bound
+  formats: [obj, glb, json, npz, png]   # garment.obj + sidecar, garment.glb, pattern.json, garmage.npz, preview.png (+ usd)
   threads: 0
   device: cpu
 
@@ -166,6 +169,12 @@ evaluate:
   guidance: 2.0
   cond_samples: 4                # garments per prompt in the length / sleeve checks
   min_reference: 64
+  garment_samples: 6             # held-out garments of metrics/garment.json (GT, VAE round trip, generated); 0 = off
+  particle_distance: 0.01        # m, their meshes
+  iou_resolution: 256            # Panel-IoU grid
+  chamfer_samples: 5000          # per mesh and direction
+  stitch_tol: 0.01               # m, curve-seam Stitch-F1 tolerance in the pattern (also reported at 2x)
+  stitch_tol_3d: 0.03            # m, point-stitch tolerance of generated garments (3D)
   seed: 0
   threads: 0
   device: cpu

@@ -418,7 +418,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     import torch
 
     from garmage.io.atomic import atomic_write_json
-    from stages.generate import GarmentGenerator, Stitcher, write_outputs
+    from stages.generate import GarmentGenerator, Stitcher, index_items, write_outputs
 
     torch.set_num_threads(args.threads) if args.threads else None
     model = Path(args.model)
@@ -436,14 +436,15 @@ def cmd_generate(args: argparse.Namespace) -> int:
     with torch.no_grad():
         items = write_outputs(out, gen, [prompt], args.n, [args.seed], args.steps, args.guidance,
                               stitcher=stitcher, export=export, formats=formats)
-    atomic_write_json(out / "index.json", {"garments": items, "steps": args.steps, "guidance": args.guidance,
+    atomic_write_json(out / "index.json", {"garments": index_items(items), "steps": args.steps, "guidance": args.guidance,
                                            "sampler": "ddim", "model": str(model)})
     for it in items:
         if it["error"]:
             _err(f"generate: {it['id']}: {it['error']}")
     print(json.dumps({"out": str(out), "garments": len(items), "panels": [it["panels"] for it in items],
                       "stitches": [it.get("garment_stitches", 0) for it in items],
-                      "failed": sum(bool(it["error"]) for it in items)}))
+                      "failed": sum(bool(it["error"]) for it in items),
+                      "seconds": [it.get("seconds", {}) for it in items]}))
     return 1 if any(it["error"] for it in items) else 0
 
 

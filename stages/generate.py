@@ -11,7 +11,7 @@ The ``generate`` stage runs it for the prompts of its params (``samples`` each; 
 own decoding settings) and post-processes it into a simulation-ready garment (:mod:`garmage.export`:
 contours, B-spline edges, seams, constrained Delaunay, 3D lift). It writes ``outputs/generate/``::
 
-    index.json                 every garment: id, prompt, seed, sample, panels, stitches, files, error, seconds
+    index.json                 every garment: id, prompt, seed, sample, panels, stitches, vertices, files, error
     <garment>/garment.obj      GarmageSet OBJ (mm; ``g`` per panel; ``vt`` the pattern; ``l i j`` stitches)
     <garment>/garment.json     its sidecar (labels = unknown, warp, caption = the prompt)
     <garment>/garment.glb      one mesh per panel, TEXCOORD_0 = the pattern (mm), stitches in the extras
@@ -351,7 +351,7 @@ def write_garment(folder: Path, g: dict[str, np.ndarray], gid: str, prompt: str,
                   body=None, **meta: Any) -> dict[str, Any]:
     """``folder/<gid>/``: the garment files (:mod:`garmage.export`) + ``tokens.npz``. Returns the
     ``index.json`` fields of this garment: ``files`` (relative names), ``stitches``, ``error`` (``""`` when
-    the post-processing succeeded), ``seconds`` per step."""
+    the post-processing succeeded), ``seconds`` per step (left out of ``index.json``)."""
     import time
 
     from garmage.export import ExportConfig, export_garmage, summary
@@ -406,6 +406,12 @@ def write_outputs(folder: Path, generator: GarmentGenerator, prompts: Sequence[s
     return items
 
 
+def index_items(items: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The ``index.json`` entries: the items of :func:`write_outputs` without their wall-clock ``seconds``
+    (timings go to the stage's figures and MLflow, so that the same params give the same bytes)."""
+    return [{k: v for k, v in it.items() if k != "seconds"} for it in items]
+
+
 def generate(cfg: GenerateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.PathLike,
              jigsaw_dir: str | os.PathLike, out_dir: str | os.PathLike) -> StageReport:
     """Generate ``samples`` garments for each prompt of ``cfg``, stitch and post-process them; see the module
@@ -424,7 +430,7 @@ def generate(cfg: GenerateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
             items = write_outputs(tmp, gen, cfg.prompts, cfg.samples, [cfg.seed + i for i in range(len(cfg.prompts))],
                                   cfg.steps, cfg.guidance, cfg.sampler, stitcher, cfg.export(), cfg.formats)
         gen_s = time.perf_counter() - t1
-        atomic_write_json(tmp / "index.json", {"garments": items, "steps": cfg.steps, "guidance": cfg.guidance,
+        atomic_write_json(tmp / "index.json", {"garments": index_items(items), "steps": cfg.steps, "guidance": cfg.guidance,
                                                "sampler": cfg.sampler, "dit": str(dit_dir), "vae": str(vae_dir),
                                                "jigsaw": str(jigsaw_dir)})
         ok = [it for it in items if not it["error"]]
