@@ -138,7 +138,8 @@ def test_generate_stage_writes_garment_files_index_and_previews(tiny_dit, tmp_pa
     assert 1 <= gm.n_panels <= 4 and gm.images.shape[1:] == (16, 16, 4) and (gm.labels == LABELS.index("unknown")).all()
     st, prob = Stitcher.from_dir(root / "ckpt" / "jigsaw").predict(gm.images, gm.bbox)
     np.testing.assert_array_equal(gm.stitches, st)
-    assert len(st) == it["stitches"] == len(z["stitch_prob"]) and gm.category == "dresses"
+    assert len(st) == it["stitches"] == len(z["stitch_prob"])
+    assert gm.category == ("dresses" if it["prompt"].startswith("dress") else "tops")
     if gm.n_panels > 1:
         assert len(np.unique(gm.uv_center, axis=0)) == gm.n_panels          # panels do not overlap in 2D
     meta = json.loads(str(z["meta"]))
@@ -207,8 +208,10 @@ def test_evaluate_stage_writes_metrics(tiny_dit, tmp_path):
 
     root, _ = tiny_dit
     mp = tmp_path / "ev" / "generation.json"
-    cfg = EvaluateConfig(points=64, nn_points=32, repeats=2, steps=2, cond_samples=1, threads=1)
-    rep = evaluate(cfg, root / "ckpt" / "dit", root / "ckpt" / "vae", root / "garmages", tmp_path / "ev")
+    cfg = EvaluateConfig(points=64, nn_points=32, repeats=2, steps=2, cond_samples=1, threads=1, garment_samples=2,
+                         particle_distance=0.02, iou_resolution=128, chamfer_samples=1000)
+    rep = evaluate(cfg, root / "ckpt" / "dit", root / "ckpt" / "vae", root / "garmages", tmp_path / "ev",
+                   jigsaw_dir=root / "ckpt" / "jigsaw", garments_dir=root / "garments")
     m = json.loads(mp.read_text())
     for meth in ("dit", "train_copy", "panel_shuffle", "untrained"):
         assert np.isfinite(m[f"{meth}_mmd"]) and m[f"{meth}_mmd"] >= 0 and m[f"{meth}_mmd_std"] >= 0
@@ -219,6 +222,16 @@ def test_evaluate_stage_writes_metrics(tiny_dit, tmp_path):
     assert set(report["targets"]) >= {"beats_panel_shuffle", "beats_untrained", "cov_within_10_of_train_copy"}
     assert report["reference"]["warnings"] and m["reference_garments"] < 64     # the tiny set says so
     assert rep.figures["seconds"] > 0
+    # garment metrics: ground-truth Garmages + GT stitches rebuild their sources (16 px rectangles)
+    gm = json.loads((tmp_path / "ev" / "garment.json").read_text())
+    gt = gm["gt"]
+    assert gt["garments"] + sum(f["kind"] == "gt" for f in gm["failed"]) == 2 == gm["settings"]["garments"]
+    assert gt["panel_iou_mean"] > 0.95 and gt["chamfer_mm_mean"] < 2.0 and 0 <= gt["stitch_f1_20mm"] <= 1
+    assert abs(gt["area_ratio_median"] - gt["source_area_ratio_median"]) < 0.03        # the drape's stretch kept
+    gen = gm["generated"]
+    assert 0 <= gen["panel_count_accuracy"] <= 1 and 0 < gen["panel_iou"] <= 1 and gen["chamfer_mm"] > 0
+    assert gm["paper"]["generated"]["chamfer_mm"] == 53.94 and "seam graph" in gm["settings"]["stitch_rule"]
+    assert rep.figures["garment_gt_panel_iou_mean"] == pytest.approx(gt["panel_iou_mean"])
 
 
 def test_generator_pyfunc_champion_gate(tiny_dit, tmp_path, monkeypatch):
@@ -246,3 +259,41 @@ def test_generator_pyfunc_champion_gate(tiny_dit, tmp_path, monkeypatch):
     assert imgs.ndim == 4 and imgs.shape[1:] == (16, 16, 4) and out["bbox"].iloc[0].shape == (len(imgs), 6)
     again = m.predict(pd.DataFrame({"prompt": ["dress, a-line, mini length"], "seed": [0], "n": [2], "steps": [3]}))
     assert np.array_equal(again["images"].iloc[1], out["images"].iloc[1])          # same seed, same garment
+
+
+def test_garmagenet_pyfunc_champion_gate_and_files(tiny_dit, tmp_path, monkeypatch):
+    """garmagenet: prompt -> base64 garment files; champion moves only on a lower generated-garment Chamfer."""
+    import base64
+
+    import mlflow
+    import pandas as pd
+    import trimesh
+
+    from garmage.io.obj import parse_obj
+    from tasks.registry import CHAMPION, GARMAGENET_METRIC, GARMAGENET_NAME, log_garmagenet
+
+    root, _ = tiny_dit
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    mlflow.set_experiment(experiment_id=mlflow.create_experiment("gn", artifact_location=(tmp_path / "art").as_uri()))
+    ck = root / "ckpt"
+    ref = {"dataset": "abc", "garment_samples": 6}
+    v1 = log_garmagenet(ck / "dit", ck / "vae", ck / "jigsaw", {GARMAGENET_METRIC: 60.0}, reference=ref)
+    v2 = log_garmagenet(ck / "dit", ck / "vae", ck / "jigsaw", {GARMAGENET_METRIC: 70.0}, reference=ref)
+    assert v1.promoted and not v2.promoted and v2.champion_version == v1.version
+    m = mlflow.pyfunc.load_model(f"models:/{GARMAGENET_NAME}@{CHAMPION}")
+    q = pd.DataFrame({"prompt": ["dress, a-line, mini length"], "seed": [0], "n": [2], "steps": [3]})
+    out = m.predict(q, params={"particle_distance": 0.02, "preview": False})
+    assert len(out) == 2 and list(out["sample"]) == [0, 1]
+    ok = out[out["error"] == ""]
+    assert len(ok) >= 1 and (ok["preview_png"] == "").all()
+    row = ok.iloc[0]
+    obj = base64.b64decode(row["garment_obj"])
+    g = parse_obj(obj.decode(), "garment.obj", "garment")
+    assert len(g.panels) >= 1 and len(g.stitches) == row["stitches"]
+    (tmp_path / "g.obj").write_bytes(obj)
+    assert len(trimesh.load(tmp_path / "g.obj", force="mesh", process=False).vertices) == g.n_vertices
+    assert base64.b64decode(row["garment_glb"])[:4] == b"glTF"
+    assert "pattern" in json.loads(base64.b64decode(row["pattern_json"]))
+    again = m.predict(q, params={"particle_distance": 0.02, "preview": False})
+    assert again["garment_obj"].iloc[0] == out["garment_obj"].iloc[0]               # same seed, same bytes
