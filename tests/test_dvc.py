@@ -73,7 +73,8 @@ def test_dvc_repro_then_noop(tmp_path):
     p["train_dit"]["size"] = "tiny"
     p["train_dit"]["train"].update(steps=20, val_every=0, batch_size=4)
     p["generate"].update(prompts=p["generate"]["prompts"][:2], samples=1, steps=3)
-    p["evaluate"].update(points=64, nn_points=32, repeats=1, steps=2, cond_samples=1)
+    p["evaluate"].update(points=64, nn_points=32, repeats=1, steps=2, cond_samples=1, garment_samples=2,
+                         chamfer_samples=1000, iou_resolution=128)
     (proj / "params.yaml").write_text(yaml.safe_dump(p))
     _run(["git", "init", "-q"], proj)
     _run([str(BIN / "dvc"), "init", "-q"], proj)
@@ -87,6 +88,9 @@ def test_dvc_repro_then_noop(tmp_path):
     assert np.load(proj / "data" / "tokens" / "tokens.npz")["tokens"].shape[1:] == (32, 72)
     gen = json.loads((proj / "metrics" / "generation.json").read_text())              # h-gen: DVC metrics
     assert np.isfinite(gen["dit_mmd"]) and (proj / "outputs" / "generate" / "index.json").is_file()
+    garment = json.loads((proj / "metrics" / "garment.json").read_text())             # h-export: garment files
+    assert garment["gt"]["garments"] >= 1 and garment["gt"]["panel_iou_mean"] > 0.9
+    assert list((proj / "outputs" / "generate").glob("*/garment.obj"))
     idx = json.loads((proj / "data" / "garmages" / "index.json").read_text())
     assert sum(len(s["ids"]) for s in idx["shards"]) == 6
     man = json.loads((proj / "data" / "garments" / "manifest.json").read_text())
