@@ -14,7 +14,7 @@ asked for (:data:`FORMATS`)::
     usd   garment.usda                 USD stage (points, ``primvars:st`` pattern, ``garmage:stitches``)
     npz   garmage.npz                  the Garmage itself with the stitches used (+ ``stitch_prob``)
     png   preview.png                  3D mesh on the avatar from the front and the back + the flat pattern
-                                       with every seam coloured by its stitch pair
+                                       with every seam coloured by its stitch run (both sides)
 
 Pure computation and file writes; no Prefect, MLflow or DVC. The same inputs give the same bytes.
 """
@@ -56,14 +56,14 @@ class ExportConfig:
         soft otherwise, as a decoder writes), ``coverage`` or ``soft``: which pixels hold geometry for the
         3D lift (``TOUCHED`` vs ``INSIDE``, :mod:`garmage.garmage_image`).
     corner_angle : corner threshold of the vectorisation (degrees).
-    preview_dpi : resolution of ``preview.png``.
+    preview_height : pixel height of ``preview.png`` (:func:`garmage.render.raster.garment_preview`).
     """
 
     particle_distance: float = 0.01
     min_angle: float = 25.0
     alpha: str = "auto"
     corner_angle: float = 30.0
-    preview_dpi: int = 100
+    preview_height: int = 360
 
     def __post_init__(self) -> None:
         if not 0.001 <= self.particle_distance <= 0.1:
@@ -207,13 +207,15 @@ def export_garmage(g: Garmage, out_dir: str | os.PathLike, *, stitches: np.ndarr
                 arrays["stitch_prob"] = np.asarray(stitch_prob, np.float32).reshape(-1)
             save_npz(out / "garmage.npz", arrays)
         elif fmt == "png":
-            from garmage.render import contact_sheet
+            from garmage.modalities.preview import write_png
+            from garmage.render.raster import garment_preview
 
-            if title:
-                h = h.with_meta(caption=title)
-            contact_sheet([h], out / "preview.png", cols=1, body=body, dpi=cfg.preview_dpi,
-                          cell=(6.0, 3.0), views=("front", "back"))
-            h = rec.garment
+            if body is None:
+                from garmage.synthetic.body import get_body
+
+                body = get_body()
+            write_png(out / "preview.png", garment_preview(h, body, title or h.meta.caption,
+                                                           height=cfg.preview_height))
         t[fmt] = time.perf_counter() - a
         files += list(FILE_NAMES[fmt])
     return ExportResult(files, rec, t)
