@@ -2,6 +2,14 @@
 
     python benchmarks/bench_postprocess.py [--corpus 4] [--seed 0] [--resolutions 64 256]
         [--particle-distance 0.006] [--min-angle 25] [--real PATH ...]
+        [--garmages G.npz ... [--jigsaw checkpoints/jigsaw]]
+
+``--garmages``: Garmage files (e.g. ``outputs/generate/*/garmage.npz``, generated ones) run through
+:func:`garmage.export.export_garmage` exactly as ``garmage generate`` does — the Jigsaw's stitches
+(``--jigsaw``; else the file's), post-processing, every file format — timed per step (``postprocess``,
+``obj``, ``glb``, ``json``, ``usd``, ``npz``, ``png`` and the Jigsaw) after a warm-up; summary under
+``summary_garmages`` with ``postprocess_export_s`` = post-processing + OBJ + GLB + JSON + NPZ (the issue's
+"post-processing + export", preview and USD reported beside it) and the peak RSS.
 
 For each garment (procedural corpus ``generate_garment(i, seed)`` for ``i < corpus``, with its ground-truth
 stitches, and every ``--real`` file, e.g. the GarmageSet GLB, without stitches) and each resolution: rasterize,
@@ -67,6 +75,64 @@ def one(g, R, args, out: Path) -> dict:
     }
 
 
+def bench_garmages(args) -> dict:
+    """Time :func:`garmage.export.export_garmage` (all formats) + the Jigsaw on Garmage files."""
+    import resource
+
+    from garmage.export import FORMATS, ExportConfig, export_garmage
+    from garmage.garmage_image import load_garmage
+    from garmage.synthetic.body import get_body
+
+    stitcher = None
+    if args.jigsaw:
+        import torch
+
+        from stages.generate import Stitcher
+
+        torch.set_num_threads(1)
+        stitcher = Stitcher.from_dir(args.jigsaw)
+    cfg = ExportConfig(particle_distance=args.particle_distance, min_angle=args.min_angle)
+    body = get_body()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k, f in enumerate([args.garmages[0], *args.garmages]):       # the first one twice: warm-up
+            g = load_garmage(f)
+            t = time.perf_counter()
+            st, prob = stitcher.predict(g.images, g.bbox) if stitcher else (None, None)
+            jig = time.perf_counter() - t
+            try:
+                res = export_garmage(g, Path(tmp) / str(k), stitches=st, stitch_prob=prob, formats=FORMATS, cfg=cfg,
+                                     body=body)
+            except ValueError as e:
+                rows.append({"file": str(f), "error": str(e)})
+                continue
+            if k == 0:
+                continue
+            tm = res.timings
+            rows.append({"file": str(f), "panels": len(res.garment.panels), "vertices": res.garment.n_vertices,
+                         "faces": res.garment.n_faces, "stitches": int(len(res.garment.stitches)),
+                         "jigsaw_s": jig, **{f"{k2}_s": v for k2, v in tm.items()},
+                         "postprocess_export_s": sum(tm[x] for x in ("postprocess", "obj", "glb", "json", "npz")),
+                         "postprocess_export_cpu_s": sum(tm[f"{x}_cpu"] for x in ("postprocess", "obj", "glb", "json",
+                                                                                   "npz"))})
+    ok = [r for r in rows if "error" not in r]
+
+    def stat(key):
+        v = [r[key] for r in ok]
+        return {"mean": float(np.mean(v)), "median": float(np.median(v)), "max": float(np.max(v))} if v else {}
+
+    import os
+
+    return {"particle_distance": args.particle_distance, "loadavg": os.getloadavg(),
+            "summary_garmages": {"garmages": len(rows), "failed": len(rows) - len(ok),
+                                 **{k: stat(k) for k in ("postprocess_export_s", "postprocess_export_cpu_s",
+                                                         "png_cpu_s", "postprocess_s", "obj_s", "glb_s",
+                                                         "json_s", "npz_s", "usd_s", "png_s", "jigsaw_s",
+                                                         "vertices", "panels", "stitches")},
+                                 "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0},
+            "rows": rows}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--corpus", type=int, default=4)
@@ -75,7 +141,12 @@ def main() -> None:
     ap.add_argument("--particle-distance", type=float, default=0.006)
     ap.add_argument("--min-angle", type=float, default=25.0)
     ap.add_argument("--real", nargs="*", default=[])
+    ap.add_argument("--garmages", nargs="*", default=[])
+    ap.add_argument("--jigsaw", default="")
     args = ap.parse_args()
+    if args.garmages:
+        print(json.dumps(bench_garmages(args), indent=1, default=float))
+        return
     from garmage.io import load_garment
     from garmage.synthetic import generate_garment
 

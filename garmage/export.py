@@ -77,7 +77,8 @@ class ExportConfig:
 @dataclass(frozen=True, eq=False)
 class ExportResult:
     """files : relative names written (in :data:`FORMATS` order); reconstruction : the
-    :class:`~garmage.postprocess.Reconstruction`; timings : seconds (``postprocess``, one key per format)."""
+    :class:`~garmage.postprocess.Reconstruction`; timings : wall seconds (``postprocess``, one key per
+    format) and this process's CPU seconds (``<key>_cpu``)."""
 
     files: list[str]
     reconstruction: Any
@@ -177,14 +178,14 @@ def export_garmage(g: Garmage, out_dir: str | os.PathLike, *, stitches: np.ndarr
     out = Path(out_dir)
     st = np.asarray(g.stitches if stitches is None else stitches, np.float32).reshape(-1, 2, 2)
     t: dict[str, float] = {}
-    a = time.perf_counter()
+    a, c = time.perf_counter(), time.process_time()
     rec = reconstruct_garmage(g, st, cfg)
-    t["postprocess"] = time.perf_counter() - a
+    t["postprocess"], t["postprocess_cpu"] = time.perf_counter() - a, time.process_time() - c
     h = rec.garment
     out.mkdir(parents=True, exist_ok=True)
     files: list[str] = []
     for fmt in formats:
-        a = time.perf_counter()
+        a, c = time.perf_counter(), time.process_time()
         if fmt == "obj":
             from garmage.io.obj import write_obj
 
@@ -216,7 +217,7 @@ def export_garmage(g: Garmage, out_dir: str | os.PathLike, *, stitches: np.ndarr
                 body = get_body()
             write_png(out / "preview.png", garment_preview(h, body, title or h.meta.caption,
                                                            height=cfg.preview_height))
-        t[fmt] = time.perf_counter() - a
+        t[fmt], t[f"{fmt}_cpu"] = time.perf_counter() - a, time.process_time() - c
         files += list(FILE_NAMES[fmt])
     return ExportResult(files, rec, t)
 

@@ -434,7 +434,8 @@ def generate(cfg: GenerateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
                                                "sampler": cfg.sampler, "dit": str(dit_dir), "vae": str(vae_dir),
                                                "jigsaw": str(jigsaw_dir)})
         ok = [it for it in items if not it["error"]]
-        post = [sum(v for k, v in it["seconds"].items() if k not in ("jigsaw", "png")) for it in ok]
+        post = [sum(v for k, v in it["seconds"].items() if k in ("postprocess", "obj", "glb", "json", "npz", "usd"))
+                for it in ok]
         figures = {"garments": float(len(items)), "prompts": float(len(cfg.prompts)),
                    "panels_mean": float(np.mean([it["panels"] for it in items])),
                    "truncated_prompts": float(sum(it["truncated"] for it in items) / cfg.samples),
