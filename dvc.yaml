@@ -430,8 +430,10 @@ stages:
     - garmage/postprocess/mesh.py
     - garmage/postprocess/seams.py
     - garmage/postprocess/vectorize.py
+    - garmage/raster_kernels.py
     - garmage/render/__init__.py
     - garmage/render/contact.py
+    - garmage/render/raster.py
     - garmage/sewing_metrics.py
     - garmage/sewing_transfer.py
     - garmage/shards.py
@@ -525,6 +527,7 @@ stages:
     - garmage/rasterize.py
     - garmage/render/__init__.py
     - garmage/render/contact.py
+    - garmage/render/raster.py
     - garmage/sewing_metrics.py
     - garmage/sewing_transfer.py
     - garmage/shards.py
