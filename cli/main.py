@@ -448,6 +448,18 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return 1 if any(it["error"] for it in items) else 0
 
 
+def _npz_inputs(src: Path) -> list[Path] | None:
+    """A Garmage ``.npz`` or the ``.npz`` files of a folder; None (after one stderr line) when there is none."""
+    if not src.exists():
+        _err(f"{src}: no such file or folder")
+        return None
+    files = sorted(src.glob("*.npz")) if src.is_dir() else [src]
+    if not files:
+        _err(f"{src}: no .npz Garmages")
+        return None
+    return files
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     """A Garmage ``.npz`` (or a folder of them) -> garment files: ``OUT/`` (``OUT/<stem>/`` for a folder)
     with the ``--format`` files; stitches from the file, or predicted with ``--stitch``."""
@@ -461,14 +473,10 @@ def cmd_export(args: argparse.Namespace) -> int:
         _err(f"export: {one_line(e)}")
         return 2
     src, out = Path(args.input), Path(args.out)
-    if not src.exists():
-        _err(f"{src}: no such file or folder")
+    files = _npz_inputs(src)
+    if files is None:
         return 2
     batch = src.is_dir()
-    files = sorted(src.glob("*.npz")) if batch else [src]
-    if not files:
-        _err(f"{src}: no .npz Garmages")
-        return 2
     if os.path.lexists(out) and not out.is_dir():
         _err(f"{out}: exists and is not a folder")
         return 2
@@ -533,14 +541,10 @@ def cmd_stitch(args: argparse.Namespace) -> int:
     from stages.train_jigsaw import load_jigsaw, stitch_garmage
 
     src, out = Path(args.input), Path(args.out)
-    if not src.exists():
-        _err(f"{src}: no such file or folder")
+    files = _npz_inputs(src)
+    if files is None:
         return 2
     batch = src.is_dir()
-    files = sorted(src.glob("*.npz")) if batch else [src]
-    if not files:
-        _err(f"{src}: no .npz Garmages")
-        return 2
     mdir = Path(args.model)
     try:
         model = load_jigsaw(mdir)
