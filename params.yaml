@@ -206,6 +206,9 @@ generate:
   steps: 50                      # DDIM steps K
   guidance: 2.0                  # classifier-free guidance scale
   sampler: ddim
+  particle_distance: 0.01        # m, garment mesh boundary spacing / triangle edge (paper 6 mm; 10 mm keeps export < 1 s)
+  min_angle: 25.0                # degrees, constrained Delaunay quality bound
+  formats: [obj, glb, json, npz, png]   # garment.obj + sidecar, garment.glb, pattern.json, garmage.npz, preview.png (+ usd)
   threads: 0
   device: cpu
 
@@ -220,6 +223,12 @@ evaluate:
   min_reference: 64
   condition_garments: 20         # held-out garments whose sketch / points condition the fidelity check (0 = all)
   pattern_garments: 16           # held-out garments of the raw-pattern -> garment check (0 = off)
+  garment_samples: 6             # held-out garments of metrics/garment.json (GT, VAE round trip, generated); 0 = off
+  particle_distance: 0.01        # m, their meshes
+  iou_resolution: 256            # Panel-IoU grid
+  chamfer_samples: 5000          # per mesh and direction
+  stitch_tol: 0.01               # m, curve-seam Stitch-F1 tolerance in the pattern (also reported at 2x)
+  stitch_tol_3d: 0.03            # m, point-stitch tolerance of generated garments (3D)
   seed: 0
   threads: 0
   device: cpu

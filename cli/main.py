@@ -8,6 +8,8 @@
 ``garmage flow``     run the end-to-end Prefect flow once, or serve it on its cron schedule
 ``garmage stitch``   predict the stitches of Garmage ``.npz`` files with the trained GarmageJigsaw
 ``garmage generate --pattern F`` the 3D garment of a flat pattern; ``garmage edit`` keep panels, regenerate the rest
+``garmage generate`` garments from a prompt / sketch / point cloud: mesh, pattern, stitches, Garmage, preview
+``garmage export``   a Garmage ``.npz`` -> garment files (OBJ + sidecar, GLB, GarmentCode JSON, USD)
 
 Exit codes: 0 success; 1 a batch finished but some inputs failed (each reported on one stderr line, the
 good outputs written); 2 bad usage, bad params, an unreadable input, an output folder the command refuses
@@ -390,8 +392,9 @@ def cmd_ingest(args: argparse.Namespace) -> int:
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
-    """Garments from a prompt, a sketch, a point cloud and/or a flat pattern: ``OUT/<garment>/{garmage.npz,
-    tokens.npz, preview.png}`` + ``OUT/index.json``."""
+    """Garments from a prompt, a sketch, a point cloud and/or a flat pattern: ``OUT/<garment>/{garment.obj,
+    garment.json, garment.glb, pattern.json, garmage.npz, tokens.npz, preview.png}`` + ``OUT/index.json`` (a
+    garment that cannot be post-processed is listed with its error; exit 1 then)."""
     if getattr(args, "pattern", None):
         return cmd_generate_pattern(args)
     prompt = None if args.prompt is None else args.prompt.strip()
@@ -413,14 +416,18 @@ def cmd_generate(args: argparse.Namespace) -> int:
     import torch
 
     from garmage.io.atomic import atomic_write_json
-    from stages.generate import GarmentGenerator, write_conditioned, write_outputs
+    from stages.generate import GarmentGenerator, index_items, write_conditioned, write_outputs
 
     torch.set_num_threads(args.threads) if args.threads else None
     model = Path(args.model)
+    outputs = _garment_outputs(args, "generate")
+    if outputs is None:
+        return 2
+    stitcher, export, formats = outputs
     try:
         gen = GarmentGenerator.from_dirs(model / "dit", model / "vae")
         cond = gen.condition(prompt, args.sketch, args.points)          # every input checked before writing
-    except (FileNotFoundError, KeyError, ValueError, OSError, ImportError) as e:
+    except (FileNotFoundError, KeyError, ValueError, OSError, ImportError, RuntimeError) as e:
         _err(f"generate: {one_line(e)}")
         return 2
     if cond[2]:
@@ -428,14 +435,92 @@ def cmd_generate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     with torch.no_grad():
         if args.sketch is None and args.points is None:
-            items = write_outputs(out, gen, [prompt], args.n, [args.seed], args.steps, args.guidance)
+            items = write_outputs(out, gen, [prompt], args.n, [args.seed], args.steps, args.guidance,
+                                  stitcher=stitcher, export=export, formats=formats)
         else:
             items = write_conditioned(out, gen, args.n, args.seed, args.steps, args.guidance, prompt=prompt,
-                                      sketch=args.sketch, points=args.points)
-    atomic_write_json(out / "index.json", {"garments": items, "steps": args.steps, "guidance": args.guidance,
+                                      sketch=args.sketch, points=args.points, stitcher=stitcher, export=export,
+                                      formats=formats)
+    atomic_write_json(out / "index.json", {"garments": index_items(items), "steps": args.steps, "guidance": args.guidance,
                                            "sampler": "ddim", "model": str(model)})
-    print(json.dumps({"out": str(out), "garments": len(items), "panels": [it["panels"] for it in items]}))
-    return 0
+    for it in items:
+        if it["error"]:
+            _err(f"generate: {it['id']}: {it['error']}")
+    print(json.dumps({"out": str(out), "garments": len(items), "panels": [it["panels"] for it in items],
+                      "stitches": [it.get("garment_stitches", 0) for it in items],
+                      "failed": sum(bool(it["error"]) for it in items),
+                      "seconds": [it.get("seconds", {}) for it in items]}))
+    return 1 if any(it["error"] for it in items) else 0
+
+
+def _npz_inputs(src: Path) -> list[Path] | None:
+    """A Garmage ``.npz`` or the ``.npz`` files of a folder; None (after one stderr line) when there is none."""
+    if not src.exists():
+        _err(f"{src}: no such file or folder")
+        return None
+    files = sorted(src.glob("*.npz")) if src.is_dir() else [src]
+    if not files:
+        _err(f"{src}: no .npz Garmages")
+        return None
+    return files
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """A Garmage ``.npz`` (or a folder of them) -> garment files: ``OUT/`` (``OUT/<stem>/`` for a folder)
+    with the ``--format`` files; stitches from the file, or predicted with ``--stitch``."""
+    from garmage.export import ExportConfig, export_garmage, parse_formats, summary
+    from garmage.garmage_image import load_garmage
+
+    try:
+        formats = parse_formats(args.format)
+        cfg = ExportConfig(particle_distance=args.particle_distance, min_angle=args.min_angle, alpha=args.alpha)
+    except ValueError as e:
+        _err(f"export: {one_line(e)}")
+        return 2
+    src, out = Path(args.input), Path(args.out)
+    files = _npz_inputs(src)
+    if files is None:
+        return 2
+    batch = src.is_dir()
+    if os.path.lexists(out) and not out.is_dir():
+        _err(f"{out}: exists and is not a folder")
+        return 2
+    stitcher = None
+    if args.stitch:
+        from stages.generate import Stitcher
+
+        try:
+            stitcher = Stitcher.from_dir(args.model)
+        except (OSError, KeyError, ValueError, RuntimeError) as e:
+            _err(f"export: {args.model}: cannot load the GarmageJigsaw checkpoint ({one_line(e)})")
+            return 2
+    rows, failed = [], 0
+    for f in files:
+        dst = out / f.stem if batch else out
+        try:
+            g = load_garmage(f)
+            st = prob = None
+            if stitcher is not None:
+                st, prob = stitcher.predict(g.images, g.bbox)
+            else:
+                with np.load(f, allow_pickle=False) as z:
+                    prob = z["stitch_prob"] if "stitch_prob" in z.files else None
+            res = export_garmage(g, dst, stitches=st, stitch_prob=prob, formats=formats, cfg=cfg,
+                                 title=g.caption or g.id)
+            rows.append({"input": str(f), "out": str(dst), "files": res.files,
+                         "stitches_from": "jigsaw" if stitcher is not None else "file", **summary(res)})
+        except Exception as e:  # noqa: BLE001 — a bad input is one line, never a traceback
+            from stages.common import is_own_bug
+
+            if is_own_bug(e):
+                raise
+            failed += 1
+            _err(f"export: {_named(one_line(e), f)}")
+    if not batch and failed:
+        return 2
+    _print_json({"out": str(out), "garments": len(rows), "failed": failed,
+                 "rows": rows} if batch else rows[0])
+    return 1 if failed else 0
 
 
 def _sampling_args_ok(args: argparse.Namespace, cmd: str) -> bool:
@@ -446,6 +531,31 @@ def _sampling_args_ok(args: argparse.Namespace, cmd: str) -> bool:
             _err(f"{cmd}: {msg}")
             return False
     return True
+
+
+def _garment_outputs(args: argparse.Namespace, cmd: str):
+    """``(stitcher, export config, formats)`` of the garment files a generating command writes (the Jigsaw of
+    ``--jigsaw`` or ``MODEL/jigsaw``); None after one stderr line when an option or the Jigsaw is bad."""
+    from garmage.export import ExportConfig, parse_formats
+    from stages.generate import Stitcher
+
+    try:
+        formats = parse_formats(f"{args.formats},npz")
+        export = ExportConfig(particle_distance=args.particle_distance, min_angle=args.min_angle, alpha="soft")
+        stitcher = Stitcher.from_dir(Path(args.jigsaw) if args.jigsaw else Path(args.model) / "jigsaw")
+    except (FileNotFoundError, KeyError, ValueError, OSError, RuntimeError) as e:
+        _err(f"{cmd}: {one_line(e)}")
+        return None
+    return stitcher, export, formats
+
+
+def _add_garment_output_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--jigsaw", help="train_jigsaw output folder (default: MODEL/jigsaw)")
+    p.add_argument("--particle-distance", type=_ranged(float, 0.001, 0.1), default=0.01,
+                   help="garment mesh: boundary spacing / triangle edge, m, in [0.001, 0.1] (default 0.01; paper 0.006)")
+    p.add_argument("--min-angle", type=_ranged(float, 0.0, 34.0), default=25.0, help="Delaunay quality bound, degrees")
+    p.add_argument("--formats", default="obj,glb,json,png",
+                   help="files per garment, comma-separated from obj,glb,json,usd,png (garmage.npz always)")
 
 
 def _load_generator(model: Path, cmd: str, dit: str | None = None):
@@ -467,6 +577,7 @@ def cmd_generate_pattern(args: argparse.Namespace) -> int:
     from garmage.io.atomic import atomic_write_json
     from garmage.io.flat_pattern import read_flat_pattern
     from garmage.io.obj import FormatError
+    from stages.generate import index_items
     from stages.pattern import write_pattern_outputs
 
     torch.set_num_threads(args.threads) if args.threads else None
@@ -476,20 +587,27 @@ def cmd_generate_pattern(args: argparse.Namespace) -> int:
         _err(_named(one_line(e), args.pattern))
         return 2
     gen = _load_generator(Path(args.model), "generate", getattr(args, "pattern_dit", None))
-    if gen is None:
+    outputs = _garment_outputs(args, "generate") if gen is not None else None
+    if outputs is None:
         return 2
+    stitcher, export, formats = outputs
     prompt = (args.prompt or "").strip() or None
     out = Path(args.out)
     try:
-        items = write_pattern_outputs(out, gen, pattern, prompt, args.n, args.seed, args.steps, args.guidance)
+        items = write_pattern_outputs(out, gen, pattern, prompt, args.n, args.seed, args.steps, args.guidance,
+                                      stitcher=stitcher, export=export, formats=formats)
     except ValueError as e:
         _err(f"generate: {_named(one_line(e), args.pattern)}")
         return 2
-    atomic_write_json(out / "index.json", {"garments": items, "steps": args.steps, "guidance": args.guidance,
-                                           "sampler": "ddim", "model": str(args.model), "pattern": str(args.pattern)})
+    atomic_write_json(out / "index.json", {"garments": index_items(items), "steps": args.steps,
+                                           "guidance": args.guidance, "sampler": "ddim", "model": str(args.model),
+                                           "pattern": str(args.pattern)})
+    for it in items:
+        if it["error"]:
+            _err(f"generate: {it['id']}: {it['error']}")
     print(json.dumps({"out": str(out), "garments": len(items), "panels": [it["panels"] for it in items],
-                      "pattern": str(args.pattern)}))
-    return 0
+                      "pattern": str(args.pattern), "failed": sum(bool(it["error"]) for it in items)}))
+    return 1 if any(it["error"] for it in items) else 0
 
 
 def cmd_pattern_dit(args: argparse.Namespace) -> int:
@@ -532,6 +650,7 @@ def cmd_edit(args: argparse.Namespace) -> int:
     if not _sampling_args_ok(args, "edit"):
         return 2
     from garmage.io.atomic import atomic_write_json
+    from stages.generate import index_items
     from stages.pattern import parse_keep, write_edit_outputs
 
     try:
@@ -547,18 +666,23 @@ def cmd_edit(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads) if args.threads else None
     gen = _load_generator(Path(args.model), "edit")
-    if gen is None:
+    outputs = _garment_outputs(args, "edit") if gen is not None else None
+    if outputs is None:
         return 2
+    stitcher, export, formats = outputs
     out = Path(args.out)
     try:
-        item = write_edit_outputs(out, gen, src, prompt, keep, args.seed, args.steps, args.guidance, tol=args.tol)
+        item = write_edit_outputs(out, gen, src, prompt, keep, args.seed, args.steps, args.guidance, tol=args.tol,
+                                  stitcher=stitcher, export=export, formats=formats)
     except (ValueError, OSError, KeyError) as e:
         _err(f"edit: {_named(one_line(e), src)}")
         return 2
-    atomic_write_json(out / "index.json", {"garments": [item], "steps": args.steps, "guidance": args.guidance,
-                                           "sampler": "ddim", "model": str(args.model)})
+    atomic_write_json(out / "index.json", {"garments": index_items([item]), "steps": args.steps,
+                                           "guidance": args.guidance, "sampler": "ddim", "model": str(args.model)})
+    if item["error"]:
+        _err(f"edit: {item['id']}: {item['error']}")
     print(json.dumps({"out": str(out), "garment": item["id"], "panels": item["panels"], "kept": item["kept_panels"]}))
-    return 0
+    return 1 if item["error"] else 0
 
 
 def cmd_flow(args: argparse.Namespace) -> int:
@@ -584,14 +708,10 @@ def cmd_stitch(args: argparse.Namespace) -> int:
     from stages.train_jigsaw import load_jigsaw, stitch_garmage
 
     src, out = Path(args.input), Path(args.out)
-    if not src.exists():
-        _err(f"{src}: no such file or folder")
+    files = _npz_inputs(src)
+    if files is None:
         return 2
     batch = src.is_dir()
-    files = sorted(src.glob("*.npz")) if batch else [src]
-    if not files:
-        _err(f"{src}: no .npz Garmages")
-        return 2
     mdir = Path(args.model)
     try:
         model = load_jigsaw(mdir)
@@ -711,7 +831,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--steps", type=int, default=50, help="DDIM steps K (default 50)")
     p.add_argument("--guidance", type=float, default=2.0, help="classifier-free guidance scale (default 2)")
-    p.add_argument("--model", default="checkpoints", help="folder holding dit/ and vae/ (default: checkpoints)")
+    p.add_argument("--model", default="checkpoints",
+                   help="folder holding dit/, vae/ and jigsaw/ (default: checkpoints)")
+    _add_garment_output_args(p)
     p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
     p.set_defaults(func=cmd_generate)
 
@@ -726,7 +848,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--steps", type=int, default=50, help="DDIM steps K (default 50)")
     p.add_argument("--guidance", type=float, default=2.0, help="classifier-free guidance scale (default 2)")
-    p.add_argument("--model", default="checkpoints", help="folder holding dit/ and vae/ (default: checkpoints)")
+    p.add_argument("--model", default="checkpoints", help="folder holding dit/, vae/ and jigsaw/ (default: checkpoints)")
+    _add_garment_output_args(p)
     p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
     p.set_defaults(func=cmd_edit)
 
@@ -744,6 +867,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
     p.set_defaults(func=cmd_pattern_dit)
+
+    p = sub.add_parser("export", help="a Garmage .npz -> garment files (OBJ + sidecar, GLB, GarmentCode JSON, USD)")
+    p.add_argument("input", help="a Garmage .npz (garmage rasterize / generate / stitch), or a folder of them")
+    p.add_argument("--format", default="obj",
+                   help="comma-separated: obj (garment.obj + sidecar), glb, json (pattern.json), usd (garment.usda), "
+                        "npz (garmage.npz), png (preview.png); default obj")
+    p.add_argument("--out", required=True, help="output folder (OUT/<stem>/ per file when the input is a folder)")
+    p.add_argument("--stitch", action="store_true", help="predict the stitches with the GarmageJigsaw (default: "
+                                                          "the file's own stitches)")
+    p.add_argument("--model", default="checkpoints/jigsaw", help="with --stitch: the train_jigsaw folder")
+    p.add_argument("--particle-distance", type=_ranged(float, 0.001, 0.1), default=0.01,
+                   help="boundary spacing / triangle edge, m, in [0.001, 0.1] (default 0.01; paper 0.006)")
+    p.add_argument("--min-angle", type=_ranged(float, 0.0, 34.0), default=25.0, help="Delaunay quality bound, degrees")
+    p.add_argument("--alpha", choices=("auto", "coverage", "soft"), default="auto",
+                   help="which pixels hold geometry: coverage (rasterized), soft (decoded), auto (by content)")
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("flow", help="run the end-to-end Prefect flow, or serve it on its schedule")
     p.add_argument("action", choices=("run", "serve"))

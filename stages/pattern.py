@@ -175,25 +175,32 @@ def parse_keep(text: str | None) -> list[int] | None:
 
 
 def write_pattern_outputs(folder: Path, gen: GarmentGenerator, pattern, prompt: str | None, n: int, seed: int,
-                          steps: int, guidance: float, sampler: str = "ddim") -> list[dict[str, Any]]:
-    """Garments for one pattern into ``folder/<garment>/`` (as ``garmage generate``); the ``index.json`` items."""
+                          steps: int, guidance: float, sampler: str = "ddim", stitcher=None, export=None,
+                          formats: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    """Garments for one pattern into ``folder/<garment>/`` (as ``garmage generate``: stitched by ``stitcher``,
+    post-processed by ``export``); the ``index.json`` items."""
+    formats, body = _formats_body(formats)
     res = pattern_garments(gen, pattern, prompt, n=n, seed=seed, steps=steps, guidance=guidance, sampler=sampler)
     items = []
     text = prompt or pattern.caption or pattern.category
     for k, g in enumerate(res.garments):
         gid = f"{slug(pattern.id)}-s{seed}-{k}"
-        files = write_garment(folder, g, gid, text, seed, k, steps=steps, guidance=guidance, sampler=sampler,
-                              pattern=pattern.source or pattern.id, pattern_panels=[p.id for p in pattern.panels],
-                              pattern_labels=pattern.labels, prompted=bool(prompt))
+        info = write_garment(folder, g, gid, text, seed, k, stitcher, export, formats, body, steps=steps,
+                             guidance=guidance, sampler=sampler, pattern=pattern.source or pattern.id,
+                             pattern_panels=[p.id for p in pattern.panels], pattern_labels=pattern.labels,
+                             prompted=bool(prompt))
         items.append({"id": gid, "prompt": prompt or "", "pattern": pattern.source or pattern.id, "seed": int(seed),
-                      "sample": k, "panels": int(len(g["images"])), "files": files})
+                      "sample": k, "panels": int(len(g["images"])), **info})
     return items
 
 
 def write_edit_outputs(folder: Path, gen: GarmentGenerator, garmage_path: str | os.PathLike, prompt: str,
                        keep: Sequence[int] | None, seed: int, steps: int, guidance: float, tol: float = 0.05,
-                       sampler: str = "ddim") -> dict[str, Any]:
-    """The edited garment into ``folder/<garment>/``; its ``index.json`` item (with the kept panels)."""
+                       sampler: str = "ddim", stitcher=None, export=None,
+                       formats: Sequence[str] | None = None) -> dict[str, Any]:
+    """The edited garment into ``folder/<garment>/`` (stitched by ``stitcher``, post-processed by ``export``);
+    its ``index.json`` item (with the kept panels)."""
+    formats, body = _formats_body(formats)
     tok, real = garment_tokens(gen, garmage_path)
     g, kept = edit_garment(gen, tok, real, prompt, keep=keep, tol=tol, seed=seed, steps=steps, guidance=guidance,
                            sampler=sampler)
@@ -201,11 +208,20 @@ def write_edit_outputs(folder: Path, gen: GarmentGenerator, garmage_path: str | 
     kept_idx = [int(i) for i in np.flatnonzero(kept[slots])]
     src = Path(garmage_path)
     gid = f"{slug(src.parent.name if src.name == 'garmage.npz' else src.stem)}-edit-{slug(prompt, 24)}-s{seed}"
-    files = write_garment(folder, g, gid, prompt, seed, 0, steps=steps, guidance=guidance, sampler=sampler,
-                          edited_from=str(src), kept_panels=kept_idx, keep_rule="given" if keep is not None else
-                          f"similar D+B within {tol} m")
+    info = write_garment(folder, g, gid, prompt, seed, 0, stitcher, export, formats, body, steps=steps,
+                         guidance=guidance, sampler=sampler, edited_from=str(src), kept_panels=kept_idx,
+                         keep_rule="given" if keep is not None else f"similar D+B within {tol} m")
     return {"id": gid, "prompt": prompt, "edited_from": str(src), "seed": int(seed), "kept_panels": kept_idx,
-            "panels": int(len(g["images"])), "files": files}
+            "panels": int(len(g["images"])), **info}
+
+
+def _formats_body(formats: Sequence[str] | None):
+    """The export formats (default: generate's) and the avatar when a preview is drawn."""
+    from garmage.synthetic.body import get_body
+    from stages.generate import DEFAULT_FORMATS
+
+    formats = tuple(formats) if formats is not None else DEFAULT_FORMATS
+    return formats, (get_body() if "png" in formats else None)
 
 
 # ------------------------------------------------------------------ the pattern DiT (our addition)

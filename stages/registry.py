@@ -184,12 +184,16 @@ STAGES: tuple[StageDef, ...] = (
                      "points_dir": "checkpoints/points"}, input_key="tokens_dir", stateful=True,
              doc="the garment DiT (text + sketch + points, each dropped independently) on the train split"),
     StageDef("generate", "stages.generate:generate", "stages.generate:GenerateConfig", "outputs/generate",
-             inputs={"dit_dir": "checkpoints/dit", "vae_dir": "checkpoints/vae"}, input_key="dit_dir",
-             doc="garments from the prompts of params: Garmage .npz, tokens, preview per garment + index.json"),
+             inputs={"dit_dir": "checkpoints/dit", "vae_dir": "checkpoints/vae", "jigsaw_dir": "checkpoints/jigsaw"},
+             input_key="dit_dir", data=("garmage/data/avatar",),
+             doc="garments from the prompts of params: garment.obj/.glb, pattern.json, Garmage .npz with "
+                 "predicted stitches, preview per garment + index.json"),
     StageDef("evaluate", "stages.evaluate:evaluate", "stages.evaluate:EvaluateConfig", "outputs/evaluate",
-             inputs={"dit_dir": "checkpoints/dit", "vae_dir": "checkpoints/vae", "garmages_dir": "data/garmages"},
-             input_key="dit_dir", metrics=("metrics/generation.json",),
-             doc="MMD / COV / JSD vs val + test against 3 baselines; category, length, sleeve conditioning"),
+             inputs={"dit_dir": "checkpoints/dit", "vae_dir": "checkpoints/vae", "garmages_dir": "data/garmages",
+                     "jigsaw_dir": "checkpoints/jigsaw", "garments_dir": "data/garments"},
+             input_key="dit_dir", metrics=("metrics/generation.json", "metrics/garment.json"),
+             doc="MMD / COV / JSD vs val + test against 3 baselines; category, length, sleeve conditioning; "
+                 "garments from GT / VAE round trip / DiT vs their sources (Panel-IoU, Chamfer, Stitch-F1)"),
     # -- drape check (h-sim) --
     StageDef("simulate", "stages.simulate:simulate", "stages.simulate:SimulateConfig", "outputs/simulate",
              inputs={"garmages_dir": "data/garmages", "generate_dir": "outputs/generate"},
