@@ -57,7 +57,9 @@ import torch.nn.functional as F
 from torch import Tensor
 from torch.utils.checkpoint import checkpoint
 
-from models.matching import MATCH_METHODS, SINKHORN_METHODS, decode_matches, log_sinkhorn, log_sinkhorn_dustbin
+from models.matching import (MATCH_METHODS, SINKHORN_METHODS, decode_matches, decode_matches_sparse, log_sinkhorn,
+                             log_sinkhorn_dustbin, log_sinkhorn_sparse, PROB_FLOOR,
+                             SPARSE_SUPPORT_NATS)
 from models.point_ops import ball_query, farthest_point_sample, gather, interpolate, knn, square_distance
 
 __all__ = [
@@ -659,14 +661,17 @@ class GarmageJigsaw(nn.Module):
     def _lambda(self) -> Tensor:
         return self.lam if self.config.affinity == "full" else 0.5 * (self.lam + self.lam.T)
 
-    def _log_assign(self, fp: Tensor, fd: Tensor, xyz: Tensor | None) -> Tensor:
+    def _scores(self, fp: Tensor, fd: Tensor, xyz: Tensor | None) -> Tensor:
         n = fp.shape[0]
         s = (fp @ self._lambda() @ fd.T) / self.config.tau                         # (n, n)
         if self.geo_log_weight is not None and xyz is not None:
             d2 = square_distance(xyz[None], xyz[None])[0] / (2.0 * self.config.geo_sigma ** 2)   # (n, n)
             s = s - self.geo_log_weight.exp() * d2
         eye = torch.eye(n, dtype=torch.bool, device=s.device)
-        s = s.masked_fill(eye, -1e4)                                               # never its own partner
+        return s.masked_fill(eye, -1e4)                                            # never its own partner
+
+    def _log_assign(self, fp: Tensor, fd: Tensor, xyz: Tensor | None) -> Tensor:
+        s = self._scores(fp, fd, xyz)                                              # (n, n)
         if self.bin_score is not None:
             return log_sinkhorn_dustbin(s, self.bin_score, self.config.sinkhorn_iters,
                                         self.config.sinkhorn_method)                # (n+1, n+1)
@@ -681,6 +686,24 @@ class GarmageJigsaw(nn.Module):
             if self.config.checkpoint_sinkhorn and torch.is_grad_enabled():
                 return checkpoint(self._log_assign, fp, fd, x, use_reentrant=False)
             return self._log_assign(fp, fd, x)
+
+    @property
+    def supports_sparse_assignment(self) -> bool:
+        """Whether :meth:`sparse_log_assignment` computes what :meth:`log_assignment` does (no dustbin, the
+        kernel Sinkhorn)."""
+        return self.bin_score is None and self.config.sinkhorn_method == "kernel"
+
+    def sparse_log_assignment(self, primal: Tensor, dual: Tensor, xyz: Tensor | None = None,
+                              support: float = SPARSE_SUPPORT_NATS) -> tuple[Tensor, Tensor, Tensor]:
+        """Inference fast path of :meth:`log_assignment` (no dustbin): ``rows, cols (nnz,) int64`` and
+        ``log_p (nnz,) float32`` on the entries where the Sinkhorn kernels are non-zero
+        (:func:`models.matching.log_sinkhorn_sparse`; equal to the dense ``log P`` there up to float
+        rounding, the dense ``P`` elsewhere negligible). No autograd."""
+        if not self.supports_sparse_assignment:
+            raise ValueError("sparse_log_assignment: needs dustbin=False and sinkhorn_method='kernel'")
+        with torch.autocast(device_type=primal.device.type, enabled=False), torch.no_grad():
+            s = self._scores(primal.float(), dual.float(), None if xyz is None else xyz.float())
+            return log_sinkhorn_sparse(s, self.config.sinkhorn_iters, support)
 
 
 JIGSAW_SIZES: dict[str, dict[str, Any]] = {
@@ -786,6 +809,12 @@ class StitchDecodeConfig:
     min_prob : keep matches with probability ``>= min_prob`` (evaluation 0.1; inference 0.11).
     max_length : keep matches shorter than this in 3D (metres; release inference 0.12; None = off).
     restrict_to_sewing : Sinkhorn over the predicted sewing points only (release) instead of all points.
+    sparse : the inference fast path (:meth:`GarmageJigsaw.sparse_log_assignment` +
+        :func:`models.matching.decode_matches_sparse`: no dense ``n x n`` kernels, probabilities or
+        assignment; the same stitches up to float rounding and tie-breaking) where the model supports it;
+        ``False`` = the dense reference path.
+    sparse_support : Sinkhorn entries more than this many nats below both their row and column maxima are
+        dropped by the fast path (120: only exact zeros of the fp32 kernels; smaller is faster, approximate).
     """
 
     cls_threshold: float = 0.5
@@ -793,6 +822,8 @@ class StitchDecodeConfig:
     min_prob: float = 0.1
     max_length: float | None = 0.12
     restrict_to_sewing: bool = True
+    sparse: bool = True
+    sparse_support: float = SPARSE_SUPPORT_NATS
 
     def __post_init__(self) -> None:
         if self.method not in MATCH_METHODS:
@@ -846,7 +877,7 @@ def _pairs_from_partner(partner: np.ndarray, prob: np.ndarray) -> tuple[np.ndarr
     return np.stack([key // n, key % n], 1).astype(np.int64), p.astype(np.float32)
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def predict_stitches(model: GarmageJigsaw, garments: Sequence[Any], decode: StitchDecodeConfig = StitchDecodeConfig(),
                      *, batch_size: int = 4, device: torch.device | str | None = None) -> list[StitchPrediction]:
     """Stitches of each garment (points-like, as :func:`make_batch`; ``sewing``/``partner`` may be absent).
@@ -878,12 +909,21 @@ def predict_stitches(model: GarmageJigsaw, garments: Sequence[Any], decode: Stit
                 pprob = np.zeros(n, np.float32)
                 if len(sel) >= 2:
                     idx = torch.as_tensor(sel, device=dev)
-                    P = model.log_assignment(out.primal[b, idx], out.dual[b, idx], out.xyz[b, idx])
-                    P = P[:len(sel), :len(sel)]
-                    P = P.exp().cpu().numpy()
                     xyz = np.asarray(d["xyz"], np.float64)[sel]
-                    res = decode_matches(P, xyz, method=decode.method, min_prob=decode.min_prob,
-                                         max_length=decode.max_length)
+                    if decode.sparse and model.supports_sparse_assignment:
+                        r, c, lp = model.sparse_log_assignment(out.primal[b, idx], out.dual[b, idx], out.xyz[b, idx],
+                                                               decode.sparse_support)
+                        cand = lp >= math.log(PROB_FLOOR)                          # the dense decoder's floor
+                        r, c, lp = r[cand], c[cand], lp[cand]
+                        res = decode_matches_sparse(len(sel), r.cpu().numpy(), c.cpu().numpy(), lp.cpu().numpy(),
+                                                    xyz, method=decode.method, min_prob=decode.min_prob,
+                                                    max_length=decode.max_length)
+                    else:
+                        P = model.log_assignment(out.primal[b, idx], out.dual[b, idx], out.xyz[b, idx])
+                        P = P[:len(sel), :len(sel)]
+                        P = P.exp().cpu().numpy()
+                        res = decode_matches(P, xyz, method=decode.method, min_prob=decode.min_prob,
+                                             max_length=decode.max_length)
                     ok = res.partner >= 0
                     if not decode.restrict_to_sewing:
                         ok &= sp[sel] >= decode.cls_threshold

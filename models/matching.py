@@ -11,6 +11,12 @@ Small pure functions, tested on their marginals:
   (``scipy.optimize.linear_sum_assignment`` on ``-log p``) or row-wise argmax, then filtered by probability
   and 3D length (release inference: argmax, p >= 0.11, length < 120 mm; its evaluation: Hungarian,
   p >= 0.1).
+* :func:`log_sinkhorn_sparse` and :func:`decode_matches_sparse` — the inference fast path: the same
+  Sinkhorn on the entries of the kernels that do not underflow to zero (with τ = 0.05 and the geometric
+  affinity term almost all of an ``n x n`` matrix does), and the same Hungarian / argmax on the entries
+  with ``p >= 1e-30`` (the dense decoder's clip floor) as a sparse assignment
+  (``scipy.sparse.csgraph.min_weight_full_bipartite_matching``, LAPJVsp) in which an unmatched row and
+  column cost what the dense decoder pays for a pair below the floor.
 
 Cost: ``O(iters * n * m)`` time either way; autograd keeps ``O(iters * n * m)`` floats with
 ``method="logsumexp"`` and ``O(n * m)`` with the default ``method="kernel"`` (see :func:`log_sinkhorn`).
@@ -18,13 +24,15 @@ Cost: ``O(iters * n * m)`` time either way; autograd keeps ``O(iters * n * m)`` 
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["log_sinkhorn", "log_sinkhorn_dustbin", "decode_matches", "MATCH_METHODS", "SINKHORN_METHODS"]
+__all__ = ["log_sinkhorn", "log_sinkhorn_dustbin", "log_sinkhorn_sparse", "decode_matches", "decode_matches_sparse",
+           "MATCH_METHODS", "SINKHORN_METHODS"]
 
 MATCH_METHODS = ("hungarian", "argmax")
 
@@ -168,5 +176,124 @@ def decode_matches(prob: np.ndarray, xyz: np.ndarray | None = None, *, method: s
             raise ValueError("decode_matches: max_length needs xyz")
         x = np.asarray(xyz, np.float64)
         keep &= np.linalg.norm(x - x[partner], axis=1) < max_length
+    partner = np.where(keep, partner, -1)
+    return MatchResult(partner, np.where(keep, pp, 0.0))
+
+
+#: Entries more than this many nats below both their row maximum and their column maximum are exact zeros
+#: of both fp32 Sinkhorn kernels (``exp(-103.98)`` is the smallest fp32 denormal); 120 leaves a margin.
+SPARSE_SUPPORT_NATS = 120.0
+#: Probability floor of the dense Hungarian (``-log`` of it is the cost of any pair below it).
+PROB_FLOOR = 1e-30
+
+
+def log_sinkhorn_sparse(scores: Tensor, iters: int = 20, support: float = SPARSE_SUPPORT_NATS
+                        ) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`log_sinkhorn` (``method="kernel"``, unit marginals) of a square ``scores (n, n)`` on the
+    entries where either kernel is non-zero, for inference (no autograd needed).
+
+    An entry ``z_ij`` with ``z_ij < a_i - support`` and ``z_ij < b_j - support`` (``a``/``b`` the row/column
+    maxima) is an exact zero of both fp32 kernels of the dense iteration, so dropping it changes the
+    potentials ``u, v`` by float rounding only (summation order). Falls back to the dense ``"logsumexp"``
+    iteration exactly where the dense kernel method does (an underflowed row/column sum).
+
+    Returns
+    -------
+    rows, cols : (nnz,) int64 — the support, row-major
+    log_p : (nnz,) float32 — ``log P`` there (``z + u + v``); elsewhere the dense ``P`` is negligible (below
+        1e-20 in the tests: ``z + u + v`` of an entry ≥ 120 nats under its row and column maxima)
+    """
+    z = scores.float()
+    n, m = z.shape
+    a = z.amax(1)                                                              # (n,) row maxima
+    b = z.amax(0)                                                              # (m,) column maxima
+    keep = (z >= (a - support).unsqueeze(1)) | (z >= (b - support).unsqueeze(0))
+    rows, cols = keep.nonzero(as_tuple=True)                                   # (nnz,) row-major
+    zv = z[rows, cols]
+    # the two kernels as CSR matrices: K_r (n, m) row-stabilised, K_cᵀ (m, n) column-stabilised
+    warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta", category=UserWarning)
+    crow = torch.zeros(n + 1, dtype=torch.int64, device=z.device)
+    crow[1:] = torch.bincount(rows, minlength=n).cumsum(0)
+    kr = torch.sparse_csr_tensor(crow, cols, torch.exp(zv - a[rows]), (n, m), check_invariants=False)
+    tc, tr = keep.T.nonzero(as_tuple=True)                                     # column-major
+    ccol = torch.zeros(m + 1, dtype=torch.int64, device=z.device)
+    ccol[1:] = torch.bincount(tc, minlength=m).cumsum(0)
+    kct = torch.sparse_csr_tensor(ccol, tr, torch.exp(z[tr, tc] - b[tc]), (m, n), check_invariants=False)
+    u = z.new_zeros(n)
+    v = z.new_zeros(m)
+    for _ in range(iters):
+        vm = v.amax()
+        su = torch.mv(kr, torch.exp(v - vm))                                   # (n,)
+        u = -a - vm - torch.log(su)
+        um = u.amax()
+        sv = torch.mv(kct, torch.exp(u - um))                                  # (m,)
+        v = -b - um - torch.log(sv)
+    if not bool(torch.isfinite(u).all() & torch.isfinite(v).all()):           # as the dense fallback
+        lp = log_sinkhorn(scores, iters, method="logsumexp")
+        return rows, cols, lp[rows, cols]
+    return rows, cols, zv + u[rows] + v[cols]
+
+
+def decode_matches_sparse(n: int, rows: np.ndarray, cols: np.ndarray, log_p: np.ndarray,
+                          xyz: np.ndarray | None = None, *, method: str = "hungarian", min_prob: float = 0.1,
+                          max_length: float | None = None, floor: float = PROB_FLOOR) -> MatchResult:
+    """:func:`decode_matches` of an ``n x n`` matrix given by its entries ``log_p`` at ``(rows, cols)``
+    (unique, row-major sorted as ``nonzero`` gives them; any other entry counts as below ``floor``).
+
+    Hungarian: only entries with ``p >= floor`` off the diagonal are edges, costed ``-log p``. The square
+    assignment of the dense decoder is solved as a full matching of a ``2n x 2n`` sparse graph: row ``i``
+    may instead take its own dummy column and column ``j`` its own dummy row, each at half the floor's cost
+    ``-log(floor)`` (so an unmatched row-column pair costs what the dense decoder pays for a pair below
+    the floor), and dummy row ``j`` may meet dummy column ``i`` at no cost wherever ``(i, j)`` is an edge
+    (so every partial matching completes). Same optimum as the dense decoder up to how pairs below the
+    floor are arranged (they never survive ``min_prob``) and tie-breaking. Argmax: the largest entry of
+    each row (rows without an entry above the floor match nothing, as ``min_prob`` would drop them).
+    """
+    if method not in MATCH_METHODS:
+        raise ValueError(f"decode_matches_sparse: method {method!r} is not one of {', '.join(MATCH_METHODS)}")
+    rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
+    lp = np.asarray(log_p, np.float64)
+    if len(rows) > 1 and not (np.diff(rows * n + cols) > 0).all():
+        raise ValueError("decode_matches_sparse: entries must be unique and row-major sorted")
+    partner = np.full(n, -1, np.int64)
+    if n < 2:
+        return MatchResult(partner, np.zeros(n))
+    log_floor = float(np.log(floor))
+    ok = (rows != cols) & (lp >= log_floor) & np.isfinite(lp)
+    r, c, lp = rows[ok], cols[ok], lp[ok]
+    pp = np.zeros(n)
+    if len(r) == 0:
+        return MatchResult(partner, pp)
+    if method == "hungarian":
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import min_weight_full_bipartite_matching
+
+        half = -log_floor / 2.0
+        ar = np.arange(n)
+        # every full matching of the 2n x 2n graph has 2n edges: +1 on all costs keeps them non-zero
+        # (explicit zeros are not edges) without changing the optimum
+        gr = np.concatenate([r, ar, n + ar, n + c])
+        gc = np.concatenate([c, n + ar, ar, n + r])
+        w = np.concatenate([-lp, np.full(n, half), np.full(n, half), np.zeros(len(r))]) + 1.0
+        G = csr_matrix((w, (gr, gc)), shape=(2 * n, 2 * n))
+        _, match = min_weight_full_bipartite_matching(G)
+        m = match[:n]
+        real = m < n
+        partner[ar[real]] = m[real]
+        key = r * n + c                                                        # sorted: (rows, cols) row-major
+        q = np.flatnonzero(real)
+        pos = np.searchsorted(key, q * n + partner[q])
+        pp[q] = np.exp(lp[pos])
+    else:
+        o = np.lexsort((-lp, r))                                               # by row, largest first
+        first = o[np.r_[True, r[o][1:] != r[o][:-1]]]
+        partner[r[first]] = c[first]
+        pp[r[first]] = np.exp(lp[first])
+    keep = (pp >= min_prob) & (partner >= 0)
+    if max_length is not None:
+        if xyz is None:
+            raise ValueError("decode_matches_sparse: max_length needs xyz")
+        x = np.asarray(xyz, np.float64)
+        keep &= np.linalg.norm(x - x[np.maximum(partner, 0)], axis=1) < max_length
     partner = np.where(keep, partner, -1)
     return MatchResult(partner, np.where(keep, pp, 0.0))

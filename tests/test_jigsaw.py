@@ -208,3 +208,19 @@ def test_tiny_model_trains_through_the_loop(garments):
     acc = float(((logit > 0).float() == b.sewing)[m].float().mean())
     majority = max(float(b.sewing[m].mean()), 1 - float(b.sewing[m].mean()))
     assert acc > majority, (acc, majority)
+
+
+@pytest.mark.parametrize("method", ["hungarian", "argmax"])
+def test_fast_inference_path_equals_the_dense_reference(garments, method):
+    seed_everything(3)
+    model = GarmageJigsaw(jigsaw_config("tiny")).eval()
+    assert model.supports_sparse_assignment
+    ref = StitchDecodeConfig(cls_threshold=0.3, method=method, min_prob=0.05, sparse=False)
+    fast = dataclasses.replace(ref, sparse=True)
+    a = predict_stitches(model, garments, ref)
+    b = predict_stitches(model, garments, fast)
+    assert sum(len(p.pairs) for p in a) > 0
+    for p, q in zip(a, b):
+        assert np.array_equal(p.pairs, q.pairs) and np.array_equal(p.partner, q.partner)
+        assert np.allclose(p.stitch_prob, q.stitch_prob, atol=1e-5)
+        assert np.array_equal(p.stitches, q.stitches)

@@ -127,3 +127,46 @@ def test_probability_and_length_filters():
         decode_matches(p, method="hungarian", max_length=0.1)
     with pytest.raises(ValueError, match="method"):
         decode_matches(p, method="greedy")
+
+
+def test_sparse_sinkhorn_equals_the_dense_kernel_sinkhorn_on_its_support():
+    from models.matching import log_sinkhorn_sparse
+
+    g = torch.Generator().manual_seed(5)
+    x = torch.rand(400, 3, generator=g)                                        # points in a 1 m cube
+    f = torch.nn.functional.normalize(torch.randn(400, 16, generator=g), dim=-1)
+    s = f @ f.T / 0.05 - torch.cdist(x, x) ** 2 / (2 * 0.01 ** 2)           # the geometric prior: far = -inf-ish
+    s = s.masked_fill(torch.eye(400, dtype=torch.bool), -1e4)
+    dense = log_sinkhorn(s, 20)
+    r, c, lp = log_sinkhorn_sparse(s, 20)
+    assert len(r) < 0.5 * 400 * 400                                           # most entries are dropped
+    assert torch.allclose(lp, dense[r, c], atol=1e-3)                          # log P on the support
+    assert bool(((r[1:] > r[:-1]) | ((r[1:] == r[:-1]) & (c[1:] > c[:-1]))).all())   # unique, row-major
+    P = dense.exp()
+    P[r, c] = 0.0
+    assert float(P.max()) < 1e-20                                              # off the support: negligible
+
+
+@pytest.mark.parametrize("method", ["hungarian", "argmax"])
+def test_sparse_decode_equals_the_dense_decode(method):
+    from models.matching import decode_matches_sparse, log_sinkhorn_sparse
+
+    g = torch.Generator().manual_seed(6)
+    n = 300
+    x = torch.rand(n, 3, generator=g) * 0.3
+    x[1::2] = x[0::2] + 0.002 * torch.randn(n // 2, 3, generator=g)           # pairs of nearby points
+    f, h = torch.nn.functional.normalize(torch.randn(2, n, 8, generator=g), dim=-1)   # asymmetric: no tied inverse
+    s = (f @ h.T / 0.05 - torch.cdist(x, x) ** 2 / (2 * 0.01 ** 2)).masked_fill(torch.eye(n, dtype=torch.bool), -1e4)
+    P = log_sinkhorn(s, 20).exp().numpy()
+    ref = decode_matches(P, x.numpy(), method=method, min_prob=0.1, max_length=0.12)
+    r, c, lp = log_sinkhorn_sparse(s, 20)
+    fast = decode_matches_sparse(n, r.numpy(), c.numpy(), lp.numpy(), x.numpy(), method=method, min_prob=0.1,
+                                 max_length=0.12)
+    assert (ref.partner >= 0).sum() > n // 2                                  # a real decoding problem
+    assert np.array_equal(ref.partner, fast.partner)
+    assert np.allclose(ref.prob, fast.prob, atol=1e-5)
+    # a row whose best entries are all below the floor matches nothing, as min_prob would drop it
+    none = decode_matches_sparse(3, np.array([0, 1]), np.array([1, 0]), np.log(np.array([0.9, 0.9])))
+    assert none.partner.tolist() == [1, 0, -1]
+    with pytest.raises(ValueError, match="row-major"):
+        decode_matches_sparse(3, np.array([1, 0]), np.array([0, 1]), np.zeros(2))
