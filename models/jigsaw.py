@@ -60,7 +60,7 @@ from torch.utils.checkpoint import checkpoint
 from models.matching import (MATCH_METHODS, SINKHORN_METHODS, decode_matches, decode_matches_sparse, log_sinkhorn,
                              log_sinkhorn_dustbin, log_sinkhorn_sparse, PROB_FLOOR,
                              SPARSE_SUPPORT_NATS)
-from models.point_ops import ball_query, farthest_point_sample, gather, interpolate, knn, square_distance
+from models.point_ops import ball_query, farthest_point_sample, gather, interpolate, knn, knn_same_and_other, square_distance
 
 __all__ = [
     "SHARD_NAMES", "JigsawBatch", "JigsawBatches", "AugmentConfig", "make_batch", "ring_neighbours", "subsample_points", "augment_points",
@@ -633,9 +633,12 @@ class GarmageJigsaw(nn.Module):
         xyz = (batch.xyz - centre) * m                                             # (B, K, 3) centred
         uv = (batch.uv * 2.0 - 1.0) * m                                            # (B, K, 2)
         x = torch.cat([self.enc3d(xyz, panel, mask), self.enc2d(uv, panel, mask)], -1)   # (B, K, d)
-        nbr = valid = cross = None
-        if self.config.cross_k:                                                    # nearest points of other panels
+        nbr = valid = cross = local = None
+        if self.config.cross_k and self.config.local_space == "xyz":               # both from one distance matrix
+            local, cross = knn_same_and_other(xyz, self.config.k_local, self.config.cross_k, panel, mask)
+        elif self.config.cross_k:                                                  # nearest points of other panels
             cross = knn(xyz, xyz, self.config.cross_k, panel, panel, mask, other_groups=True)
+        if cross is not None:
             if self.cross_embed is not None:                                       # distance to the nearest one
                 near = cross[1][..., :1].clamp(max=1.0).sqrt()                     # (B, K, 1) metres
                 x = x + self.cross_embed(torch.log(near + 1e-3)).to(x.dtype)
@@ -644,7 +647,8 @@ class GarmageJigsaw(nn.Module):
             if i % 2 == 0:
                 if nbr is None or self.config.local_space == "feature":
                     space = xyz if self.config.local_space == "xyz" else x.detach().float()
-                    nbr, _, valid = knn(space, space, self.config.k_local, panel, panel, mask)   # (B, K, k)
+                    nbr, _, valid = (local if local is not None else
+                                     knn(space, space, self.config.k_local, panel, panel, mask))   # (B, K, k)
                     valid = valid.clone()
                     valid[..., 0] = True                                           # padding attends to slot 0
                     if cross is not None:
@@ -663,6 +667,13 @@ class GarmageJigsaw(nn.Module):
 
     def _scores(self, fp: Tensor, fd: Tensor, xyz: Tensor | None) -> Tensor:
         n = fp.shape[0]
+        if not torch.is_grad_enabled():                                            # the same values, in place
+            s = (fp @ self._lambda() @ fd.T).div_(self.config.tau)
+            if self.geo_log_weight is not None and xyz is not None:
+                d2 = square_distance(xyz[None], xyz[None])[0].div_(2.0 * self.config.geo_sigma ** 2)
+                s.sub_(d2.mul_(self.geo_log_weight.exp()))
+            s.diagonal().fill_(-1e4)
+            return s
         s = (fp @ self._lambda() @ fd.T) / self.config.tau                         # (n, n)
         if self.geo_log_weight is not None and xyz is not None:
             d2 = square_distance(xyz[None], xyz[None])[0] / (2.0 * self.config.geo_sigma ** 2)   # (n, n)

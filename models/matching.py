@@ -210,28 +210,36 @@ def log_sinkhorn_sparse(scores: Tensor, iters: int = 20, support: float = SPARSE
     keep = (z >= (a - support).unsqueeze(1)) | (z >= (b - support).unsqueeze(0))
     rows, cols = keep.nonzero(as_tuple=True)                                   # (nnz,) row-major
     zv = z[rows, cols]
-    # the two kernels as CSR matrices: K_r (n, m) row-stabilised, K_cᵀ (m, n) column-stabilised
-    warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta", category=UserWarning)
-    crow = torch.zeros(n + 1, dtype=torch.int64, device=z.device)
-    crow[1:] = torch.bincount(rows, minlength=n).cumsum(0)
-    kr = torch.sparse_csr_tensor(crow, cols, torch.exp(zv - a[rows]), (n, m), check_invariants=False)
-    tc, tr = keep.T.nonzero(as_tuple=True)                                     # column-major
-    ccol = torch.zeros(m + 1, dtype=torch.int64, device=z.device)
-    ccol[1:] = torch.bincount(tc, minlength=m).cumsum(0)
-    kct = torch.sparse_csr_tensor(ccol, tr, torch.exp(z[tr, tc] - b[tc]), (m, n), check_invariants=False)
-    u = z.new_zeros(n)
-    v = z.new_zeros(m)
-    for _ in range(iters):
-        vm = v.amax()
-        su = torch.mv(kr, torch.exp(v - vm))                                   # (n,)
-        u = -a - vm - torch.log(su)
-        um = u.amax()
-        sv = torch.mv(kct, torch.exp(u - um))                                  # (m,)
-        v = -b - um - torch.log(sv)
+    u, v = _sparse_potentials(rows, cols, zv, a, b, iters)
     if not bool(torch.isfinite(u).all() & torch.isfinite(v).all()):           # as the dense fallback
         lp = log_sinkhorn(scores, iters, method="logsumexp")
         return rows, cols, lp[rows, cols]
     return rows, cols, zv + u[rows] + v[cols]
+
+
+def _sparse_potentials(rows: Tensor, cols: Tensor, zv: Tensor, a: Tensor, b: Tensor, iters: int
+                             ) -> tuple[Tensor, Tensor]:
+    """Sinkhorn potentials with torch CSR kernels (any device): ``K_r`` (n, m) and ``K_cᵀ`` (m, n), int32
+    indices."""
+    n, m = len(a), len(b)
+    warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta", category=UserWarning)
+    i32 = torch.int32
+    crow = torch.zeros(n + 1, dtype=i32, device=zv.device)
+    crow[1:] = torch.bincount(rows, minlength=n).cumsum(0)
+    kr = torch.sparse_csr_tensor(crow, cols.to(i32), torch.exp(zv - a[rows]), (n, m), check_invariants=False)
+    ccol = torch.zeros(m + 1, dtype=i32, device=zv.device)
+    ccol[1:] = torch.bincount(cols, minlength=m).cumsum(0)
+    order = torch.argsort(cols.to(i32), stable=True)                           # column-major
+    kct = torch.sparse_csr_tensor(ccol, rows[order].to(i32), torch.exp(zv[order] - b[cols[order]]), (m, n),
+                                  check_invariants=False)
+    u = zv.new_zeros(n)
+    v = zv.new_zeros(m)
+    for _ in range(iters):
+        vm = v.amax()
+        u = -a - vm - torch.log(torch.mv(kr, torch.exp(v - vm)))
+        um = u.amax()
+        v = -b - um - torch.log(torch.mv(kct, torch.exp(u - um)))
+    return u, v
 
 
 def decode_matches_sparse(n: int, rows: np.ndarray, cols: np.ndarray, log_p: np.ndarray,

@@ -19,7 +19,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["gather", "square_distance", "farthest_point_sample", "ball_query", "knn", "interpolate"]
+__all__ = ["gather", "square_distance", "farthest_point_sample", "ball_query", "knn", "knn_same_and_other", "interpolate"]
 
 #: Offset (in the coordinates' units) that separates groups in FPS; far larger than a garment.
 GROUP_OFFSET = 1.0e3
@@ -119,6 +119,33 @@ def ball_query(centers: Tensor, points: Tensor, radius: float, k: int, center_gr
         idx = torch.cat([idx, idx[..., :1].expand(*idx.shape[:-1], pad)], -1)
         valid = torch.cat([valid, valid.new_zeros(*valid.shape[:-1], pad)], -1)
     return idx, valid
+
+
+def _topk_smallest(d: Tensor, k: int) -> tuple[Tensor, Tensor, Tensor]:
+    kk = min(k, d.shape[-1])
+    dk, idx = torch.topk(d, kk, dim=-1, largest=False)
+    valid = torch.isfinite(dk)
+    idx = torch.where(valid, idx, idx[..., :1].expand_as(idx))
+    if kk < k:
+        pad = k - kk
+        idx = torch.cat([idx, idx[..., :1].expand(*idx.shape[:-1], pad)], -1)
+        dk = torch.cat([dk, dk.new_full((*dk.shape[:-1], pad), float("inf"))], -1)
+        valid = torch.cat([valid, valid.new_zeros(*valid.shape[:-1], pad)], -1)
+    return idx, dk, valid
+
+
+def knn_same_and_other(points: Tensor, k_same: int, k_other: int, group: Tensor, mask: Tensor | None = None
+                       ) -> tuple[tuple[Tensor, Tensor, Tensor], tuple[Tensor, Tensor, Tensor]]:
+    """``knn(points, points, k_same, group, group, mask)`` and ``knn(..., k_other, ..., other_groups=True)``
+    from one distance matrix (the same values as the two calls)."""
+    d = square_distance(points.float(), points.float())                        # (B, N, N)
+    same = group.unsqueeze(-1) == group.unsqueeze(1)
+    if mask is not None:
+        bad = ~mask.unsqueeze(1)
+        d_same, d_other = d.masked_fill(~same | bad, float("inf")), d.masked_fill_(same | bad, float("inf"))
+    else:
+        d_same, d_other = d.masked_fill(~same, float("inf")), d.masked_fill_(same, float("inf"))
+    return _topk_smallest(d_same, k_same), _topk_smallest(d_other, k_other)
 
 
 def knn(query: Tensor, points: Tensor, k: int, query_group: Tensor | None = None, group: Tensor | None = None,

@@ -115,3 +115,17 @@ def test_interpolate_is_exact_at_the_points_and_stays_in_the_panel():
     assert torch.all(o[0, 0] == 0)
     f0 = feats[0][group[0] == 0]
     assert bool(((o[0, 1] >= f0.min(0).values - 1e-5) & (o[0, 1] <= f0.max(0).values + 1e-5)).all())
+
+
+def test_knn_same_and_other_equals_two_knn_calls():
+    from models.point_ops import knn, knn_same_and_other
+
+    g = torch.Generator().manual_seed(7)
+    x = torch.rand(2, 90, 3, generator=g)
+    grp = torch.randint(0, 4, (2, 90), generator=g)
+    mask = torch.ones(2, 90, dtype=torch.bool)
+    mask[1, 70:] = False
+    for m in (mask, None):
+        same, other = knn_same_and_other(x, 6, 5, grp, m)
+        for got, want in ((same, knn(x, x, 6, grp, grp, m)), (other, knn(x, x, 5, grp, grp, m, other_groups=True))):
+            assert all(torch.equal(a, b) for a, b in zip(got, want))
