@@ -4,6 +4,10 @@ Prints one JSON object per measurement as it goes, then a summary object. ``--qu
 cores) uses fewer garments, steps and repeats. Runs on CUDA when available (``--device``).
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_jigsaw.py --quick
+
+``--checkpoint checkpoints/jigsaw`` instead times the trained model's dense reference inference path against
+the fast one (``StitchDecodeConfig.sparse``) on the same garments in one run and reports whether their
+stitches are identical (and stitch P/R/F1 of both against ground truth).
 """
 
 from __future__ import annotations
@@ -166,14 +170,88 @@ def bench_inference(garment, size: str, device: str, repeats: int, decodes=("hun
     return out
 
 
+def bench_fast_vs_reference(checkpoint: str, garmages: str, generated: str, limit: int, device: str):
+    """The trained model's stitches, dense reference path vs. the fast path, on the same garments in one run:
+    the stored (clean) boundary points of the test + val splits (stitch P/R/F1 against their ground truth)
+    and the generated Garmages under ``generated`` (``*/garmage.npz``, through ``stitch_garmage``: boundary
+    extraction included). Per garment: seconds of each path, points, identical pairs."""
+    import glob
+    from dataclasses import replace
+
+    from garmage.sewing_metrics import aggregate_sewing_metrics, garment_sewing_counts
+    from models.jigsaw import predict_stitches
+    from stages.generate import Stitcher
+    from stages.train_jigsaw import load_split, stitch_garmage
+
+    st = Stitcher.from_dir(checkpoint, device=device)
+    model = st.model.to(device)
+    decs = {"reference": replace(st.decode, sparse=False), "fast": replace(st.decode, sparse=True)}
+    items = [("points", g["id"], g["points"]) for split in ("test", "val") for g in load_split(garmages, split)]
+    items = items[:limit] if limit else items
+    for path in sorted(glob.glob(f"{generated}/*/garmage.npz")) if generated else []:
+        z = np.load(path)
+        items.append(("garmage", path, (np.asarray(z["images"], np.float32), np.asarray(z["bbox"], np.float64))))
+    for dec in decs.values():                                                  # warm-up (imports, allocator)
+        predict_stitches(model, [items[0][2]] if items[0][0] == "points" else [], dec, device=device)
+    rows, counts = [], {k: [] for k in decs}
+    for kind, gid, x in items:
+        res = {}
+        for name, dec in decs.items():
+            sync(device)
+            t0 = time.perf_counter()
+            if kind == "points":
+                pr = predict_stitches(model, [x], dec, batch_size=1, device=device)[0]
+                pairs, n = pr.pairs, len(x["xyz"])
+                counts[name].append(garment_sewing_counts(pr.sewing_prob >= dec.cls_threshold, pr.partner, x["sewing"],
+                                                          x["partner"], x["xyz"], x["panel"]))
+            else:
+                stt, _, n = stitch_garmage(model, x[0], x[1], dec, spacing=st.spacing, smooth_px=st.smooth_px,
+                                           device=device)
+                pairs = np.round(stt.reshape(len(stt), -1) * 2 ** 16).astype(np.int64)
+            sync(device)
+            res[name] = (time.perf_counter() - t0, {tuple(p) for p in np.asarray(pairs).tolist()})
+        a, b = res["reference"][1], res["fast"][1]
+        rows.append(emit(bench="stitch_fast_vs_reference", kind=kind, id=str(gid)[-48:], points=int(n),
+                         reference_s=res["reference"][0], fast_s=res["fast"][0], stitches=len(a),
+                         identical=bool(a == b), common=len(a & b), union=len(a | b)))
+    out = {}
+    for kind in ("points", "garmage"):
+        rs = [r for r in rows if r["kind"] == kind]
+        if not rs:
+            continue
+        out[kind] = {"garments": len(rs), "points_mean": float(np.mean([r["points"] for r in rs])),
+                     "points_max": max(r["points"] for r in rs),
+                     "identical_garments": sum(r["identical"] for r in rs),
+                     "pair_jaccard": sum(r["common"] for r in rs) / max(sum(r["union"] for r in rs), 1)}
+        for name in ("reference", "fast"):
+            t = np.array([r[f"{name}_s"] for r in rs])
+            out[kind][f"{name}_s_mean"], out[kind][f"{name}_s_max"] = float(t.mean()), float(t.max())
+    for name, c in counts.items():
+        if c:
+            m = aggregate_sewing_metrics(c)
+            out[f"metrics_{name}"] = {k: m[k] for k in ("stitch_precision", "stitch_recall", "stitch_f1", "AMD_mm",
+                                                        "CP", "CR", "panel_f1")}
+    return emit(bench="stitch_fast_vs_reference_summary", device=device, **out)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer garments, steps and repeats (< 2 min on 2 cores)")
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--threads", type=int, default=1, help="torch threads on CPU")
     ap.add_argument("--sizes", default="cpu,release")
+    ap.add_argument("--checkpoint", default=None,
+                    help="a train_jigsaw folder: only compare the dense reference and the fast inference paths "
+                         "of its model on real garments (--garmages, --generated)")
+    ap.add_argument("--garmages", default="data/garmages", help="with --checkpoint: Garmage shards (test + val)")
+    ap.add_argument("--generated", default="outputs/generate", help="with --checkpoint: folder of */garmage.npz")
+    ap.add_argument("--limit", type=int, default=0, help="with --checkpoint: at most this many split garments")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
+    if args.checkpoint:
+        emit(bench="setup", device=args.device, torch=torch.__version__, threads=args.threads)
+        bench_fast_vs_reference(args.checkpoint, args.garmages, args.generated, args.limit, args.device)
+        return 0
     dev = args.device
     quick = args.quick
     gpu = dev.startswith("cuda")
