@@ -705,7 +705,8 @@ class GarmageJigsaw(nn.Module):
         return self.bin_score is None and self.config.sinkhorn_method == "kernel"
 
     def sparse_log_assignment(self, primal: Tensor, dual: Tensor, xyz: Tensor | None = None,
-                              support: float = SPARSE_SUPPORT_NATS) -> tuple[Tensor, Tensor, Tensor]:
+                              support: float = SPARSE_SUPPORT_NATS, certify: float | None = None
+                              ) -> tuple[Tensor, Tensor, Tensor]:
         """Inference fast path of :meth:`log_assignment` (no dustbin): ``rows, cols (nnz,) int64`` and
         ``log_p (nnz,) float32`` on the entries where the Sinkhorn kernels are non-zero
         (:func:`models.matching.log_sinkhorn_sparse`; equal to the dense ``log P`` there up to float
@@ -714,7 +715,7 @@ class GarmageJigsaw(nn.Module):
             raise ValueError("sparse_log_assignment: needs dustbin=False and sinkhorn_method='kernel'")
         with torch.autocast(device_type=primal.device.type, enabled=False), torch.no_grad():
             s = self._scores(primal.float(), dual.float(), None if xyz is None else xyz.float())
-            return log_sinkhorn_sparse(s, self.config.sinkhorn_iters, support)
+            return log_sinkhorn_sparse(s, self.config.sinkhorn_iters, support, certify)
 
 
 JIGSAW_SIZES: dict[str, dict[str, Any]] = {
@@ -825,7 +826,10 @@ class StitchDecodeConfig:
         assignment; the same stitches up to float rounding and tie-breaking) where the model supports it;
         ``False`` = the dense reference path.
     sparse_support : Sinkhorn entries more than this many nats below both their row and column maxima are
-        dropped by the fast path (120: only exact zeros of the fp32 kernels; smaller is faster, approximate).
+        dropped by the fast path (120: only exact zeros of the fp32 kernels; 60, the default, keeps about half
+        of those entries and is ~2x faster on 4,000 sewing points, certified by ``sparse_certify``).
+    sparse_certify : with ``sparse_support < 120``, a dropped entry whose final probability reaches this
+        sends the garment back to the exact support (:func:`models.matching.log_sinkhorn_sparse`).
     """
 
     cls_threshold: float = 0.5
@@ -834,7 +838,8 @@ class StitchDecodeConfig:
     max_length: float | None = 0.12
     restrict_to_sewing: bool = True
     sparse: bool = True
-    sparse_support: float = SPARSE_SUPPORT_NATS
+    sparse_support: float = 60.0
+    sparse_certify: float | None = 1e-12
 
     def __post_init__(self) -> None:
         if self.method not in MATCH_METHODS:
@@ -923,7 +928,7 @@ def predict_stitches(model: GarmageJigsaw, garments: Sequence[Any], decode: Stit
                     xyz = np.asarray(d["xyz"], np.float64)[sel]
                     if decode.sparse and model.supports_sparse_assignment:
                         r, c, lp = model.sparse_log_assignment(out.primal[b, idx], out.dual[b, idx], out.xyz[b, idx],
-                                                               decode.sparse_support)
+                                                               decode.sparse_support, decode.sparse_certify)
                         cand = lp >= math.log(PROB_FLOOR)                          # the dense decoder's floor
                         r, c, lp = r[cand], c[cand], lp[cand]
                         res = decode_matches_sparse(len(sel), r.cpu().numpy(), c.cpu().numpy(), lp.cpu().numpy(),

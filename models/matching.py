@@ -24,6 +24,7 @@ Cost: ``O(iters * n * m)`` time either way; autograd keeps ``O(iters * n * m)`` 
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 
@@ -187,35 +188,46 @@ SPARSE_SUPPORT_NATS = 120.0
 PROB_FLOOR = 1e-30
 
 
-def log_sinkhorn_sparse(scores: Tensor, iters: int = 20, support: float = SPARSE_SUPPORT_NATS
-                        ) -> tuple[Tensor, Tensor, Tensor]:
+def log_sinkhorn_sparse(scores: Tensor, iters: int = 20, support: float = SPARSE_SUPPORT_NATS,
+                        certify: float | None = None) -> tuple[Tensor, Tensor, Tensor]:
     """:func:`log_sinkhorn` (``method="kernel"``, unit marginals) of a square ``scores (n, n)`` on the
     entries where either kernel is non-zero, for inference (no autograd needed).
 
     An entry ``z_ij`` with ``z_ij < a_i - support`` and ``z_ij < b_j - support`` (``a``/``b`` the row/column
-    maxima) is an exact zero of both fp32 kernels of the dense iteration, so dropping it changes the
-    potentials ``u, v`` by float rounding only (summation order). Falls back to the dense ``"logsumexp"``
-    iteration exactly where the dense kernel method does (an underflowed row/column sum).
+    maxima) is dropped. With ``support >= 104`` (the default 120) it is an exact zero of both fp32 kernels
+    of the dense iteration, so the potentials ``u, v`` change by float rounding only (summation order).
+    A smaller ``support`` (fewer entries, faster) needs ``certify``: after the iterations every dropped
+    entry's ``P = exp(z + u + v)`` is checked (one dense pass) and, should one reach ``certify``, the
+    exact support is used instead — so a dropped entry never carries more than ``certify`` mass. Falls back
+    to the dense ``"logsumexp"`` iteration exactly where the dense kernel method does (an underflowed
+    row/column sum), and then returns every entry.
 
     Returns
     -------
     rows, cols : (nnz,) int64 — the support, row-major
     log_p : (nnz,) float32 — ``log P`` there (``z + u + v``); elsewhere the dense ``P`` is negligible (below
-        1e-20 in the tests: ``z + u + v`` of an entry ≥ 120 nats under its row and column maxima)
+        1e-20 in the tests with the exact support, below ``certify`` with a smaller one)
     """
     z = scores.float()
     n, m = z.shape
     a = z.amax(1)                                                              # (n,) row maxima
     b = z.amax(0)                                                              # (m,) column maxima
+    exact = support >= SPARSE_SUPPORT_NATS
+    if not exact and certify is None:
+        raise ValueError(f"log_sinkhorn_sparse: support {support} < {SPARSE_SUPPORT_NATS} needs certify")
     keep = (z >= (a - support).unsqueeze(1)) | (z >= (b - support).unsqueeze(0))
     rows, cols = keep.nonzero(as_tuple=True)                                   # (nnz,) row-major
     zv = z[rows, cols]
     u, v = _sparse_potentials(rows, cols, zv, a, b, iters)
-    if not bool(torch.isfinite(u).all() & torch.isfinite(v).all()):           # as the dense fallback
-        lp = log_sinkhorn(scores, iters, method="logsumexp")
-        return rows, cols, lp[rows, cols]
+    if not bool(torch.isfinite(u).all() & torch.isfinite(v).all()):           # as the dense fallback, which has
+        lp = log_sinkhorn(scores, iters, method="logsumexp")                   # no kernel zeros: every entry
+        rows, cols = torch.ones_like(keep).nonzero(as_tuple=True)
+        return rows, cols, lp.reshape(-1)
+    if not exact:
+        dropped = (z + u.unsqueeze(1)).add_(v.unsqueeze(0)).masked_fill_(keep, float("-inf")).amax()
+        if float(dropped) >= math.log(certify):
+            return log_sinkhorn_sparse(scores, iters)
     return rows, cols, zv + u[rows] + v[cols]
-
 
 def _sparse_potentials(rows: Tensor, cols: Tensor, zv: Tensor, a: Tensor, b: Tensor, iters: int
                              ) -> tuple[Tensor, Tensor]:

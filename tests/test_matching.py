@@ -133,7 +133,7 @@ def test_sparse_sinkhorn_equals_the_dense_kernel_sinkhorn_on_its_support():
     from models.matching import log_sinkhorn_sparse
 
     g = torch.Generator().manual_seed(5)
-    x = torch.rand(400, 3, generator=g)                                        # points in a 1 m cube
+    x = torch.rand(400, 3, generator=g) * 0.3                                  # points in a 30 cm cube
     f = torch.nn.functional.normalize(torch.randn(400, 16, generator=g), dim=-1)
     s = f @ f.T / 0.05 - torch.cdist(x, x) ** 2 / (2 * 0.01 ** 2)           # the geometric prior: far = -inf-ish
     s = s.masked_fill(torch.eye(400, dtype=torch.bool), -1e4)
@@ -170,3 +170,30 @@ def test_sparse_decode_equals_the_dense_decode(method):
     assert none.partner.tolist() == [1, 0, -1]
     with pytest.raises(ValueError, match="row-major"):
         decode_matches_sparse(3, np.array([1, 0]), np.array([0, 1]), np.zeros(2))
+
+
+def test_sparse_sinkhorn_smaller_support_is_certified_or_falls_back():
+    from models.matching import log_sinkhorn_sparse
+
+    g = torch.Generator().manual_seed(6)
+    n = 300
+    x = torch.rand(n, 3, generator=g) * 0.3
+    x[1::2] = x[0::2] + 0.002 * torch.randn(n // 2, 3, generator=g)           # pairs of nearby points
+    f, h = torch.nn.functional.normalize(torch.randn(2, n, 8, generator=g), dim=-1)
+    s = (f @ h.T / 0.05 - torch.cdist(x, x) ** 2 / (2 * 0.01 ** 2)).masked_fill(torch.eye(n, dtype=torch.bool), -1e4)
+    dense = log_sinkhorn(s, 20)
+    r0, _, _ = log_sinkhorn_sparse(s, 20)
+    for support in (60.0, 3.0):                                                # 3 nats: the check sends it back
+        r, c, lp = log_sinkhorn_sparse(s, 20, support, certify=1e-12)
+        assert torch.allclose(lp, dense[r, c], atol=1e-3)
+        P = dense.exp()
+        P[r, c] = 0.0
+        assert float(P.max()) < 1e-11
+    assert len(log_sinkhorn_sparse(s, 20, 60.0, certify=1e-12)[0]) < len(r0) == len(r)
+    with pytest.raises(ValueError, match="certify"):
+        log_sinkhorn_sparse(s, 20, 60.0)
+    # scores the kernel iteration underflows on: the dense logsumexp fallback, every entry returned
+    far = torch.rand(200, 3, generator=g) * 3.0
+    s2 = (-torch.cdist(far, far) ** 2 / (2 * 0.01 ** 2)).masked_fill(torch.eye(200, dtype=torch.bool), -1e4)
+    r, c, lp = log_sinkhorn_sparse(s2, 20)
+    assert len(r) == 200 * 200 and torch.allclose(lp, log_sinkhorn(s2, 20, method="logsumexp").reshape(-1))
