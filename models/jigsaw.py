@@ -60,7 +60,8 @@ from torch.utils.checkpoint import checkpoint
 from models.matching import (MATCH_METHODS, SINKHORN_METHODS, decode_matches, decode_matches_sparse, log_sinkhorn,
                              log_sinkhorn_dustbin, log_sinkhorn_sparse, PROB_FLOOR,
                              SPARSE_SUPPORT_NATS)
-from models.point_ops import ball_query, farthest_point_sample, gather, interpolate, knn, knn_same_and_other, square_distance
+from models.point_ops import (ball_query, farthest_point_sample, gather, interpolate, knn, knn_same_and_other,
+                              square_distance)
 
 __all__ = [
     "SHARD_NAMES", "JigsawBatch", "JigsawBatches", "AugmentConfig", "make_batch", "ring_neighbours", "subsample_points", "augment_points",

@@ -19,7 +19,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["gather", "square_distance", "farthest_point_sample", "ball_query", "knn", "knn_same_and_other", "interpolate"]
+__all__ = ["gather", "square_distance", "farthest_point_sample", "ball_query", "knn", "knn_same_and_other",
+           "interpolate"]
 
 #: Offset (in the coordinates' units) that separates groups in FPS; far larger than a garment.
 GROUP_OFFSET = 1.0e3
@@ -161,17 +162,7 @@ def knn(query: Tensor, points: Tensor, k: int, query_group: Tensor | None = None
     dist2 : (B, S, k) float — squared distances (``inf`` for empty slots)
     valid : (B, S, k) bool
     """
-    d = _masked_distance(query, points, query_group, group, mask, other_groups)
-    kk = min(k, d.shape[-1])
-    dk, idx = torch.topk(d, kk, dim=-1, largest=False)
-    valid = torch.isfinite(dk)
-    idx = torch.where(valid, idx, idx[..., :1].expand_as(idx))
-    if kk < k:
-        pad = k - kk
-        idx = torch.cat([idx, idx[..., :1].expand(*idx.shape[:-1], pad)], -1)
-        dk = torch.cat([dk, dk.new_full((*dk.shape[:-1], pad), float("inf"))], -1)
-        valid = torch.cat([valid, valid.new_zeros(*valid.shape[:-1], pad)], -1)
-    return idx, dk, valid
+    return _topk_smallest(_masked_distance(query, points, query_group, group, mask, other_groups), k)
 
 
 def interpolate(query: Tensor, points: Tensor, feats: Tensor, k: int = 3, query_group: Tensor | None = None,
