@@ -327,11 +327,10 @@ stages:
     - embed_text.seed
     outs:
     - data/text
-  train_dit:
-    cmd: garmage stage train_dit
+  train_sketch:
+    cmd: garmage stage train_sketch
     deps:
-    - data/tokens
-    - data/text
+    - data/garmages
     - garmage/__init__.py
     - garmage/config.py
     - garmage/curves.py
@@ -360,8 +359,141 @@ stages:
     - garmage/triangulate.py
     - models/__init__.py
     - models/data.py
+    - models/point_encoder.py
+    - models/point_ops.py
+    - models/sketch_encoder.py
+    - models/train.py
+    - models/vae.py
+    - stages/__init__.py
+    - stages/common.py
+    - stages/train_encoders.py
+    - stages/train_vae.py
+    params:
+    - train_sketch.encoder
+    - train_sketch.dinov2_weights
+    - train_sketch.size
+    - train_sketch.widths
+    - train_sketch.dim
+    - train_sketch.grid
+    - train_sketch.token_grid
+    - train_sketch.flip
+    - train_sketch.train.steps
+    - train_sketch.train.batch_size
+    - train_sketch.train.lr
+    - train_sketch.train.weight_decay
+    - train_sketch.train.grad_clip
+    - train_sketch.train.warmup_steps
+    - train_sketch.train.seed
+    - train_sketch.train.precision
+    - train_sketch.train.ema_decay
+    - train_sketch.train.log_every
+    - train_sketch.train.max_seconds
+    outs:
+    - checkpoints/sketch
+  train_points:
+    cmd: garmage stage train_points
+    deps:
+    - data/garmages
+    - garmage/__init__.py
+    - garmage/config.py
+    - garmage/curves.py
+    - garmage/decode.py
+    - garmage/frames.py
+    - garmage/garmage_image.py
+    - garmage/garment.py
+    - garmage/io/__init__.py
+    - garmage/io/atomic.py
+    - garmage/io/garmageset.py
+    - garmage/io/garmentcode.py
+    - garmage/io/glb.py
+    - garmage/io/obj.py
+    - garmage/io/safe.py
+    - garmage/io/sidecar.py
+    - garmage/labels.py
+    - garmage/mesh.py
+    - garmage/metrics.py
+    - garmage/modalities/__init__.py
+    - garmage/modalities/boundary.py
+    - garmage/modalities/pointcloud.py
+    - garmage/modalities/preview.py
+    - garmage/modalities/sketch.py
+    - garmage/shards.py
+    - garmage/stitch_codec.py
+    - garmage/triangulate.py
+    - models/__init__.py
+    - models/data.py
+    - models/point_encoder.py
+    - models/point_ops.py
+    - models/sketch_encoder.py
+    - models/train.py
+    - models/vae.py
+    - stages/__init__.py
+    - stages/common.py
+    - stages/train_encoders.py
+    - stages/train_vae.py
+    params:
+    - train_points.n_points
+    - train_points.variants
+    - train_points.mirror
+    - train_points.sa1_centres
+    - train_points.sa1_k
+    - train_points.sa2_centres
+    - train_points.sa2_k
+    - train_points.dim
+    - train_points.train.steps
+    - train_points.train.batch_size
+    - train_points.train.lr
+    - train_points.train.weight_decay
+    - train_points.train.grad_clip
+    - train_points.train.warmup_steps
+    - train_points.train.seed
+    - train_points.train.precision
+    - train_points.train.ema_decay
+    - train_points.train.log_every
+    - train_points.train.max_seconds
+    outs:
+    - checkpoints/points
+  train_dit:
+    cmd: garmage stage train_dit
+    deps:
+    - data/tokens
+    - data/text
+    - checkpoints/sketch
+    - checkpoints/points
+    - garmage/__init__.py
+    - garmage/config.py
+    - garmage/curves.py
+    - garmage/decode.py
+    - garmage/frames.py
+    - garmage/garmage_image.py
+    - garmage/garment.py
+    - garmage/io/__init__.py
+    - garmage/io/atomic.py
+    - garmage/io/garmageset.py
+    - garmage/io/garmentcode.py
+    - garmage/io/glb.py
+    - garmage/io/obj.py
+    - garmage/io/safe.py
+    - garmage/io/sidecar.py
+    - garmage/labels.py
+    - garmage/mesh.py
+    - garmage/metrics.py
+    - garmage/modalities/__init__.py
+    - garmage/modalities/boundary.py
+    - garmage/modalities/pointcloud.py
+    - garmage/modalities/preview.py
+    - garmage/modalities/sketch.py
+    - garmage/shards.py
+    - garmage/stitch_codec.py
+    - garmage/triangulate.py
+    - models/__init__.py
+    - models/conditions.py
+    - models/data.py
     - models/diffusion.py
     - models/dit.py
+    - models/point_encoder.py
+    - models/point_ops.py
+    - models/sketch_encoder.py
     - models/text.py
     - models/train.py
     - models/vae.py
@@ -369,6 +501,7 @@ stages:
     - stages/common.py
     - stages/embed_text.py
     - stages/train_dit.py
+    - stages/train_encoders.py
     - stages/train_vae.py
     params:
     - train_dit.size
@@ -376,6 +509,8 @@ stages:
     - train_dit.geometry_weight
     - train_dit.cond_drop
     - train_dit.val_garments
+    - train_dit.conditions
+    - train_dit.condition_drop
     - train_dit.train.steps
     - train_dit.train.batch_size
     - train_dit.train.lr
@@ -452,12 +587,15 @@ stages:
     - garmage/synthetic/surfaces.py
     - garmage/triangulate.py
     - models/__init__.py
+    - models/conditions.py
     - models/data.py
     - models/diffusion.py
     - models/dit.py
     - models/jigsaw.py
     - models/matching.py
+    - models/point_encoder.py
     - models/point_ops.py
+    - models/sketch_encoder.py
     - models/text.py
     - models/train.py
     - models/vae.py
@@ -466,6 +604,7 @@ stages:
     - stages/embed_text.py
     - stages/generate.py
     - stages/train_dit.py
+    - stages/train_encoders.py
     - stages/train_jigsaw.py
     - stages/train_vae.py
     params:
@@ -499,6 +638,8 @@ stages:
     - garmage/generation_metrics.py
     - garmage/io/__init__.py
     - garmage/io/atomic.py
+    - garmage/io/dxf.py
+    - garmage/io/flat_pattern.py
     - garmage/io/garmageset.py
     - garmage/io/garmentcode.py
     - garmage/io/garmentcode_writer.py
@@ -516,6 +657,7 @@ stages:
     - garmage/modalities/pointcloud.py
     - garmage/modalities/preview.py
     - garmage/modalities/sketch.py
+    - garmage/pattern_raster.py
     - garmage/postprocess/__init__.py
     - garmage/postprocess/assemble.py
     - garmage/postprocess/contours.py
@@ -546,12 +688,16 @@ stages:
     - garmage/synthetic/surfaces.py
     - garmage/triangulate.py
     - models/__init__.py
+    - models/conditions.py
     - models/data.py
     - models/diffusion.py
     - models/dit.py
+    - models/inpaint.py
     - models/jigsaw.py
     - models/matching.py
+    - models/point_encoder.py
     - models/point_ops.py
+    - models/sketch_encoder.py
     - models/text.py
     - models/train.py
     - models/vae.py
@@ -559,8 +705,11 @@ stages:
     - stages/common.py
     - stages/embed_text.py
     - stages/evaluate.py
+    - stages/evaluate_conditions.py
     - stages/generate.py
+    - stages/pattern.py
     - stages/train_dit.py
+    - stages/train_encoders.py
     - stages/train_jigsaw.py
     - stages/train_vae.py
     params:
@@ -572,6 +721,8 @@ stages:
     - evaluate.guidance
     - evaluate.cond_samples
     - evaluate.min_reference
+    - evaluate.condition_garments
+    - evaluate.pattern_garments
     - evaluate.garment_samples
     - evaluate.particle_distance
     - evaluate.iou_resolution
@@ -585,4 +736,91 @@ stages:
     - metrics/generation.json:
         cache: false
     - metrics/garment.json:
+        cache: false
+  simulate:
+    cmd: garmage stage simulate
+    deps:
+    - data/garmages
+    - outputs/generate
+    - garmage/data/avatar
+    - garmage/__init__.py
+    - garmage/config.py
+    - garmage/curves.py
+    - garmage/frames.py
+    - garmage/garmage_image.py
+    - garmage/garment.py
+    - garmage/io/__init__.py
+    - garmage/io/atomic.py
+    - garmage/io/garmageset.py
+    - garmage/io/garmentcode.py
+    - garmage/io/glb.py
+    - garmage/io/obj.py
+    - garmage/io/safe.py
+    - garmage/io/sidecar.py
+    - garmage/labels.py
+    - garmage/mesh.py
+    - garmage/modalities/__init__.py
+    - garmage/modalities/boundary.py
+    - garmage/modalities/pointcloud.py
+    - garmage/modalities/sketch.py
+    - garmage/postprocess/__init__.py
+    - garmage/postprocess/assemble.py
+    - garmage/postprocess/contours.py
+    - garmage/postprocess/mesh.py
+    - garmage/postprocess/seams.py
+    - garmage/postprocess/vectorize.py
+    - garmage/render/__init__.py
+    - garmage/render/contact.py
+    - garmage/shards.py
+    - garmage/simulate/__init__.py
+    - garmage/simulate/checks.py
+    - garmage/simulate/placement.py
+    - garmage/simulate/remesh.py
+    - garmage/simulate/run.py
+    - garmage/simulate/solver.py
+    - garmage/simulate/weld.py
+    - garmage/split.py
+    - garmage/synthetic/__init__.py
+    - garmage/synthetic/body.py
+    - garmage/synthetic/checks.py
+    - garmage/synthetic/design.py
+    - garmage/synthetic/drafting.py
+    - garmage/synthetic/extras.py
+    - garmage/synthetic/flatten.py
+    - garmage/synthetic/garments.py
+    - garmage/synthetic/panels.py
+    - garmage/synthetic/shapes.py
+    - garmage/synthetic/surfaces.py
+    - garmage/triangulate.py
+    - stages/__init__.py
+    - stages/common.py
+    - stages/simulate.py
+    params:
+    - simulate.split
+    - simulate.max_garments
+    - simulate.max_seconds
+    - simulate.particle_distance
+    - simulate.min_angle
+    - simulate.inits
+    - simulate.clearance
+    - simulate.max_generated
+    - simulate.previews
+    - simulate.solver.frames
+    - simulate.solver.substeps
+    - simulate.solver.iterations
+    - simulate.solver.linear_iterations
+    - simulate.solver.density
+    - simulate.solver.contact_ke
+    - simulate.solver.contact_mu
+    - simulate.thresholds.penetration_eps
+    - simulate.thresholds.max_seam_gap_mm
+    - simulate.thresholds.max_seam_stretch
+    - simulate.thresholds.max_drop
+    - simulate.thresholds.support_frac
+    - simulate.thresholds.max_self_intersection_frac
+    - simulate.thresholds.max_escape
+    outs:
+    - outputs/simulate
+    metrics:
+    - metrics/simulate.json:
         cache: false

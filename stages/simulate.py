@@ -14,7 +14,9 @@ up to ``max_generated`` of them are coarsened (:func:`garmage.simulate.remesh.co
 their own 3D as well. Writes ``outputs/simulate/``::
 
     simulate.json           SSR per init (and for generated garments), per-garment checks, particles, seconds
-    previews/<id>.png       before / after of (a) and (b) for the first ``previews`` garments
+    previews/<id>.png       before / after of (a) and (b) for the first ``previews`` garments, and before /
+                            after of the first ``previews`` generated ones (``generated-<folder>.png``);
+                            the runner logs them to the stage's MLflow run
     manifest.json
 
 and ``report.info["metrics_files"] = {"metrics/simulate.json": ...}`` (the runner writes the metrics file).
@@ -168,6 +170,7 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
             previews.append((gid, rs))
         done(a)
     gen_rows: list[dict] = []
+    gen_previews: list[tuple[str, list]] = []
     objs, _ = generated_garments(generate_dir, cfg.max_generated)
     for path in objs:
         if not fits():
@@ -185,6 +188,8 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
         s["file"] = str(path)
         per.append(s)
         gen_rows.append(s)
+        if len(gen_previews) < cfg.previews:
+            gen_previews.append((f"generated-{path.parent.name}", [r]))
         done(a)
     out = Path(out_dir)
     n_held = len(by_init[cfg.inits[0]])
@@ -204,7 +209,7 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
     }
     with staged_output(out, "simulate") as tmp:
         (tmp / "previews").mkdir()
-        for gid, rs in previews:
+        for gid, rs in previews + gen_previews:
             _preview(rs, tmp / "previews" / f"{gid}.png")
         metrics["wall_seconds"] = time.perf_counter() - t0
         metrics = json.loads(json.dumps(metrics, default=float))
@@ -217,4 +222,6 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
         write_manifest(tmp, "simulate", {"input": str(garmages_dir), "generate": str(generate_dir), **to_dict(cfg)},
                        figures, [{"id": r["garment"], "init": r["init"], "success": r["success"]} for r in per],
                        failures)
-    return StageReport("simulate", out, figures, failures, {"metrics_files": {METRICS_FILE: metrics}})
+    pngs = [str(out / "previews" / f"{gid}.png") for gid, _ in previews + gen_previews]   # logged to MLflow
+    return StageReport("simulate", out, figures, failures, {"metrics_files": {METRICS_FILE: metrics},
+                                                            "artifacts": pngs})

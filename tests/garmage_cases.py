@@ -43,3 +43,20 @@ def synthetic_garment():
     right = left + n[0] - 1
     st = [[[0, int(i)], [1, int(i)]] for i in left] + [[[0, int(i)], [1, int(i)]] for i in right]
     return Garment("synthetic", (f, b), np.array(st), GarmentMeta("tops", {}, "tops, test", "test"))
+
+
+def tiny_jigsaw(out) -> None:
+    """A freshly initialised tiny GarmageJigsaw (seeded) in the ``train_jigsaw`` checkpoint layout."""
+    import json
+
+    import torch
+
+    from models.jigsaw import GarmageJigsaw, jigsaw_config
+
+    torch.manual_seed(0)
+    cfg = jigsaw_config("tiny")
+    out.mkdir(parents=True, exist_ok=True)
+    torch.save(GarmageJigsaw(cfg).state_dict(), out / "model.pt")
+    (out / "config.json").write_text(json.dumps({"model": {"model": cfg.to_dict(), "model_class": "GarmageJigsaw",
+                                                           "stage": {"cls_threshold": 0.5, "min_prob": 0.0,
+                                                                     "max_length": 0.5, "spacing": 0.02}}}))

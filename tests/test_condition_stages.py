@@ -8,6 +8,7 @@ import json
 import cv2
 import numpy as np
 import pytest
+from garmage_cases import tiny_jigsaw
 
 from models.train import TrainConfig
 
@@ -60,6 +61,7 @@ def tiny_multi(tmp_path_factory):
                                    train=_loop(40, 8)), root / "tokens", root / "text", root / "ckpt" / "dit",
                     sketch_dir=root / "sketch", points_dir=root / "points", warn=lambda m: None)
     shutil.copytree(root / "vae", root / "ckpt" / "vae")
+    tiny_jigsaw(root / "ckpt" / "jigsaw")                         # generate stitches its garments
     return root, sk, pt, dit
 
 

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from garmage_cases import tiny_jigsaw
 
 from models.train import TrainConfig
 
@@ -61,21 +62,6 @@ def test_embed_text_cache(tiny_tokens):
     assert (z["mask"].sum(-1) >= 3).all() and not z["truncated"].any()
     enc = json.loads((tiny_tokens / "text" / "encoder.json").read_text())
     assert enc["encoder"] == "minilm" and enc["dim"] == 384
-
-
-def tiny_jigsaw(out) -> None:
-    """A freshly initialised tiny GarmageJigsaw (seeded) in the ``train_jigsaw`` checkpoint layout."""
-    import torch
-
-    from models.jigsaw import GarmageJigsaw, jigsaw_config
-
-    torch.manual_seed(0)
-    cfg = jigsaw_config("tiny")
-    out.mkdir(parents=True, exist_ok=True)
-    torch.save(GarmageJigsaw(cfg).state_dict(), out / "model.pt")
-    (out / "config.json").write_text(json.dumps({"model": {"model": cfg.to_dict(), "model_class": "GarmageJigsaw",
-                                                           "stage": {"cls_threshold": 0.5, "min_prob": 0.0,
-                                                                     "max_length": 0.5, "spacing": 0.02}}}))
 
 
 @pytest.fixture(scope="module")

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from garmage_cases import tiny_jigsaw
 import torch
 
 
@@ -328,6 +329,7 @@ def _write_ckpt(gen, root: Path) -> Path:
     (root / "dit" / "stats.json").write_text(json.dumps({"mean": gen.stats.mean.tolist(), "std": gen.stats.std.tolist()}))
     (root / "dit" / "text.json").write_text(json.dumps({"encoder": "minilm", "max_tokens": 64}))
     torch.save(gen.vae.state_dict(), root / "vae" / "model.pt")
+    tiny_jigsaw(root / "jigsaw")                                  # generate / edit stitch their garments
     (root / "vae" / "config.json").write_text(json.dumps({"model": {"model": gen.vae.config.to_dict()}}))
     return root
 
@@ -345,12 +347,14 @@ def test_cli_generate_pattern_and_edit(tiny_gen, toy_garment, tmp_path, capsys):
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert res["garments"] == 1 and res["panels"] == [3]
     idx = json.loads((tmp_path / "a" / "index.json").read_text())
-    gfile = tmp_path / "a" / idx["garments"][0]["files"][0]
+    named = lambda files, name: next(f for f in files if f.endswith("/" + name))           # noqa: E731
+    gfile = tmp_path / "a" / named(idx["garments"][0]["files"], "garmage.npz")
     gm = load_garmage(gfile)
     assert gm.n_panels == 3 and gm.images.shape[1:] == (16, 16, 4)
     meta = json.loads(str(np.load(gfile)["meta"]))
     assert meta["pattern_panels"] == ["front_L", "front_R", "back"] and meta["prompted"] is False
-    assert {p.name for p in gfile.parent.iterdir()} == {"garmage.npz", "tokens.npz", "preview.png"}
+    assert {p.name for p in gfile.parent.iterdir()} == {"garmage.npz", "tokens.npz", "preview.png", "garment.obj",
+                                                        "garment.json", "garment.glb", "pattern.json"}  # stitched, meshed
     # edit the generated garment: keep panels 0 and 2
     argv = ["edit", "--garment", str(gfile), "--prompt", "top, long sleeves", "--keep", "0,2", "--steps", "3",
             "--model", str(model), "--out", str(tmp_path / "e"), "--threads", "1"]
@@ -359,7 +363,7 @@ def test_cli_generate_pattern_and_edit(tiny_gen, toy_garment, tmp_path, capsys):
     assert res["kept"] == [0, 2]
     e_idx = json.loads((tmp_path / "e" / "index.json").read_text())
     t_old = np.load(gfile.parent / "tokens.npz")
-    t_new = np.load(tmp_path / "e" / e_idx["garments"][0]["files"][1])
+    t_new = np.load(tmp_path / "e" / named(e_idx["garments"][0]["files"], "tokens.npz"))
     np.testing.assert_array_equal(t_new["tokens"][[0, 2]], t_old["tokens"][[0, 2]])
     # bad inputs: one stderr line each, exit 2
     bad = tmp_path / "bad.dxf"

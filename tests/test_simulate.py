@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -279,6 +280,8 @@ def test_simulate_stage_writes_ssr_and_previews(tmp_path, corpus_garment):
     coarse = coarsen(hand, 0.04)
     assert rows[2]["particles"] == weld(coarse).n_particles < coarse.n_vertices  # read, coarsened, sewn
     assert (tmp_path / "out" / "previews" / "held-1.png").stat().st_size > 10_000
+    assert (tmp_path / "out" / "previews" / "generated-g0.png").stat().st_size > 10_000   # before/after drape
+    assert sorted(Path(a).name for a in rep.info["artifacts"]) == ["generated-g0.png", "held-1.png"]  # -> MLflow
     assert rep.info["metrics_files"]["metrics/simulate.json"]["ssr"] == m["ssr"]
     assert get("simulate").upstream() == ["rasterize", "generate"]
     assert ssr(rows) == np.mean([r["success"] for r in rows])

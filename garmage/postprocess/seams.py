@@ -309,7 +309,7 @@ def _sub_seam_breaks(sm: Seam, loops: list[list[Loop]], tol: float) -> list[tupl
                 t = (v - side.start) / d
                 cand.append((t, v, None) if which == 0 else (t, None, v))
     brk = [(0.0, sm.a.start, sm.b.start)]
-    for t, av, bv in sorted(cand):
+    for t, av, bv in sorted(cand, key=lambda c: c[0]):     # by t only (a/b exact may be None)
         tl = tol / max(sm.a.length, sm.b.length, 1e-12)
         if t < tl or t > 1.0 - tl:
             continue  # merged into a seam end
