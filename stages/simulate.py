@@ -157,10 +157,14 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
             failures.append((gid, one_line(e)))
             continue
         rs = []
-        for init in cfg.inits:
-            r = simulate_garment(g, init, body=body, settings=cfg.solver, thresholds=cfg.thresholds,
-                                 clearance=cfg.clearance)
-            rs.append(r)
+        try:
+            for init in cfg.inits:
+                rs.append(simulate_garment(g, init, body=body, settings=cfg.solver, thresholds=cfg.thresholds,
+                                           clearance=cfg.clearance))
+        except (ValueError, RuntimeError, AttributeError) as e:     # the batch goes on past one garment
+            failures.append((gid, one_line(e)))
+            continue
+        for init, r in zip(cfg.inits, rs):
             s = r.summary()
             s["source"] = "heldout"
             s["category"] = g.meta.category
@@ -182,7 +186,11 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
         except (ValueError, OSError) as e:
             failures.append((str(path), one_line(e)))
             continue
-        r = simulate_garment(g, "garmage", body=body, settings=cfg.solver, thresholds=cfg.thresholds)
+        try:
+            r = simulate_garment(g, "garmage", body=body, settings=cfg.solver, thresholds=cfg.thresholds)
+        except (ValueError, RuntimeError, AttributeError) as e:     # e.g. nothing left to drape: reported
+            failures.append((str(path), one_line(e)))
+            continue
         s = r.summary()
         s["source"] = "generated"
         s["file"] = str(path)

@@ -69,6 +69,9 @@ def pytest_configure(config: pytest.Config) -> None:
     _SERVER["state"] = state
     os.environ["GARMAGE_STATE"] = str(state / "state")
     os.environ["PREFECT_HOME"] = str(state / "prefect-client")
+    # warp's kernel cache is content-addressed, not state: every test (and the DAG runs they start) shares the
+    # checkout's, so newton's kernels compile once per checkout, not once per test session or subprocess
+    os.environ["WARP_CACHE_PATH"] = str(REPO / ".state" / "warp")
     os.environ["PREFECT_SERVER_ANALYTICS_ENABLED"] = "false"
     os.environ["PREFECT_LOGGING_LEVEL"] = "WARNING"
     os.environ["MLFLOW_TRACKING_URI"] = f"sqlite:///{state / 'mlflow.db'}"

@@ -79,6 +79,8 @@ def test_dvc_repro_then_noop(tmp_path):
     p["train_points"]["train"].update(steps=3, batch_size=4)
     p["evaluate"].update(points=64, nn_points=32, repeats=1, steps=2, cond_samples=1, garment_samples=2,
                          chamfer_samples=1000, iou_resolution=128)
+    p["simulate"].update(max_garments=1, max_generated=1, previews=1, particle_distance=0.04)   # h-sim: tiny drape
+    p["simulate"]["solver"].update(frames=4, substeps=2)
     (proj / "params.yaml").write_text(yaml.safe_dump(p))
     _run(["git", "init", "-q"], proj)
     _run([str(BIN / "dvc"), "init", "-q"], proj)
@@ -86,7 +88,7 @@ def test_dvc_repro_then_noop(tmp_path):
     trace = tmp_path / "trace"
     r1 = _run([str(BIN / "dvc"), "repro"], proj, GARMAGE_TRACE_IMPORTS=str(trace))
     for st in ("ingest", "rasterize", "train_vae", "encode", "embed_text", "train_sketch", "train_points", "train_dit",
-               "generate", "evaluate"):
+               "generate", "evaluate", "simulate"):
         assert f"Running stage '{st}'" in r1.stdout
     _check_code_deps(proj, trace)
     assert json.loads((proj / "metrics" / "jigsaw.json").read_text())["roundtrip"]["model"]["garments"] >= 1
@@ -96,6 +98,8 @@ def test_dvc_repro_then_noop(tmp_path):
     garment = json.loads((proj / "metrics" / "garment.json").read_text())             # h-export: garment files
     assert garment["gt"]["garments"] >= 1 and garment["gt"]["panel_iou_mean"] > 0.9
     assert list((proj / "outputs" / "generate").glob("*/garment.obj"))
+    sim = json.loads((proj / "metrics" / "simulate.json").read_text())                # h-sim: drape check
+    assert sim["garments"] + sim["generated_garments"] >= 1 and sim["particles_mean"] > 0
     idx = json.loads((proj / "data" / "garmages" / "index.json").read_text())
     assert sum(len(s["ids"]) for s in idx["shards"]) == 6
     man = json.loads((proj / "data" / "garments" / "manifest.json").read_text())

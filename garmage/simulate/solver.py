@@ -117,6 +117,8 @@ def drape(mesh: WeldedMesh, body_vertices: np.ndarray | None, body_faces: np.nda
     cache_dir : path, optional
         Warp kernel cache (default ``$WARP_CACHE_PATH``).
     """
+    if len(mesh.faces) == 0 or len(mesh.uv_faces) == 0:
+        raise ValueError("garmage.simulate.drape: the garment has no triangles left to drape")
     wp = load_warp(cache_dir)
     import newton
     from newton import Mesh
