@@ -163,6 +163,9 @@ def triangulate(points: np.ndarray, segments: np.ndarray, *, holes: np.ndarray |
         raise _bad(where, f"scale and max_area must be > 0, got {scale}, {max_area}")
     if keep_segments not in _KEEP:
         raise _bad(where, f"keep_segments must be one of {tuple(_KEEP)}, got {keep_segments!r}")
+    k = n - len(np.unique(P, axis=0))
+    if k:   # Triangle merges them and then leaves a vertex unused or, on some inputs, no triangle at all
+        raise _bad(where, f"{k} duplicate input points (every boundary point must be distinct)")
     center = P.mean(axis=0)
     flags = "p"
     if min_angle > 0:

@@ -74,5 +74,5 @@ def test_input_checks_and_errors():
         triangulate(sq, loop_segments(4), min_angle=40.0, where="panel 'x'")
     with pytest.raises(TriangulationError, match="segments must index"):
         triangulate(sq, [[0, 7]])
-    with pytest.raises(TriangulationError, match="unused vertices"):
-        triangulate(np.r_[sq, sq[:1]], loop_segments(4))                   # a duplicate point is dropped
+    with pytest.raises(TriangulationError, match="1 duplicate input points"):
+        triangulate(np.r_[sq, sq[:1]], loop_segments(4))                   # refused before Triangle merges it
