@@ -463,7 +463,8 @@ class Stitcher:
 def write_garment(folder: Path, g: dict[str, np.ndarray], gid: str, prompt: str, seed: int, sample: int,
                   stitcher: Stitcher | None = None, export=None, formats: Sequence[str] = DEFAULT_FORMATS,
                   body=None, **meta: Any) -> dict[str, Any]:
-    """``folder/<gid>/``: the garment files (:mod:`garmage.export`) + ``tokens.npz``. Returns the
+    """``folder/<gid>/``: the garment files (:mod:`garmage.export`) + ``tokens.npz`` (the preview draws
+    ``body``, default the avatar, loaded once per process). Returns the
     ``index.json`` fields of this garment: ``files`` (relative names), ``stitches``, ``error`` (``""`` when
     the post-processing succeeded), ``seconds`` per step (left out of ``index.json``)."""
     import time
@@ -471,6 +472,10 @@ def write_garment(folder: Path, g: dict[str, np.ndarray], gid: str, prompt: str,
     from garmage.export import ExportConfig, export_garmage, summary
     from garmage.modalities.preview import write_png
 
+    if body is None and "png" in formats:
+        from garmage.synthetic.body import get_body
+
+        body = get_body()
     d = folder / gid
     d.mkdir(parents=True, exist_ok=True)
     gm, m = garmage_of(g, gid, prompt, seed, sample, **meta)
@@ -505,15 +510,12 @@ def write_outputs(folder: Path, generator: GarmentGenerator, prompts: Sequence[s
     """Generate ``samples`` garments per prompt (prompt ``i`` seeded ``seeds[i]``) into ``folder``, stitched
     by ``stitcher`` and post-processed (``export``: a :class:`garmage.export.ExportConfig`); the
     ``index.json`` entries."""
-    from garmage.synthetic.body import get_body
-
-    body = get_body() if "png" in formats else None
     items = []
     for i, (p, s) in enumerate(zip(prompts, seeds)):
         gs, trunc = generator.generate([p] * samples, seed=s, steps=steps, guidance=guidance, sampler=sampler)
         for k, g in enumerate(gs):
             gid = f"{i:02d}-{slug(p)}-s{s}-{k}" if len(prompts) > 1 else f"{slug(p)}-s{s}-{k}"
-            info = write_garment(folder, g, gid, p, s, k, stitcher, export, formats, body,
+            info = write_garment(folder, g, gid, p, s, k, stitcher, export, formats,
                                  steps=steps, guidance=guidance, sampler=sampler)
             items.append({"id": gid, "prompt": p, "category": category_of(p), "seed": int(s), "sample": k,
                           "panels": int(len(g["images"])), "truncated": bool(trunc[k]), **info})
@@ -526,9 +528,6 @@ def write_conditioned(folder: Path, generator: GarmentGenerator, n: int, seed: i
                       export=None, formats: Sequence[str] = DEFAULT_FORMATS) -> list[dict[str, Any]]:
     """``n`` garments from any subset of a prompt, a sketch file and a point-cloud file into ``folder`` (as
     :func:`write_outputs`, stitched by ``stitcher``); the ``index.json`` entries name the condition files."""
-    from garmage.synthetic.body import get_body
-
-    body = get_body() if "png" in formats else None
     gs, trunc = generator.generate_from(n, prompt=prompt, sketch=sketch, points=points, seed=seed, steps=steps,
                                         guidance=guidance, sampler=sampler)
     given = {k: str(v) for k, v in (("sketch", sketch), ("points", points)) if v is not None}
@@ -536,7 +535,7 @@ def write_conditioned(folder: Path, generator: GarmentGenerator, n: int, seed: i
     items = []
     for k, g in enumerate(gs):
         gid = f"{slug(label)}-s{seed}-{k}"
-        info = write_garment(folder, g, gid, label, seed, k, stitcher, export, formats, body, steps=steps,
+        info = write_garment(folder, g, gid, label, seed, k, stitcher, export, formats, steps=steps,
                              guidance=guidance, sampler=sampler, **{f"{c}_file": v for c, v in given.items()})
         items.append({"id": gid, "prompt": prompt or "", **given, "seed": int(seed), "sample": k,
                       "panels": int(len(g["images"])), "truncated": bool(trunc), **info})

@@ -30,7 +30,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from stages.generate import GarmentGenerator, slug, write_garment
+from stages.generate import DEFAULT_FORMATS, GarmentGenerator, slug, write_garment
 
 __all__ = ["PatternResult", "pattern_garments", "garment_tokens", "edit_garment", "write_pattern_outputs",
            "write_edit_outputs", "parse_keep"]
@@ -179,13 +179,13 @@ def write_pattern_outputs(folder: Path, gen: GarmentGenerator, pattern, prompt: 
                           formats: Sequence[str] | None = None) -> list[dict[str, Any]]:
     """Garments for one pattern into ``folder/<garment>/`` (as ``garmage generate``: stitched by ``stitcher``,
     post-processed by ``export``); the ``index.json`` items."""
-    formats, body = _formats_body(formats)
+    formats = tuple(formats) if formats is not None else DEFAULT_FORMATS
     res = pattern_garments(gen, pattern, prompt, n=n, seed=seed, steps=steps, guidance=guidance, sampler=sampler)
     items = []
     text = prompt or pattern.caption or pattern.category
     for k, g in enumerate(res.garments):
         gid = f"{slug(pattern.id)}-s{seed}-{k}"
-        info = write_garment(folder, g, gid, text, seed, k, stitcher, export, formats, body, steps=steps,
+        info = write_garment(folder, g, gid, text, seed, k, stitcher, export, formats, steps=steps,
                              guidance=guidance, sampler=sampler, pattern=pattern.source or pattern.id,
                              pattern_panels=[p.id for p in pattern.panels], pattern_labels=pattern.labels,
                              prompted=bool(prompt))
@@ -200,7 +200,7 @@ def write_edit_outputs(folder: Path, gen: GarmentGenerator, garmage_path: str | 
                        formats: Sequence[str] | None = None) -> dict[str, Any]:
     """The edited garment into ``folder/<garment>/`` (stitched by ``stitcher``, post-processed by ``export``);
     its ``index.json`` item (with the kept panels)."""
-    formats, body = _formats_body(formats)
+    formats = tuple(formats) if formats is not None else DEFAULT_FORMATS
     tok, real = garment_tokens(gen, garmage_path)
     g, kept = edit_garment(gen, tok, real, prompt, keep=keep, tol=tol, seed=seed, steps=steps, guidance=guidance,
                            sampler=sampler)
@@ -208,20 +208,11 @@ def write_edit_outputs(folder: Path, gen: GarmentGenerator, garmage_path: str | 
     kept_idx = [int(i) for i in np.flatnonzero(kept[slots])]
     src = Path(garmage_path)
     gid = f"{slug(src.parent.name if src.name == 'garmage.npz' else src.stem)}-edit-{slug(prompt, 24)}-s{seed}"
-    info = write_garment(folder, g, gid, prompt, seed, 0, stitcher, export, formats, body, steps=steps,
+    info = write_garment(folder, g, gid, prompt, seed, 0, stitcher, export, formats, steps=steps,
                          guidance=guidance, sampler=sampler, edited_from=str(src), kept_panels=kept_idx,
                          keep_rule="given" if keep is not None else f"similar D+B within {tol} m")
     return {"id": gid, "prompt": prompt, "edited_from": str(src), "seed": int(seed), "kept_panels": kept_idx,
             "panels": int(len(g["images"])), **info}
-
-
-def _formats_body(formats: Sequence[str] | None):
-    """The export formats (default: generate's) and the avatar when a preview is drawn."""
-    from garmage.synthetic.body import get_body
-    from stages.generate import DEFAULT_FORMATS
-
-    formats = tuple(formats) if formats is not None else DEFAULT_FORMATS
-    return formats, (get_body() if "png" in formats else None)
 
 
 # ------------------------------------------------------------------ the pattern DiT (our addition)
