@@ -15,7 +15,7 @@ from prefect import flow
 
 from stages import registry
 from stages.params import load_params
-from tasks.cached import output_intact, stage_task
+from tasks.cached import output_intact, stage_task, warm_code_fingerprints
 
 
 @flow(name="garmage-pipeline", log_prints=True)
@@ -28,6 +28,7 @@ def garmage_pipeline(params_path: str = "params.yaml", root: str = ".",
     pp = pp if pp.is_absolute() else root_p / pp
     params = load_params(pp)
     wanted = set(_with_upstream(stages) if stages else [s.name for s in registry.STAGES])
+    warm_code_fingerprints([s.name for s in registry.STAGES if s.name in wanted])
     futures: dict[str, Any] = {}
     for spec in registry.STAGES:
         if spec.name in wanted:

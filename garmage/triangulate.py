@@ -120,9 +120,30 @@ def _bad(where: str, msg: str) -> TriangulationError:
     return TriangulationError(f"{where}: {msg}" if where else msg)
 
 
+#: Default bound on the triangles a call may produce (estimated before Triangle runs, see
+#: :func:`triangulate`): ~2e6 triangles is a 60 m² panel at a 10 mm edge, ~250 MB inside Triangle.
+MAX_TRIANGLES = 2_000_000
+
+
+def check_triangle_budget(points: np.ndarray, max_area: float | None, max_triangles: int | None,
+                          where: str = "") -> None:
+    """Raise :class:`TriangulationError` when a region spanning ``points`` (n, 2) would need more than
+    ``max_triangles`` triangles of area ``max_area`` (estimate ``2 * bbox_area / max_area``, an upper bound
+    of Triangle's count). Cheap (O(n)); run it before any O(n log n) or worse work on the outline."""
+    if max_area is None or max_triangles is None or len(points) == 0:
+        return
+    P = np.asarray(points, np.float64).reshape(-1, 2)
+    ext = P.max(axis=0) - P.min(axis=0)
+    est = 2.0 * float(ext[0]) * float(ext[1]) / float(max_area)
+    if est > max_triangles:
+        raise _bad(where, f"outline spans {ext[0]:.4g} x {ext[1]:.4g} units: about {est:.3g} triangles at "
+                          f"max_area {max_area:.3g}, over the limit of {max_triangles}")
+
+
 def triangulate(points: np.ndarray, segments: np.ndarray, *, holes: np.ndarray | None = None,
                 min_angle: float = 25.0, max_area: float | None = None, scale: float = 1.0,
-                keep_segments: str = "boundary", where: str = "") -> Triangulation:
+                keep_segments: str = "boundary", where: str = "",
+                max_triangles: int | None = MAX_TRIANGLES) -> Triangulation:
     """Constrained quality Delaunay triangulation of a planar straight-line graph.
 
     Parameters
@@ -143,6 +164,11 @@ def triangulate(points: np.ndarray, segments: np.ndarray, *, holes: np.ndarray |
         ``Y``: no Steiner points on boundary segments; ``YY``: none on any segment.
     where : str
         Prefix of error messages (e.g. ``"panel 'front'"``).
+    max_triangles : int, optional
+        Refuse, before Triangle runs, an input whose area bound asks for more triangles than this
+        (estimate ``2 * bbox_area / max_area``; None = no limit). A decoded panel metres or kilometres
+        wide (a diverged generator) otherwise makes Triangle allocate until the OOM killer stops the
+        process, taking the whole batch with it.
 
     Returns
     -------
@@ -166,6 +192,7 @@ def triangulate(points: np.ndarray, segments: np.ndarray, *, holes: np.ndarray |
     k = n - len(np.unique(P, axis=0))
     if k:   # Triangle merges them and then leaves a vertex unused or, on some inputs, no triangle at all
         raise _bad(where, f"{k} duplicate input points (every boundary point must be distinct)")
+    check_triangle_budget(P, max_area, max_triangles, where)
     center = P.mean(axis=0)
     flags = "p"
     if min_angle > 0:
@@ -211,7 +238,7 @@ def triangulate(points: np.ndarray, segments: np.ndarray, *, holes: np.ndarray |
 
 
 def triangulate_loops(loops: Sequence[np.ndarray], *, min_angle: float = 25.0, max_area: float | None = None,
-                      scale: float = 1.0, where: str = "") -> Triangulation:
+                      scale: float = 1.0, where: str = "", max_triangles: int | None = MAX_TRIANGLES) -> Triangulation:
     """Quality CDT of the region inside ``loops[0]`` and outside ``loops[1:]`` (holes).
 
     Each loop is ``(N_k, 2)``, closed implicitly, either orientation, simple (check with
@@ -226,4 +253,4 @@ def triangulate_loops(loops: Sequence[np.ndarray], *, min_angle: float = 25.0, m
     segs = np.concatenate([loop_segments(len(lp), int(s)) for lp, s in zip(loops, starts)])
     holes = np.array([interior_point(lp) for lp in loops[1:]]).reshape(-1, 2)
     return triangulate(np.concatenate(loops), segs, holes=holes, min_angle=min_angle, max_area=max_area,
-                       scale=scale, keep_segments="boundary", where=where)
+                       scale=scale, keep_segments="boundary", where=where, max_triangles=max_triangles)

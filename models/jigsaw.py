@@ -834,6 +834,11 @@ class StitchDecodeConfig:
         of those entries and is ~2x faster on 4,000 sewing points, certified by ``sparse_certify``).
     sparse_certify : with ``sparse_support < 120``, a dropped entry whose final probability reaches this
         sends the garment back to the exact support (:func:`models.matching.log_sinkhorn_sparse`).
+    candidates : the fast path's matching graph keeps each row's ``candidates`` most probable partners
+        (None = every entry above the floor). A row of the doubly stochastic matrix sums to 1, so at most
+        ``1 / min_prob`` of its entries can ever be a kept stitch; the rest only complete the assignment.
+        Near-uniform scores (an untrained or confused model) otherwise hand the matcher all n² entries
+        (~2.5 GB at 5,000 points).
     """
 
     cls_threshold: float = 0.5
@@ -844,6 +849,7 @@ class StitchDecodeConfig:
     sparse: bool = True
     sparse_support: float = 60.0
     sparse_certify: float | None = 1e-12
+    candidates: int | None = 32
 
     def __post_init__(self) -> None:
         if self.method not in MATCH_METHODS:
@@ -897,6 +903,21 @@ def _pairs_from_partner(partner: np.ndarray, prob: np.ndarray) -> tuple[np.ndarr
     return np.stack([key // n, key % n], 1).astype(np.int64), p.astype(np.float32)
 
 
+def _top_per_row(r: Tensor, c: Tensor, lp: Tensor, k: int) -> tuple[Tensor, Tensor, Tensor]:
+    """The ``k`` largest ``lp`` of each row of a row-major sparse matrix, still row-major sorted."""
+    if len(r) == 0 or int(torch.bincount(r).max()) <= k:
+        return r, c, lp
+    order = torch.argsort(lp, descending=True, stable=True)
+    order = order[torch.argsort(r[order], stable=True)]                  # by row, then lp descending
+    rs = r[order]
+    start = torch.zeros(int(rs.max()) + 2, dtype=torch.long, device=r.device)
+    start[1:] = torch.bincount(rs, minlength=int(rs.max()) + 1).cumsum(0)
+    rank = torch.arange(len(rs), device=r.device) - start[rs]
+    keep = order[rank < k]
+    keep = keep.sort().values                                             # back to row-major (r, c) order
+    return r[keep], c[keep], lp[keep]
+
+
 @torch.inference_mode()
 def predict_stitches(model: GarmageJigsaw, garments: Sequence[Any], decode: StitchDecodeConfig = StitchDecodeConfig(),
                      *, batch_size: int = 4, device: torch.device | str | None = None) -> list[StitchPrediction]:
@@ -935,6 +956,8 @@ def predict_stitches(model: GarmageJigsaw, garments: Sequence[Any], decode: Stit
                                                                decode.sparse_support, decode.sparse_certify)
                         cand = lp >= math.log(PROB_FLOOR)                          # the dense decoder's floor
                         r, c, lp = r[cand], c[cand], lp[cand]
+                        if decode.candidates is not None:
+                            r, c, lp = _top_per_row(r, c, lp, int(decode.candidates))
                         res = decode_matches_sparse(len(sel), r.cpu().numpy(), c.cpu().numpy(), lp.cpu().numpy(),
                                                     xyz, method=decode.method, min_prob=decode.min_prob,
                                                     max_length=decode.max_length)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import ast
 import hashlib
+import threading
 from functools import lru_cache
 from pathlib import Path
 
@@ -26,6 +27,12 @@ CODE_PACKAGES = ("garmage", "models", "stages")
 DAG_MODULES = ("stages.registry", "stages.params", "stages.deps")
 
 REPO = Path(__file__).resolve().parents[1]
+
+#: CPython 3.11 keeps ``ast``'s recursion-depth counter per interpreter, not per thread: two threads building
+#: ASTs at once (a flow's stage threads) can fail with ``SystemError: AST constructor recursion depth
+#: mismatch``. Every parse here holds this lock, and the flow computes all fingerprints before it starts a
+#: task (:func:`tasks.cached.warm_code_fingerprints`), so no stage thread parses while another compiles.
+_AST_LOCK = threading.Lock()
 
 
 def module_file(name: str, repo: Path = REPO) -> Path | None:
@@ -42,7 +49,9 @@ def module_file(name: str, repo: Path = REPO) -> Path | None:
 
 def _imports(path: Path, name: str, repo: Path) -> set[str]:
     """Repository modules imported anywhere in ``path`` (module ``name``)."""
-    tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+    src = path.read_text(encoding="utf-8")
+    with _AST_LOCK:
+        tree = ast.parse(src, str(path))
     is_pkg = path.name == "__init__.py"
     pkg = name if is_pkg else name.rpartition(".")[0]
     found: set[str] = set()

@@ -41,6 +41,24 @@ class EncodeConfig:
 TOKEN_LAYOUT = {"dims": (0, 2), "bbox_center": (2, 5), "bbox_half": (5, 8), "latent": (8, 72)}
 
 
+#: A channel's std is floored at this fraction of its group's RMS magnitude (:func:`token_std`).
+STD_FLOOR = 0.05
+
+
+def token_std(rows: np.ndarray, mean: np.ndarray) -> np.ndarray:
+    """Per-channel std of ``rows (n, 72)``, floored at :data:`STD_FLOOR` x the RMS magnitude of the channel's
+    group (:data:`TOKEN_LAYOUT`; at least 1e-6). A channel that barely varies in the training split (one
+    garment, or panels that share a size) would otherwise get a std near 0: the empty token ``-mean / std``
+    and any step off the training value then sit 1e5-1e6 units away, the DiT's loss is ~1e11 and what it
+    samples decodes to panels kilometres wide. On a real corpus the floor is far below every std."""
+    std = rows.std(0)
+    out = std.copy()
+    for lo, hi in TOKEN_LAYOUT.values():
+        rms = float(np.sqrt(np.mean(std[lo:hi] ** 2 + mean[lo:hi] ** 2)))
+        out[lo:hi] = np.maximum(std[lo:hi], max(STD_FLOOR * rms, 1e-6))
+    return out
+
+
 def encode(cfg: EncodeConfig, vae_dir: str | os.PathLike, garmages_dir: str | os.PathLike,
            out_dir: str | os.PathLike) -> StageReport:
     """Encode every garment into padded, normalised 72-d panel tokens; see the module docstring."""
@@ -82,7 +100,7 @@ def encode(cfg: EncodeConfig, vae_dir: str | os.PathLike, garmages_dir: str | os
     if len(train_rows) == 0:
         train_rows = raw[mask]
     mean = train_rows.astype(np.float64).mean(0)
-    std = np.maximum(train_rows.astype(np.float64).std(0), 1e-6)
+    std = token_std(train_rows.astype(np.float64), mean)
     tokens = np.where(mask[..., None], (raw - mean) / std, 0.0).astype(np.float32)
     with staged_output(out_dir, "encode") as tmp:
         from garmage.io.atomic import atomic_path

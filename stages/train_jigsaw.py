@@ -453,14 +453,24 @@ def load_jigsaw(checkpoint_dir: str | os.PathLike):
     return load_weights(model, d).eval()
 
 
+#: Boundary points one garment may give the Jigsaw at inference. The release trains on 2,500; a real garment
+#: at 1 cm has ~1,000-4,000. More (a generated garment whose 3D box is metres wide, or a speckled alpha) is
+#: re-extracted at a coarser spacing: the model's global attention and the Sinkhorn support grow as n²
+#: (near-uniform scores keep every entry: ~60 B each), so 5,000 points bound one garment at ~1.5 GB.
+MAX_INFERENCE_POINTS = 5000
+
+
 def stitch_garmage(model, images: np.ndarray, bbox: np.ndarray, decode=None, *, spacing: float = 0.01,
-                   threshold: float | None = None, smooth_px: int = 2, device: str = "cpu") -> tuple[np.ndarray, np.ndarray, int]:
+                   threshold: float | None = None, smooth_px: int = 2, device: str = "cpu",
+                   max_points: int = MAX_INFERENCE_POINTS) -> tuple[np.ndarray, np.ndarray, int]:
     """Predict the stitches of one Garmage (any resolution; its stored stitches are not read).
 
     images : (N, R, R, 4) float32 — normalised xyz + alpha; bbox : (N, 6) float64 — centre, half-extent.
     threshold : inside threshold of the boundary extraction (default ``INSIDE = 0.5``: generated and
         ground-truth Garmages alike).
     smooth_px : loop smoothing before resampling (:func:`garmage.sewing_transfer.extract_smoothed_boundary_points`).
+    max_points : more boundary points than this at ``spacing`` are re-extracted at the spacing that gives
+        about ``max_points`` (:data:`MAX_INFERENCE_POINTS`).
     Returns ``stitches (M, 2, 2) float32`` (panel–pixel domain), ``stitch_prob (M,) float32`` and the
     number of boundary points.
     """
@@ -477,8 +487,15 @@ def stitch_garmage(model, images: np.ndarray, bbox: np.ndarray, decode=None, *, 
     if not (np.isfinite(images).all() and np.isfinite(bbox).all()):
         raise ValueError("images or bbox hold non-finite values")
     g = SimpleNamespace(images=images, bbox=bbox, n_panels=len(images), resolution=images.shape[1])
-    bp = extract_smoothed_boundary_points(g, spacing, threshold=INSIDE if threshold is None else threshold,
-                                          smooth_px=smooth_px)
+    thr = INSIDE if threshold is None else threshold
+    bp = extract_smoothed_boundary_points(g, spacing, threshold=thr, smooth_px=smooth_px)
+    for _ in range(4):   # arc length scales with the spacing, so one re-extraction nearly always suffices
+        if len(bp.xyz) <= max_points:
+            break
+        spacing *= 1.05 * len(bp.xyz) / max_points
+        bp = extract_smoothed_boundary_points(g, spacing, threshold=thr, smooth_px=smooth_px)
+    if len(bp.xyz) > max_points:
+        raise ValueError(f"{len(bp.xyz)} boundary points at a {spacing:.3g} m spacing, over max_points={max_points}")
     n = len(bp.xyz)
     if n < 2:
         return np.zeros((0, 2, 2), np.float32), np.zeros(0, np.float32), n

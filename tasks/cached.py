@@ -31,6 +31,13 @@ def code_fingerprint(stage: str) -> str:
     return _closure_fingerprint(registry.get(stage).module)
 
 
+def warm_code_fingerprints(stages: list[str]) -> None:
+    """Parse every stage's import closure now, on the calling thread, before any stage thread runs: the
+    tasks' key functions then only hash files and never build an AST beside a stage that compiles code."""
+    for s in stages:
+        code_fingerprint(s)
+
+
 def stage_key(stage: str, params_section: dict[str, Any], inputs: list[str], out: str, code: str,
               kwargs: dict[str, Any] | None = None) -> str:
     """Cache key of one stage run: params, input content, output path, code and call arguments."""

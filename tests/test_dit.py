@@ -270,3 +270,18 @@ def test_tiny_dit_learns_two_conditioned_clusters():
     thr = latent_var_threshold(stats.denormalise(torch.from_numpy(tok)).numpy(), mask)
     n_out = keep_mask(torch.from_numpy(out), stats, latent_var=thr).sum(1).numpy()
     assert n_out[k:].mean() - n_out[:k].mean() > 2.0, n_out
+
+
+def test_token_std_floors_channels_that_do_not_vary():
+    from stages.encode import STD_FLOOR, TOKEN_LAYOUT, token_std
+
+    rng = np.random.default_rng(0)
+    rows = rng.normal(0, 1, (200, 72))
+    rows[:, 0:2] = [0.6, 0.4]                    # every panel the same 2D size: std 0
+    rows[:, 2:5] = rng.normal(0, 0.3, (200, 3))
+    mean = rows.mean(0)
+    s = token_std(rows, mean)
+    assert np.allclose(s[2:], rows.std(0)[2:])  # real spreads are untouched
+    lo, hi = TOKEN_LAYOUT["dims"]
+    assert np.allclose(s[lo:hi], STD_FLOOR * np.sqrt(np.mean(mean[lo:hi] ** 2)))
+    assert np.abs(-mean / s).max() < np.sqrt(2) / STD_FLOOR   # the empty token stays within ~28 units

@@ -224,3 +224,19 @@ def test_fast_inference_path_equals_the_dense_reference(garments, method):
         assert np.array_equal(p.pairs, q.pairs) and np.array_equal(p.partner, q.partner)
         assert np.allclose(p.stitch_prob, q.stitch_prob, atol=1e-5)
         assert np.array_equal(p.stitches, q.stitches)
+
+
+def test_top_per_row_keeps_the_k_largest_in_row_major_order():
+    from models.jigsaw import _top_per_row
+
+    rng = np.random.default_rng(0)
+    n = 50
+    dense = rng.normal(size=(n, n))
+    keep = rng.random((n, n)) < 0.6
+    r, c = np.nonzero(keep)
+    lp = dense[r, c]
+    R, C, L = (x.numpy() for x in _top_per_row(torch.as_tensor(r), torch.as_tensor(c), torch.as_tensor(lp), 5))
+    assert (np.diff(R * n + C) > 0).all()                                 # unique, row-major
+    for i in range(n):
+        row = np.sort(dense[i][keep[i]])[::-1][:5]
+        np.testing.assert_allclose(np.sort(L[R == i])[::-1], row)

@@ -52,3 +52,21 @@ def test_jigsaw_registry_gate_and_pyfunc(tmp_path: Path, monkeypatch):
     assert out["stitches"].shape[1:] == (2, 2) and (out["stitches"] < 3).all()
     with pytest.raises(Exception):
         loaded.predict({"images": x["images"][..., :3], "bbox": x["bbox"]})
+
+
+def test_stitch_garmage_bounds_the_points_of_a_huge_garment():
+    """A generated garment whose 3D box is 200x too large would give the Jigsaw ~n² memory: its boundary is
+    re-extracted at a coarser spacing so that it stays within max_points."""
+    from models.jigsaw import GarmageJigsaw, StitchDecodeConfig, jigsaw_config
+    from stages.train_jigsaw import stitch_garmage
+    from tasks.jigsaw_registry import _example
+
+    torch.manual_seed(0)
+    model = GarmageJigsaw(jigsaw_config("tiny"))
+    dec = StitchDecodeConfig(cls_threshold=0.0, min_prob=0.0, max_length=None)
+    x = _example()
+    _, _, n0 = stitch_garmage(model, x["images"], x["bbox"], dec, threshold=0.5)
+    bbox = x["bbox"].copy()
+    bbox[:, 3:] *= 200.0
+    st, _, n = stitch_garmage(model, x["images"], bbox, dec, threshold=0.5, max_points=max(20, n0 // 2))
+    assert n0 // 4 <= n <= max(20, n0 // 2) and st.shape[1:] == (2, 2)

@@ -200,3 +200,20 @@ def test_empty_panel_is_skipped_and_its_stitches_dropped(toy):
     r = reconstruct(Garmage(**{**G.__dict__, "images": img}), particle_distance=0.02, min_angle=20)
     assert [p.id for p in r.garment.panels] == ["back"] and len(r.garment.stitches) == 0
     assert r.skipped and r.skipped[0][0] == 0 and list(r.source_index) == [1]
+
+
+def test_a_panel_kilometres_wide_is_skipped_not_meshed(toy):
+    """A diverged generator's panel (dims x 2000) is refused by the triangle budget in well under a second;
+    the rest of the garment is rebuilt."""
+    import time
+
+    from garmage.garmage_image import Garmage
+
+    g, G = toy
+    dims = G.dims.copy()
+    dims[0] *= 2000.0
+    t0 = time.perf_counter()
+    r = reconstruct(Garmage(**{**G.__dict__, "dims": dims}), particle_distance=0.01, min_angle=20)
+    assert time.perf_counter() - t0 < 20.0
+    assert [p.id for p in r.garment.panels] == ["back"]
+    assert r.skipped[0][0] == 0 and "over the limit" in r.skipped[0][1]

@@ -76,3 +76,17 @@ def test_input_checks_and_errors():
         triangulate(sq, [[0, 7]])
     with pytest.raises(TriangulationError, match="1 duplicate input points"):
         triangulate(np.r_[sq, sq[:1]], loop_segments(4))                   # refused before Triangle merges it
+
+
+def test_an_outline_that_would_need_too_many_triangles_is_refused_before_triangle_runs():
+    import time
+
+    big = circle(64, 500.0)                      # a 1 km wide "panel" (a diverged generator) at a 10 mm edge
+    t0 = time.perf_counter()
+    with pytest.raises(TriangulationError, match=r"panel 'p0'.*triangles.*over the limit of 2000000"):
+        triangulate_loops([big], max_area=6.5e-5, scale=0.01, where="panel 'p0'")
+    assert time.perf_counter() - t0 < 1.0
+    tri = triangulate_loops([circle(64, 0.5)], max_area=6.5e-5, scale=0.01)   # a 1 m disc: ~25k, allowed
+    assert 15_000 < len(tri.faces) < 60_000
+    with pytest.raises(TriangulationError, match="over the limit of 1000"):
+        triangulate(circle(64, 0.5), loop_segments(64, 0), max_area=6.5e-5, scale=0.01, max_triangles=1000)

@@ -30,7 +30,7 @@ class MeshError(ValueError):
 
 
 def triangulate_panel(loops: list[np.ndarray], *, max_edge: float, min_angle: float,
-                      where: str = "") -> tuple[np.ndarray, np.ndarray]:
+                      where: str = "", max_triangles: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Quality CDT of a panel outline through :func:`garmage.triangulate.triangulate_loops`.
 
     Parameters
@@ -43,6 +43,9 @@ def triangulate_panel(loops: list[np.ndarray], *, max_edge: float, min_angle: fl
         Triangle's quality bound in degrees (at most 34).
     where : str
         Prefix of error messages.
+    max_triangles : int, optional
+        Refuse (before Triangle runs) an outline that would need more triangles than this; default
+        :data:`garmage.triangulate.MAX_TRIANGLES`.
 
     Returns
     -------
@@ -56,18 +59,24 @@ def triangulate_panel(loops: list[np.ndarray], *, max_edge: float, min_angle: fl
     MeshError
         A self-crossing outline or a failed triangulation (one line).
     """
-    from garmage.triangulate import TriangulationError, first_crossing, triangulate_loops
+    from garmage.triangulate import (MAX_TRIANGLES, TriangulationError, check_triangle_budget, first_crossing,
+                                     triangulate_loops)
 
     if not 0 <= min_angle <= 34:
         raise MeshError(f"{where}: min_angle must be in [0, 34] degrees, got {min_angle}")
+    d = float(max_edge)
+    limit = MAX_TRIANGLES if max_triangles is None else max_triangles
+    try:
+        check_triangle_budget(np.concatenate(loops), 1.5 * math.sqrt(3.0) / 4.0 * d * d, limit, where)
+    except TriangulationError as e:
+        raise MeshError(str(e)) from None
     for k, lp in enumerate(loops):
         hit = first_crossing(lp)
         if hit is not None:
             raise MeshError(f"{where}: outline loop {k} crosses itself (segments {hit[0]} and {hit[1]})")
-    d = float(max_edge)
     try:
         tri = triangulate_loops(loops, min_angle=min_angle, max_area=1.5 * math.sqrt(3.0) / 4.0 * d * d, scale=d,
-                                where=where)
+                                where=where, max_triangles=limit)
     except TriangulationError as e:
         raise MeshError(str(e)) from None
     return tri.vertices, tri.faces
