@@ -8,7 +8,8 @@ success checks. Prints one JSON line per drape (particles, wall seconds, failed 
 SSR (a) and (b), per-check failure counts, particles and seconds per garment. The paper reports 91.41 %
 (Garmage init) vs 59.38 % (rigid placement) with Style3D's commercial simulator at 6 mm.
 
-Run: ``PYTHONPATH=. python benchmarks/bench_ssr.py [--garments 50 --garmages data/garmages --frames 30]``
+Run: ``PYTHONPATH=. python benchmarks/bench_ssr.py [--garments 50 --garmages data/garmages --frames 30]
+[--jigsaw checkpoints/jigsaw] [--inits garmage]`` (``--jigsaw``: the predicted stitches instead of the ground truth's).
 (warp's kernels compile once into ``WARP_CACHE_PATH`` = ``.state/warp`` of the checkout, via ``tasks.env``).
 """
 
@@ -31,6 +32,9 @@ def main() -> None:
     ap.add_argument("--particle-distance", type=float, default=0.03)
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--out", default="", help="also write the report (JSON) here")
+    ap.add_argument("--jigsaw", default="", help="a train_jigsaw output folder: stitch every garment with the "
+                    "Jigsaw's predicted stitches (on its ground-truth Garmage) instead of the ground truth's")
+    ap.add_argument("--inits", default="garmage,rigid", help="comma-separated initialisations to drape")
     args = ap.parse_args()
 
     from garmage.postprocess.assemble import reconstruct
@@ -42,15 +46,26 @@ def main() -> None:
     ids = (ds.ids("test") + ds.ids("val") + ds.ids("train"))[:args.garments]
     held = set(ds.ids("test") + ds.ids("val"))
     body = get_body()
+    inits = tuple(x for x in args.inits.split(",") if x)
+    model = None
+    if args.jigsaw:
+        from models.jigsaw import StitchDecodeConfig
+        from stages.train_jigsaw import load_jigsaw, stitch_garmage
+
+        model = load_jigsaw(args.jigsaw)
     settings = SolverSettings(frames=args.frames)
     rep = Report()
     rows: list[dict] = []
     t0 = time.perf_counter()
     for gid in ids:
         a = time.perf_counter()
-        g = reconstruct(ds.get(gid).garmage, particle_distance=args.particle_distance, min_angle=25.0).garment
+        G = ds.get(gid).garmage
+        st = None
+        if model is not None:   # the Jigsaw's stitches replace the ground truth's
+            st, _, _ = stitch_garmage(model, G.images, G.bbox, StitchDecodeConfig())
+        g = reconstruct(G, st, particle_distance=args.particle_distance, min_angle=25.0).garment
         t_rec = time.perf_counter() - a
-        for init in ("garmage", "rigid"):
+        for init in inits:
             r = simulate_garment(g, init, body=body, settings=settings)
             s = r.summary()
             row = {"garment": gid, "split": "heldout" if gid in held else "train", "category": g.meta.category,
@@ -63,19 +78,21 @@ def main() -> None:
                    "seam_stretch": round(s["measures"].get("seam_stretch", float("nan")), 3)}
             rows.append(row)
             print(json.dumps(row), flush=True)
-    by = {i: [r for r in rows if r["init"] == i] for i in ("garmage", "rigid")}
+    by = {i: [r for r in rows if r["init"] == i] for i in inits}
     rep["garments"] = len(ids)
     rep["heldout_garments"] = sum(1 for g in ids if g in held)
     rep["particle_distance_m"] = args.particle_distance
     rep["frames"] = args.frames
-    rep["ssr_garmage_init"] = ssr(by["garmage"])
-    rep["ssr_rigid_placement"] = ssr(by["rigid"])
+    rep["stitches"] = f"jigsaw {args.jigsaw}" if model is not None else "ground truth"
+    for i, key in (("garmage", "ssr_garmage_init"), ("rigid", "ssr_rigid_placement")):
+        if i in by:
+            rep[key] = ssr(by[i])
     rep["ssr_heldout_only"] = {i: ssr([r for r in by[i] if r["split"] == "heldout"]) for i in by}
     rep["failures_by_check"] = {i: {c: sum(c in r["failed"] for r in by[i]) for c in
                                     ("penetration", "seams", "slide", "self_intersection", "finite")} for i in by}
     rep["ssr_by_category"] = {i: {c: ssr([r for r in by[i] if r["category"] == c])
                                   for c in sorted({r["category"] for r in by[i]})} for i in by}
-    rep["particles_mean"] = float(np.mean([r["particles"] for r in by["garmage"]]))
+    rep["particles_mean"] = float(np.mean([r["particles"] for r in rows]))
     rep["particles_range"] = [int(min(r["particles"] for r in rows)), int(max(r["particles"] for r in rows))]
     rep["seconds_per_drape_mean"] = {i: float(np.mean([r["seconds"] for r in by[i]])) for i in by}
     rep["wall_seconds_total"] = time.perf_counter() - t0
