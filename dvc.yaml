@@ -139,6 +139,7 @@ stages:
     - models/__init__.py
     - models/data.py
     - models/train.py
+    - models/train_config.py
     - models/vae.py
     - stages/__init__.py
     - stages/common.py
@@ -195,6 +196,7 @@ stages:
     - models/__init__.py
     - models/data.py
     - models/train.py
+    - models/train_config.py
     - models/vae.py
     - stages/__init__.py
     - stages/common.py
@@ -243,6 +245,7 @@ stages:
     - models/matching.py
     - models/point_ops.py
     - models/train.py
+    - models/train_config.py
     - models/vae.py
     - stages/__init__.py
     - stages/common.py
@@ -314,6 +317,7 @@ stages:
     - models/data.py
     - models/text.py
     - models/train.py
+    - models/train_config.py
     - models/vae.py
     - stages/__init__.py
     - stages/common.py
@@ -363,6 +367,7 @@ stages:
     - models/point_ops.py
     - models/sketch_encoder.py
     - models/train.py
+    - models/train_config.py
     - models/vae.py
     - stages/__init__.py
     - stages/common.py
@@ -426,6 +431,7 @@ stages:
     - models/point_ops.py
     - models/sketch_encoder.py
     - models/train.py
+    - models/train_config.py
     - models/vae.py
     - stages/__init__.py
     - stages/common.py
@@ -496,6 +502,7 @@ stages:
     - models/sketch_encoder.py
     - models/text.py
     - models/train.py
+    - models/train_config.py
     - models/vae.py
     - stages/__init__.py
     - stages/common.py
@@ -598,6 +605,7 @@ stages:
     - models/sketch_encoder.py
     - models/text.py
     - models/train.py
+    - models/train_config.py
     - models/vae.py
     - stages/__init__.py
     - stages/common.py
@@ -700,6 +708,7 @@ stages:
     - models/sketch_encoder.py
     - models/text.py
     - models/train.py
+    - models/train_config.py
     - models/vae.py
     - stages/__init__.py
     - stages/common.py

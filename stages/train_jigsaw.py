@@ -46,7 +46,7 @@ import numpy as np
 
 from garmage.config import ConfigError, check_device, to_dict
 from garmage.io.atomic import atomic_write_json
-from models.train import TrainConfig
+from models.train_config import TrainConfig
 from stages.common import StageReport, staged_output, write_manifest
 
 KINDS = ("clean", "roundtrip", "silhouette")
