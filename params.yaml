@@ -248,7 +248,7 @@ simulate:
     substeps: 5
     iterations: 4
     linear_iterations: 10
-    density: 0.3                 # kg/m^2
+    density: 0.3                 # kg/m^2 (stretch stiffness 1e3/1e3/1e2: SolverSettings.tri_aniso_ke, 10x the example)
     contact_ke: 1000.0           # cloth-body contact stiffness (newton example: 10; sank 60 mm into our avatar)
     contact_mu: 0.2
   thresholds:                    # the paper gives none; each is justified in garmage/simulate/checks.py

@@ -35,6 +35,8 @@ def main() -> None:
     ap.add_argument("--jigsaw", default="", help="a train_jigsaw output folder: stitch every garment with the "
                     "Jigsaw's predicted stitches (on its ground-truth Garmage) instead of the ground truth's")
     ap.add_argument("--inits", default="garmage,rigid", help="comma-separated initialisations to drape")
+    ap.add_argument("--stretch-ke", type=float, default=0.0,
+                    help="weft/warp stretch stiffness (shear = a tenth of it); 0 = SolverSettings' default")
     args = ap.parse_args()
 
     from garmage.postprocess.assemble import reconstruct
@@ -54,6 +56,10 @@ def main() -> None:
 
         model = load_jigsaw(args.jigsaw)
     settings = SolverSettings(frames=args.frames)
+    if args.stretch_ke > 0:
+        from dataclasses import replace
+
+        settings = replace(settings, tri_aniso_ke=(args.stretch_ke, args.stretch_ke, args.stretch_ke / 10.0))
     rep = Report()
     rows: list[dict] = []
     t0 = time.perf_counter()
@@ -83,6 +89,7 @@ def main() -> None:
     rep["heldout_garments"] = sum(1 for g in ids if g in held)
     rep["particle_distance_m"] = args.particle_distance
     rep["frames"] = args.frames
+    rep["tri_aniso_ke"] = list(settings.tri_aniso_ke)
     rep["stitches"] = f"jigsaw {args.jigsaw}" if model is not None else "ground truth"
     for i, key in (("garmage", "ssr_garmage_init"), ("rigid", "ssr_rigid_placement")):
         if i in by:
