@@ -26,6 +26,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Sequence
 
+import math
+
 import numpy as np
 
 __all__ = ["Triangulation", "TriangulationError", "triangulate", "triangulate_loops", "loop_segments",
@@ -125,19 +127,26 @@ def _bad(where: str, msg: str) -> TriangulationError:
 MAX_TRIANGLES = 2_000_000
 
 
+def edge_area_bound(edge: float) -> float:
+    """Triangle's ``max_area`` for a target edge length: 1.5 equilateral triangles of side ``edge``."""
+    return 1.5 * math.sqrt(3.0) / 4.0 * float(edge) ** 2
+
+
 def check_triangle_budget(points: np.ndarray, max_area: float | None, max_triangles: int | None,
-                          where: str = "") -> None:
+                          where: str = "") -> float:
     """Raise :class:`TriangulationError` when a region spanning ``points`` (n, 2) would need more than
     ``max_triangles`` triangles of area ``max_area`` (estimate ``2 * bbox_area / max_area``, an upper bound
-    of Triangle's count). Cheap (O(n)); run it before any O(n log n) or worse work on the outline."""
-    if max_area is None or max_triangles is None or len(points) == 0:
-        return
+    of Triangle's count); return the estimate (0 without ``max_area`` or points). Cheap (O(n)); run it before
+    any O(n log n) or worse work on the outline. ``max_triangles`` None = estimate only."""
+    if max_area is None or len(points) == 0:
+        return 0.0
     P = np.asarray(points, np.float64).reshape(-1, 2)
     ext = P.max(axis=0) - P.min(axis=0)
     est = 2.0 * float(ext[0]) * float(ext[1]) / float(max_area)
-    if est > max_triangles:
+    if max_triangles is not None and est > max_triangles:
         raise _bad(where, f"outline spans {ext[0]:.4g} x {ext[1]:.4g} units: about {est:.3g} triangles at "
                           f"max_area {max_area:.3g}, over the limit of {max_triangles}")
+    return est
 
 
 def triangulate(points: np.ndarray, segments: np.ndarray, *, holes: np.ndarray | None = None,

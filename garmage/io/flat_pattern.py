@@ -30,7 +30,7 @@ import numpy as np
 from garmage.garment import LABELS, Garment
 from garmage.io.obj import FormatError
 from garmage.mesh import boundary_loops, triangle_areas_2d
-from garmage.triangulate import TriangulationError, first_crossing, polygon_area, triangulate_loops
+from garmage.triangulate import TriangulationError, edge_area_bound, first_crossing, polygon_area, triangulate_loops
 
 __all__ = ["FlatPanel", "FlatPattern", "flat_from_garment", "read_flat_pattern", "read_garmentcode_pattern",
            "read_obj_pattern", "panel_mesh", "PATTERN_SUFFIXES"]
@@ -128,7 +128,7 @@ def panel_mesh(p: FlatPanel, spacing: float = 0.01) -> tuple[np.ndarray, np.ndar
     the outline (Triangle, no Steiner points on the boundary, interior triangles about ``spacing`` wide)."""
     if p.uv is not None and p.faces is not None:
         return p.uv, p.faces
-    tri = triangulate_loops([p.outline], min_angle=20.0, max_area=1.5 * np.sqrt(3) / 4 * spacing ** 2,
+    tri = triangulate_loops([p.outline], min_angle=20.0, max_area=edge_area_bound(spacing),
                             where=f"panel {p.id!r}")
     return tri.vertices, tri.faces
 

@@ -105,7 +105,7 @@ from garmage.garment import Garment, GarmentError, GarmentMeta, Panel, dedupe_st
 from garmage.io.obj import FormatError
 from garmage.io.safe import read_bytes
 from garmage.labels import guess_category, guess_panel_label
-from garmage.triangulate import TriangulationError, first_crossing, polygon_area, triangulate_loops
+from garmage.triangulate import TriangulationError, edge_area_bound, first_crossing, polygon_area, triangulate_loops
 
 __all__ = [
     "read_garmentcode",
@@ -592,7 +592,7 @@ def _triangulate(loop: np.ndarray, spacing: float, min_angle: float, where: str)
     shared wrapper :func:`garmage.triangulate.triangulate_loops`: ``uv (n, 2)`` with ``uv[:N] = loop``
     exactly, then interior points; ``faces (f, 3)`` counter-clockwise."""
     try:
-        tri = triangulate_loops([loop], min_angle=min_angle, max_area=1.5 * math.sqrt(3.0) / 4.0 * spacing ** 2,
+        tri = triangulate_loops([loop], min_angle=min_angle, max_area=edge_area_bound(spacing),
                                 scale=spacing, where=where)
     except TriangulationError as e:
         raise _bad(str(e)) from None

@@ -30,7 +30,7 @@ from garmage.postprocess.mesh import MeshError, lift_to_3d, triangulate_panel
 from garmage.postprocess.seams import (Resampled, Seam, cluster_seams, locate_ends, resample_boundary,
                                        resolve_overlaps, snap_to_corners)
 from garmage.postprocess.vectorize import Loop, vectorize_loop
-from garmage.triangulate import TriangulationError, check_triangle_budget
+from garmage.triangulate import TriangulationError, check_triangle_budget, edge_area_bound
 
 #: Triangles one garment may use in total: each panel's CDT is refused before it runs when it would exceed
 #: what is left (a real garment at a 10 mm particle distance has ~10-60k; a diverged generator's panels
@@ -116,8 +116,9 @@ def reconstruct(g: Garmage, stitches: np.ndarray | None = None, *, particle_dist
     kept: list[int] = []
     px_of: list[float] = []
     skipped: list[tuple[int, str]] = []
-    max_area = 1.5 * np.sqrt(3.0) / 4.0 * particle_distance ** 2    # the CDT's area bound (.mesh)
+    max_area = edge_area_bound(particle_distance)                   # the CDT's area bound (.mesh)
     est_budget = MAX_GARMENT_TRIANGLES
+    where = [f"panel {g.panel_ids[i] if i < len(g.panel_ids) else i!r}" for i in range(g.n_panels)]
     for i in range(g.n_panels):
         a = time.perf_counter()
         fr = frame_of(g, i)
@@ -128,12 +129,10 @@ def reconstruct(g: Garmage, stitches: np.ndarray | None = None, *, particle_dist
             skipped.append((i, f"no pixel with alpha >= {alpha_threshold}"))
             continue
         try:   # before seams are resampled: a huge panel would give its seam partners as many points
-            check_triangle_budget(pc.outer, max_area, est_budget, f"panel {g.panel_ids[i] if i < len(g.panel_ids) else i!r}")
+            est_budget -= int(check_triangle_budget(pc.outer, max_area, est_budget, where[i]))
         except TriangulationError as e:
             skipped.append((i, str(e)))
             continue
-        ext = pc.outer.max(axis=0) - pc.outer.min(axis=0)
-        est_budget -= int(2.0 * ext[0] * ext[1] / max_area)
         px = float(pc.pixel_size.max())
         kw = dict(step=px / 2.0, window=window_px * px, corner_angle=corner_angle)
         loops.append([vectorize_loop(pc.outer, **kw)] + [vectorize_loop(h, hole=True, **kw) for h in pc.holes])
@@ -177,8 +176,7 @@ def reconstruct(g: Garmage, stitches: np.ndarray | None = None, *, particle_dist
         nb = sum(len(x) for x in bnd)
         try:
             uv, faces = triangulate_panel(bnd, max_edge=particle_distance, min_angle=min_angle,
-                                          where=f"panel {g.panel_ids[i] if i < len(g.panel_ids) else i!r}",
-                                          max_triangles=budget)
+                                          where=where[i], max_triangles=budget)
             budget -= len(faces)
         except MeshError as e:
             skipped.append((i, str(e)))

@@ -16,8 +16,6 @@ are mapped to metres by the panel's box. 2D and 3D therefore share the vertex or
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from garmage.frames import PanelFrame
@@ -59,24 +57,24 @@ def triangulate_panel(loops: list[np.ndarray], *, max_edge: float, min_angle: fl
     MeshError
         A self-crossing outline or a failed triangulation (one line).
     """
-    from garmage.triangulate import (MAX_TRIANGLES, TriangulationError, check_triangle_budget, first_crossing,
-                                     triangulate_loops)
+    from garmage.triangulate import (MAX_TRIANGLES, TriangulationError, check_triangle_budget, edge_area_bound,
+                                     first_crossing, triangulate_loops)
 
     if not 0 <= min_angle <= 34:
         raise MeshError(f"{where}: min_angle must be in [0, 34] degrees, got {min_angle}")
     d = float(max_edge)
-    limit = MAX_TRIANGLES if max_triangles is None else max_triangles
-    try:
-        check_triangle_budget(np.concatenate(loops), 1.5 * math.sqrt(3.0) / 4.0 * d * d, limit, where)
+    area = edge_area_bound(d)
+    try:   # first: the self-crossing test below is O(n log n) or worse on a huge outline
+        check_triangle_budget(np.concatenate(loops), area, MAX_TRIANGLES if max_triangles is None else max_triangles,
+                              where)
     except TriangulationError as e:
         raise MeshError(str(e)) from None
     for k, lp in enumerate(loops):
         hit = first_crossing(lp)
         if hit is not None:
             raise MeshError(f"{where}: outline loop {k} crosses itself (segments {hit[0]} and {hit[1]})")
-    try:
-        tri = triangulate_loops(loops, min_angle=min_angle, max_area=1.5 * math.sqrt(3.0) / 4.0 * d * d, scale=d,
-                                where=where, max_triangles=limit)
+    try:   # the same points and bound were checked above
+        tri = triangulate_loops(loops, min_angle=min_angle, max_area=area, scale=d, where=where, max_triangles=None)
     except TriangulationError as e:
         raise MeshError(str(e)) from None
     return tri.vertices, tri.faces

@@ -35,12 +35,12 @@ class SolverSettings:
     linear_iterations : int — PCG iterations per non-linear iteration
     density : float — kg/m^2 of pattern area
     tri_aniso_ke : (3,) — stretch stiffness (weft, warp, shear)
-    edge_aniso_ke : (3,) — bending stiffness
-    particle_radius : float — m
         ``tri_aniso_ke`` is 1e3 / 1e3 / 1e2, ten times the example's: with 1e2 every skirt and pant of the
         corpus (and some dresses) stretched under its own weight and slid 7-14 cm down the hips in 30 frames
         even with the tightest waist the drafting allows (4.5 mm ease); woven fabric barely stretches. SSR on
         the same 50 garments (30 mm, 30 frames): Garmage start 68 % -> 92 %, rigid start 16 % -> 20 %.
+    edge_aniso_ke : (3,) — bending stiffness
+    particle_radius : float — m
     contact_ke, contact_kd, contact_mu : float — cloth-body soft contact stiffness, damping, friction.
         ``contact_ke`` is 1e3, not the example's 1e1: with 1e1 vertices of a top sank 60 mm into our avatar
         in 30 frames; with 1e3 none sank more than 1 mm (same garment, 30 mm particles).
