@@ -253,6 +253,7 @@ stages:
     - stages/train_vae.py
     params:
     - train_jigsaw.size
+    - train_jigsaw.features
     - train_jigsaw.max_points
     - train_jigsaw.augment
     - train_jigsaw.val_garments

@@ -75,6 +75,7 @@ encode:
 
 train_jigsaw:
   size: cpu                      # cpu | release (the authors' sizes) | tiny
+  features: both                 # both (3D + 2D encoders) | 3d | 2d: the paper's ablations (benchmarks/bench_jigsaw_ablation.py)
   max_points: 1000               # training garments subsampled to this many boundary points (inference: all)
   augment: true                  # paper §5.2 augmentations (per-panel jitter, inward offsets, seam noise)
   val_garments: 12               # val garments: selection loss + the baseline's threshold tuning
@@ -87,6 +88,8 @@ train_jigsaw:
   match_method: hungarian        # hungarian (authors' evaluation) | argmax (release inference)
   min_prob: 0.1
   max_length: 0.12               # m, release inference; 0 = off
+  min_pair_points: -1            # panel pairs matched through fewer points are dropped; -1 = tuned on val round trips
+  min_pair_grid: [0, 2, 3, 4, 6, 8]
   baseline_grid: [0.002, 0.004, 0.006, 0.008, 0.01, 0.015, 0.02, 0.03, 0.05, 0.08, 0.12]  # m, tuned on val per input kind (stitch F1)
   threads: 0
   device: cpu                    # cpu | cuda | cuda:N | auto
@@ -123,7 +126,7 @@ train_sketch:
   grid: 8                        # dense tokens / patch-label targets per side
   token_grid: 4                  # condition tokens per side (the 8 x 8 grid average-pooled): 16 for the DiT
   flip: true                     # mirrored sketches too (panel labels have no left/right)
-  threads: 1                     # train_sketch and train_points run side by side: one core each
+  threads: 0                     # 0 = one per core (dvc repro runs the stages one after another)
   device: cpu
   train:
     steps: 250
@@ -148,7 +151,7 @@ train_points:
   sa2_centres: 32                # = condition tokens per cloud
   sa2_k: 16
   dim: 128
-  threads: 1                     # one core each (see train_sketch)
+  threads: 0                     # 0 = one per core
   device: cpu
   train:
     steps: 200

@@ -51,10 +51,9 @@ def main() -> None:
     inits = tuple(x for x in args.inits.split(",") if x)
     model = None
     if args.jigsaw:
-        from models.jigsaw import StitchDecodeConfig
-        from stages.train_jigsaw import load_jigsaw, stitch_garmage
+        from stages.train_jigsaw import decode_config, load_jigsaw, stitch_garmage
 
-        model = load_jigsaw(args.jigsaw)
+        model, decode = load_jigsaw(args.jigsaw), decode_config(args.jigsaw)
     settings = SolverSettings(frames=args.frames)
     if args.stretch_ke > 0:
         from dataclasses import replace
@@ -68,7 +67,7 @@ def main() -> None:
         G = ds.get(gid).garmage
         st = None
         if model is not None:   # the Jigsaw's stitches replace the ground truth's
-            st, _, _ = stitch_garmage(model, G.images, G.bbox, StitchDecodeConfig())
+            st, _, _ = stitch_garmage(model, G.images, G.bbox, decode)
         g = reconstruct(G, st, particle_distance=args.particle_distance, min_angle=25.0).garment
         t_rec = time.perf_counter() - a
         for init in inits:

@@ -719,9 +719,11 @@ def cmd_stitch(args: argparse.Namespace) -> int:
         _err(f"{mdir}: cannot load the GarmageJigsaw checkpoint ({one_line(e)})")
         return 2
     from models.jigsaw import StitchDecodeConfig
+    from stages.train_jigsaw import decode_config
 
+    k = args.min_pair_points if args.min_pair_points is not None else decode_config(mdir).min_pair_points
     decode = StitchDecodeConfig(cls_threshold=args.cls_threshold, method=args.method, min_prob=args.min_prob,
-                                max_length=args.max_length or None)
+                                max_length=args.max_length or None, min_pair_points=k)
     failed = written = stitches = 0
     seconds = []
     for f in files:
@@ -901,6 +903,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", default="hungarian", choices=("hungarian", "argmax"))
     p.add_argument("--min-prob", type=float, default=0.1, help="smallest stitch probability kept")
     p.add_argument("--max-length", type=float, default=0.12, help="longest stitch kept, m (0 = off)")
+    p.add_argument("--min-pair-points", type=_ranged(int, 0, 1000), default=None,
+                   help="drop panel pairs matched through fewer points (default: the model's tuned value, decode.json)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     p.set_defaults(func=cmd_stitch)
     return ap

@@ -60,8 +60,8 @@ import torch.nn.functional as F
 from torch import Tensor
 from torch.utils.checkpoint import checkpoint
 
-from models.matching import (MATCH_METHODS, SINKHORN_METHODS, decode_matches, decode_matches_sparse, log_sinkhorn,
-                             log_sinkhorn_dustbin, log_sinkhorn_sparse, PROB_FLOOR,
+from models.matching import (MATCH_METHODS, SINKHORN_METHODS, decode_matches, decode_matches_sparse,
+                             drop_weak_panel_pairs, log_sinkhorn, log_sinkhorn_dustbin, log_sinkhorn_sparse, PROB_FLOOR,
                              SPARSE_SUPPORT_NATS)
 from models.point_ops import (ball_query, farthest_point_sample, gather, interpolate, knn, knn_same_and_other,
                               square_distance)
@@ -500,6 +500,7 @@ class GlobalAttention(nn.Module):
 
 AFFINITIES = ("full", "symmetric")
 LOCAL_SPACES = ("xyz", "feature")
+FEATURES = ("both", "3d", "2d")
 
 
 @dataclass(frozen=True)
@@ -529,6 +530,10 @@ class JigsawConfig:
     sinkhorn_method : ``"kernel"`` (default: exponentiated once, matrix-vector updates, autograd memory
         ``O(n²)``) or ``"logsumexp"`` (SuperGlue's, autograd memory ``O(iters n²)``); same values.
     checkpoint_sinkhorn : recompute the Sinkhorn in the backward (saves the kernels' ``O(n²)`` too).
+    features : ``"both"`` (the paper: 3D and 2D encoders concatenated), or the paper's ablations ``"3d"`` /
+        ``"2d"`` (one encoder, ``2 * enc_dim`` wide). ``"2d"`` sees no 3D at all: its local neighbours and
+        relative-position encodings are in the panel's 2D, and it needs ``geo_affinity=False`` and
+        ``cross_k=0`` (both read 3D distances); :func:`jigsaw_config` sets them for it.
     """
 
     enc_dim: int = 64
@@ -554,6 +559,7 @@ class JigsawConfig:
     cross_distance_feature: bool = True
     sinkhorn_method: str = "kernel"
     checkpoint_sinkhorn: bool = False
+    features: str = "both"
 
     def __post_init__(self) -> None:
         def tup(v):
@@ -579,6 +585,11 @@ class JigsawConfig:
             raise ValueError(f"JigsawConfig: width {2 * self.enc_dim} is not divisible by heads {self.heads}")
         if not self.tau > 0:
             raise ValueError(f"JigsawConfig.tau must be > 0, got {self.tau}")
+        if self.features not in FEATURES:
+            raise ValueError(f"JigsawConfig.features: {self.features!r} is not one of {', '.join(FEATURES)}")
+        if self.features == "2d" and (self.geo_affinity or self.cross_k or self.local_space != "xyz"):
+            raise ValueError("JigsawConfig: features '2d' sees no 3D, so it needs geo_affinity=False, cross_k=0 "
+                             "and local_space='xyz' (neighbours then in the panel's 2D)")
 
     @property
     def dim(self) -> int:
@@ -604,8 +615,11 @@ class GarmageJigsaw(nn.Module):
     def __init__(self, config: JigsawConfig):
         super().__init__()
         c = self.config = config
-        self.enc3d = PointNet2MSG(3, c.enc_dim, c.sa_points, c.sa_radii_3d, c.sa_samples, c.sa_widths)
-        self.enc2d = PointNet2MSG(2, c.enc_dim, c.sa_points, c.sa_radii_2d, c.sa_samples, c.sa_widths)
+        w = c.enc_dim if c.features == "both" else c.dim                          # one encoder: the whole width
+        self.enc3d = (PointNet2MSG(3, w, c.sa_points, c.sa_radii_3d, c.sa_samples, c.sa_widths)
+                      if c.features != "2d" else None)
+        self.enc2d = (PointNet2MSG(2, w, c.sa_points, c.sa_radii_2d, c.sa_samples, c.sa_widths)
+                      if c.features != "3d" else None)
         d = c.dim
         self.loop_conv = LoopConv(d, c.loop_kernel)
         self.blocks = nn.ModuleList(
@@ -636,10 +650,12 @@ class GarmageJigsaw(nn.Module):
         centre = (batch.xyz * m).sum(1, keepdim=True) / m.sum(1, keepdim=True).clamp_min(1.0)
         xyz = (batch.xyz - centre) * m                                             # (B, K, 3) centred
         uv = (batch.uv * 2.0 - 1.0) * m                                            # (B, K, 2)
-        x = torch.cat([self.enc3d(xyz, panel, mask), self.enc2d(uv, panel, mask)], -1)   # (B, K, d)
+        x = torch.cat([e(p, panel, mask) for e, p in ((self.enc3d, xyz), (self.enc2d, uv)) if e is not None],
+                      -1)                                                          # (B, K, d)
+        geo = xyz if self.enc3d is not None else F.pad(uv, (0, 1))                 # 2D-only: neighbours in 2D
         nbr = valid = cross = local = None
         if self.config.cross_k and self.config.local_space == "xyz":               # both from one distance matrix
-            local, cross = knn_same_and_other(xyz, self.config.k_local, self.config.cross_k, panel, mask)
+            local, cross = knn_same_and_other(geo, self.config.k_local, self.config.cross_k, panel, mask)
         elif self.config.cross_k:                                                  # nearest points of other panels
             cross = knn(xyz, xyz, self.config.cross_k, panel, panel, mask, other_groups=True)
         if cross is not None:
@@ -650,14 +666,14 @@ class GarmageJigsaw(nn.Module):
         for i, blk in enumerate(self.blocks):
             if i % 2 == 0:
                 if nbr is None or self.config.local_space == "feature":
-                    space = xyz if self.config.local_space == "xyz" else x.detach().float()
+                    space = geo if self.config.local_space == "xyz" else x.detach().float()
                     nbr, _, valid = (local if local is not None else
                                      knn(space, space, self.config.k_local, panel, panel, mask))   # (B, K, k)
                     valid = valid.clone()
                     valid[..., 0] = True                                           # padding attends to slot 0
                     if cross is not None:
                         nbr, valid = torch.cat([nbr, cross[0]], -1), torch.cat([valid, cross[2]], -1)
-                x = blk(x, xyz, nbr, valid)
+                x = blk(x, geo, nbr, valid)
             else:
                 x = blk(x, mask)                                                   # (B, K, d)
         x = self.norm(x)
@@ -744,6 +760,8 @@ def jigsaw_config(size: str = "cpu", **overrides: Any) -> JigsawConfig:
     unknown = set(overrides) - {f.name for f in fields(JigsawConfig)}
     if unknown:
         raise ValueError(f"jigsaw_config: unknown fields {', '.join(sorted(unknown))}")
+    if overrides.get("features") == "2d":      # the 2D-only ablation: no 3D distance anywhere in the net
+        overrides = {"geo_affinity": False, "cross_k": 0, **overrides}
     return JigsawConfig(**{**JIGSAW_SIZES[size], **overrides})
 
 
@@ -834,6 +852,8 @@ class StitchDecodeConfig:
         of those entries and is ~2x faster on 4,000 sewing points, certified by ``sparse_certify``).
     sparse_certify : with ``sparse_support < 120``, a dropped entry whose final probability reaches this
         sends the garment back to the exact support (:func:`models.matching.log_sinkhorn_sparse`).
+    min_pair_points : a panel pair (or a dart) whose matches involve fewer distinct points than this loses
+        them (:func:`models.matching.drop_weak_panel_pairs`; 0 = off); ``train_jigsaw`` tunes it on val.
     candidates : the fast path's matching graph keeps each row's ``candidates`` most probable partners
         (None = every entry above the floor). A row of the doubly stochastic matrix sums to 1, so at most
         ``1 / min_prob`` of its entries can ever be a kept stitch; the rest only complete the assignment.
@@ -850,8 +870,11 @@ class StitchDecodeConfig:
     sparse_support: float = 60.0
     sparse_certify: float | None = 1e-12
     candidates: int | None = 32
+    min_pair_points: int = 0
 
     def __post_init__(self) -> None:
+        if self.min_pair_points < 0:
+            raise ValueError(f"StitchDecodeConfig.min_pair_points must be >= 0, got {self.min_pair_points}")
         if self.method not in MATCH_METHODS:
             raise ValueError(f"StitchDecodeConfig.method: {self.method!r} is not one of {', '.join(MATCH_METHODS)}")
 
@@ -972,6 +995,9 @@ def predict_stitches(model: GarmageJigsaw, garments: Sequence[Any], decode: Stit
                         ok &= sp[sel] >= decode.cls_threshold
                     partner[sel[ok]] = sel[res.partner[ok]]
                     pprob[sel[ok]] = res.prob[ok]
+                    if decode.min_pair_points > 1:
+                        partner = drop_weak_panel_pairs(partner, d["panel"], decode.min_pair_points)
+                        pprob[partner < 0] = 0.0
                 pairs, prob = _pairs_from_partner(partner, pprob)
                 preds.append(StitchPrediction(stitches_to_panel_pixel(pairs, d["panel"], d["uv"]), prob, pairs,
                                               partner, pprob, sp.astype(np.float32)))

@@ -33,7 +33,7 @@ import torch
 from torch import Tensor
 
 __all__ = ["log_sinkhorn", "log_sinkhorn_dustbin", "log_sinkhorn_sparse", "decode_matches", "decode_matches_sparse",
-           "MATCH_METHODS", "SINKHORN_METHODS"]
+           "drop_weak_panel_pairs", "MATCH_METHODS", "SINKHORN_METHODS"]
 
 MATCH_METHODS = ("hungarian", "argmax")
 
@@ -317,3 +317,29 @@ def decode_matches_sparse(n: int, rows: np.ndarray, cols: np.ndarray, log_p: np.
         keep &= np.linalg.norm(x - x[np.maximum(partner, 0)], axis=1) < max_length
     partner = np.where(keep, partner, -1)
     return MatchResult(partner, np.where(keep, pp, 0.0))
+
+
+def drop_weak_panel_pairs(partner: np.ndarray, panel: np.ndarray, min_points: int) -> np.ndarray:
+    """``partner`` with the matches of every panel pair (darts: a panel with itself) that involve fewer than
+    ``min_points`` distinct points removed (``-1``); ``min_points <= 1`` keeps everything.
+
+    A seam is a run of stitched points along two edges, so a panel pair carried by one or two isolated
+    matches is far more often a stray match than a seam (each one adds a false pair of panels to the
+    garment's seam graph: the panel-level precision tP). ``partner (n,)`` int (``-1`` = none),
+    ``panel (n,)`` int panel index per point.
+    """
+    partner = np.asarray(partner, np.int64).copy()
+    if min_points <= 1:
+        return partner
+    pan = np.asarray(panel, np.int64)
+    i = np.flatnonzero(partner >= 0)
+    if len(i) == 0:
+        return partner
+    j = partner[i]
+    P = int(pan.max()) + 1
+    key = np.minimum(pan[i], pan[j]) * P + np.maximum(pan[i], pan[j])          # unordered panel pair
+    ends = np.unique(np.stack([np.r_[key, key], np.r_[i, j]], 1), axis=0)    # (pair, point), distinct
+    pairs, count = np.unique(ends[:, 0], return_counts=True)
+    weak = pairs[count < int(min_points)]
+    partner[i[np.isin(key, weak)]] = -1
+    return partner

@@ -434,18 +434,14 @@ class Stitcher:
 
     @classmethod
     def from_dir(cls, jigsaw_dir: str | os.PathLike, device: str = "cpu") -> "Stitcher":
-        from models.jigsaw import StitchDecodeConfig
-        from stages.train_jigsaw import load_jigsaw
+        from stages.train_jigsaw import decode_config, load_jigsaw
 
         d = Path(jigsaw_dir)
         if not (d / "model.pt").is_file() or not (d / "config.json").is_file():
             raise FileNotFoundError(f"{d / 'model.pt'}: missing (not a train_jigsaw checkpoint folder)")
         st = json.loads((d / "config.json").read_text()).get("model", {}).get("stage", {})
-        dec = StitchDecodeConfig(cls_threshold=float(st.get("cls_threshold", 0.5)),
-                                 method=str(st.get("match_method", "hungarian")),
-                                 min_prob=float(st.get("min_prob", 0.1)),
-                                 max_length=float(st.get("max_length", 0.12)) or None)
-        return cls(load_jigsaw(d), dec, float(st.get("spacing", 0.01)), int(st.get("smooth_px", 2)), device)
+        return cls(load_jigsaw(d), decode_config(d), float(st.get("spacing", 0.01)), int(st.get("smooth_px", 2)),
+                   device)
 
     def predict(self, images: np.ndarray, bbox: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``images (N, R, R, 4)``, ``bbox (N, 6)`` -> ``stitches (M, 2, 2) float32`` (panel–pixel domain),

@@ -64,6 +64,8 @@ class JigsawStageConfig:
     """Train GarmageJigsaw (``checkpoints/jigsaw/``) and evaluate it on clean and VAE-round-trip Garmages.
 
     size : ``cpu`` (default), ``release`` (the authors' sizes) or ``tiny`` (tests).
+    features : ``both`` (the paper's 3D + 2D encoders), ``3d`` or ``2d`` (the paper's ablations, one encoder;
+        ``2d`` sees no 3D: :class:`models.jigsaw.JigsawConfig`); ``benchmarks/bench_jigsaw_ablation.py``.
     max_points : training garments are evenly subsampled to this many boundary points (inference: all).
     augment : train with :class:`models.jigsaw.AugmentConfig` (paper §5.2) or on the raw points.
     val_garments : val garments of the selection loss (and of the baseline's threshold tuning).
@@ -75,6 +77,11 @@ class JigsawStageConfig:
     tol : 3D tolerance (m) of the point-level stitch P/R/F1.
     cls_threshold, match_method, min_prob, max_length : :class:`models.jigsaw.StitchDecodeConfig`
         (``max_length`` 0 = off).
+    min_pair_points : panel pairs matched through fewer distinct points lose their matches
+        (:func:`models.matching.drop_weak_panel_pairs`); ``-1`` = tuned on the val round trips from
+        ``min_pair_grid`` (best pooled strict panel F1, ties: the smaller), then used for every input kind
+        and written to ``decode.json`` beside the weights, which inference (``Stitcher``, ``garmage stitch``,
+        the pyfunc) reads.
     baseline_grid : candidate distance thresholds (m) of the mutual-NN baseline, tuned on val.
     threads : torch threads (0 = one per core).
     device : ``cpu``, ``cuda`` (``cuda:N``) or ``auto``.
@@ -82,6 +89,7 @@ class JigsawStageConfig:
     """
 
     size: str = "cpu"
+    features: str = "both"
     max_points: int = 1000
     augment: bool = True
     val_garments: int = 12
@@ -94,17 +102,21 @@ class JigsawStageConfig:
     match_method: str = "hungarian"
     min_prob: float = 0.1
     max_length: float = 0.12
+    min_pair_points: int = -1
+    min_pair_grid: tuple[int, ...] = (0, 2, 3, 4, 6, 8)
     baseline_grid: tuple[float, ...] = (0.002, 0.004, 0.006, 0.008, 0.01, 0.015, 0.02, 0.03, 0.05, 0.08, 0.12)
     threads: int = 0
     device: str = "cpu"
     train: TrainConfig = field(default_factory=_jigsaw_train_default)
 
     def __post_init__(self) -> None:
-        from models.jigsaw import JIGSAW_SIZES
+        from models.jigsaw import FEATURES, JIGSAW_SIZES
         from models.matching import MATCH_METHODS
 
         if self.size not in JIGSAW_SIZES:
             raise ConfigError(f"train_jigsaw.size: must be one of {', '.join(JIGSAW_SIZES)}, got {self.size!r}")
+        if self.features not in FEATURES:
+            raise ConfigError(f"train_jigsaw.features: must be one of {', '.join(FEATURES)}, got {self.features!r}")
         if self.match_method not in MATCH_METHODS:
             raise ConfigError(f"train_jigsaw.match_method: must be one of {', '.join(MATCH_METHODS)}, "
                               f"got {self.match_method!r}")
@@ -113,15 +125,20 @@ class JigsawStageConfig:
                 raise ConfigError(f"train_jigsaw.{k}: must be > 0, got {getattr(self, k)}")
         if self.max_points < 16:
             raise ConfigError(f"train_jigsaw.max_points: must be >= 16, got {self.max_points}")
+        if self.min_pair_points < -1 or not self.min_pair_grid or min(self.min_pair_grid) < 0:
+            raise ConfigError("train_jigsaw.min_pair_points: -1 (tuned from min_pair_grid, counts >= 0) or a count >= 0")
         if not self.baseline_grid or min(self.baseline_grid) <= 0:
             raise ConfigError("train_jigsaw.baseline_grid: needs positive distances (m)")
         check_device(self.device, "train_jigsaw")
 
-    def decode(self):
+    def decode(self, min_pair_points: int | None = None):
+        """The decoding of these params (``min_pair_points`` given, or this config's when it is not tuned)."""
         from models.jigsaw import StitchDecodeConfig
 
+        k = self.min_pair_points if min_pair_points is None else min_pair_points
         return StitchDecodeConfig(cls_threshold=self.cls_threshold, method=self.match_method,
-                                  min_prob=self.min_prob, max_length=self.max_length or None)
+                                  min_prob=self.min_prob, max_length=self.max_length or None,
+                                  min_pair_points=max(int(k), 0))
 
 
 # ----------------------------------------------------------------------------------------------- data
@@ -214,28 +231,52 @@ def tune_baseline(garments: list[dict[str, np.ndarray]], grid: tuple[float, ...]
     return best
 
 
-def model_counts(model, garments: list[dict[str, np.ndarray]], cfg: JigsawStageConfig, device: str,
-                 timings: list[tuple[int, float]] | None = None) -> list[dict[str, float]]:
-    """Per-garment counts of the model's predictions (one garment per forward; ``timings`` gets
+def model_predictions(model, garments: list[dict[str, np.ndarray]], decode, device: str,
+                      timings: list[tuple[int, float]] | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``(sewing probability (n,), partner (n,))`` per garment (one garment per forward; ``timings`` gets
     ``(points, seconds)`` of each call, prediction + decoding)."""
     from models.jigsaw import predict_stitches
 
-    dec = cfg.decode()
-    rows = []
+    out = []
     for p in garments:
         n = len(p["xyz"])
         if n < 2:
-            rows.append(_counts(np.zeros(n, bool), np.full(n, -1, np.int64), p, cfg.tol))
+            out.append((np.zeros(n, np.float32), np.full(n, -1, np.int64)))
             continue
         t = time.perf_counter()
-        pred = predict_stitches(model, [p], dec, batch_size=1, device=device)[0]
-        if device.startswith("cuda"):
+        pred = predict_stitches(model, [p], decode, batch_size=1, device=device)[0]
+        if str(device).startswith("cuda"):
             import torch
             torch.cuda.synchronize()
         if timings is not None:
             timings.append((n, time.perf_counter() - t))
-        rows.append(_counts(pred.sewing_prob >= cfg.cls_threshold, pred.partner, p, cfg.tol))
-    return rows
+        out.append((pred.sewing_prob, pred.partner))
+    return out
+
+
+def prediction_counts(preds: list[tuple[np.ndarray, np.ndarray]], garments: list[dict[str, np.ndarray]],
+                      cfg: JigsawStageConfig, min_pair_points: int = 0) -> list[dict[str, float]]:
+    """Per-garment counts of :func:`model_predictions` (weak panel pairs dropped at ``min_pair_points``)."""
+    from models.matching import drop_weak_panel_pairs
+
+    return [_counts(sp >= cfg.cls_threshold, drop_weak_panel_pairs(partner, p["panel"], min_pair_points), p, cfg.tol)
+            for (sp, partner), p in zip(preds, garments)]
+
+
+def tune_min_pair_points(preds: list[tuple[np.ndarray, np.ndarray]], garments: list[dict[str, np.ndarray]],
+                         cfg: JigsawStageConfig) -> tuple[int, dict[int, float]]:
+    """The ``min_pair_grid`` count with the best pooled strict panel F1 of ``preds`` on ``garments`` (ties:
+    the smaller); ``(count, {count: panel F1})``."""
+    from garmage.sewing_metrics import aggregate_sewing_metrics
+
+    scores: dict[int, float] = {}
+    for k in sorted(set(int(x) for x in cfg.min_pair_grid)):
+        m = aggregate_sewing_metrics(prediction_counts(preds, garments, cfg, k))
+        p, r = m.get("panel_precision", 0.0), m.get("panel_recall", 0.0)
+        f1 = 2 * p * r / (p + r) if (p + r) > 0 and math.isfinite(p + r) else 0.0
+        scores[k] = f1
+    best = max(scores, key=lambda k: (scores[k], -k))
+    return best, scores
 
 
 def _finite(d: dict[str, float]) -> dict[str, float]:
@@ -304,7 +345,7 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
     bs = min(tc.batch_size, len(train_g))
     data = JigsawBatches(train_g, bs, max_points=cfg.max_points, augment=AugmentConfig() if cfg.augment else None,
                          seed=tc.seed)
-    mcfg = jigsaw_config(cfg.size)
+    mcfg = jigsaw_config(cfg.size, features=cfg.features)
     seed_everything(tc.seed)
     model = GarmageJigsaw(mcfg)
     loss = JigsawLoss()
@@ -366,13 +407,22 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
         vae = load_vae(vae_dir)
         results: dict[str, Any] = {}
         timings: list[tuple[int, float]] = []
+        val_by_kind = {kind: [noisy_garment(vae, g, kind, cfg) for g in val_g] for kind in KINDS}
+        min_pair, pair_scores = max(cfg.min_pair_points, 0), {}
+        if cfg.min_pair_points < 0 and val_g:      # tuned on the val round trips (the DiT's geometry)
+            vp = val_by_kind["roundtrip"]
+            min_pair, pair_scores = tune_min_pair_points(model_predictions(model, vp, cfg.decode(0), device), vp, cfg)
+        decode = cfg.decode(min_pair)
+        atomic_write_json(tmp / "decode.json", {"min_pair_points": int(min_pair),
+                                                "tuned": cfg.min_pair_points < 0 and bool(val_g),
+                                                "val_roundtrip_panel_f1": {str(k): v for k, v in pair_scores.items()}})
         for kind in KINDS:
-            val_pts = [noisy_garment(vae, g, kind, cfg) for g in val_g]
+            val_pts = val_by_kind[kind]
             test_pts = [noisy_garment(vae, g, kind, cfg) for g in test_g]
             d, f1_val = tune_baseline(val_pts, cfg.baseline_grid, cfg.tol)
             base = aggregate_sewing_metrics(baseline_counts(test_pts, d, cfg.tol))
-            mod = aggregate_sewing_metrics(model_counts(model, test_pts, cfg, device,
-                                                        timings if kind == "clean" else None))
+            mod = aggregate_sewing_metrics(prediction_counts(
+                model_predictions(model, test_pts, decode, device, timings if kind == "clean" else None), test_pts, cfg))
             results[kind] = {"model": mod, "baseline": base, "baseline_max_dist_m": d,
                              "baseline_val_stitch_f1": f1_val,
                              "points_per_garment": float(np.mean([len(p["xyz"]) for p in test_pts])),
@@ -396,6 +446,7 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
                                          "val_split": val_split, "test_split": test_split},
             **results,
             "selection": {"val_loss_best": best["loss"], "val_step_best": best["step"], "final_step": final_step},
+            "decode": {"min_pair_points": int(min_pair), "val_roundtrip_panel_f1": pair_scores},
             "targets": targets(results), "inference": inference,
             "peak_rss_mb": peak_rss, "train_seconds": train_s, "eval_seconds": eval_s,
         }
@@ -409,7 +460,7 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
             "test_garments": float(len(test_g)), "steps": float(res.step), "planned_steps": float(res.planned_steps),
             "clock_bound": float(res.clock_bound), "loss_first": first, "loss_last": last,
             "val_loss_best": best["loss"], "val_step_best": float(best["step"]),
-            "peak_rss_mb": peak_rss, **{f"inference_{k}": v for k, v in inference.items()
+            "min_pair_points": float(min_pair), "peak_rss_mb": peak_rss, **{f"inference_{k}": v for k, v in inference.items()
                                         if isinstance(v, float)},
         }
         for kind in KINDS:
@@ -428,6 +479,7 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
     ref_kind = "roundtrip"
     return StageReport("train_jigsaw", Path(out_dir), figures, [], {
         "history": hist, "model": model, "metrics": results, "tags": {"precision": res.precision},
+        "decode": decode,
         "metrics_files": {METRICS_FILE: json.loads((Path(out_dir) / "metrics.json").read_text())},
         "selection": {"metric": f"{ref_kind}_AMD_mm", "value": results[ref_kind]["model"]["AMD_mm"]},
         "reference": {"dataset": dataset_fingerprint(garmages_dir), "split": test_split,
@@ -458,6 +510,22 @@ def load_jigsaw(checkpoint_dir: str | os.PathLike):
 #: re-extracted at a coarser spacing: the model's global attention and the Sinkhorn support grow as n²
 #: (near-uniform scores keep every entry: ~60 B each), so 5,000 points bound one garment at ~1.5 GB.
 MAX_INFERENCE_POINTS = 5000
+
+
+
+def decode_config(checkpoint_dir: str | os.PathLike):
+    """The :class:`models.jigsaw.StitchDecodeConfig` a ``train_jigsaw`` folder was evaluated with: the stage's
+    thresholds from ``config.json`` and the tuned ``min_pair_points`` from ``decode.json`` (absent in folders
+    of older versions: 0)."""
+    from models.jigsaw import StitchDecodeConfig
+
+    d = Path(checkpoint_dir)
+    st = json.loads((d / "config.json").read_text()).get("model", {}).get("stage", {})
+    tuned = json.loads((d / "decode.json").read_text()) if (d / "decode.json").is_file() else {}
+    k = tuned.get("min_pair_points", max(int(st.get("min_pair_points", 0)), 0))
+    return StitchDecodeConfig(cls_threshold=float(st.get("cls_threshold", 0.5)),
+                              method=str(st.get("match_method", "hungarian")), min_prob=float(st.get("min_prob", 0.1)),
+                              max_length=float(st.get("max_length", 0.12)) or None, min_pair_points=int(k))
 
 
 def stitch_garmage(model, images: np.ndarray, bbox: np.ndarray, decode=None, *, spacing: float = 0.01,

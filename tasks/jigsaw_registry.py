@@ -78,6 +78,7 @@ def log_jigsaw(model, metrics: Mapping[str, float], *, decode: Any = None, selec
 def register_jigsaw(report, params: Any, run_id: str) -> dict[str, Any]:
     """The ``train_jigsaw`` POST_HOOK: log + register + gate on the round-trip AMD (see the module doc)."""
     m = report.info["metrics"]["roundtrip"]["model"]
-    v = log_jigsaw(report.info["model"], {SELECTION_METRIC: float(m["AMD_mm"])}, decode=params.train_jigsaw.decode(),
+    decode = report.info.get("decode") or params.train_jigsaw.decode()      # with the tuned min_pair_points
+    v = log_jigsaw(report.info["model"], {SELECTION_METRIC: float(m["AMD_mm"])}, decode=decode,
                    reference=report.info.get("reference", {}))
     return dataclasses.asdict(v)

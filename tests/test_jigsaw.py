@@ -172,6 +172,34 @@ def test_variants_dustbin_symmetric_feature_knn_and_checkpointing(garments):
         jigsaw_config("huge")
 
 
+def test_feature_ablations_see_only_their_own_input(garments):
+    """``features='3d'`` / ``'2d'`` (the paper's ablations): one encoder of the full width; the 2D-only model's
+    outputs do not move when the 3D positions do (and the 3D-only's not when the 2D ones do)."""
+    b = make_batch(garments[2:], max_points=200)
+    moved3 = dataclasses.replace(b, xyz=b.xyz * 1.7 + 0.3)
+    moved2 = dataclasses.replace(b, uv=(b.uv * 0.6 + 0.2))
+    for feat, same, other in (("2d", moved3, moved2), ("3d", moved2, moved3)):
+        seed_everything(0)
+        cfg = jigsaw_config("tiny", features=feat)
+        model = GarmageJigsaw(cfg).eval()
+        assert (model.enc3d is None) == (feat == "2d") and (model.enc2d is None) == (feat == "3d")
+        with torch.no_grad():
+            ref, a, c = model(b), model(same), model(other)
+        m = b.mask
+        assert ref.primal.shape[-1] == cfg.match_dim and torch.isfinite(ref.logit[m]).all()
+        assert torch.allclose(ref.logit[m], a.logit[m], atol=1e-5) and torch.allclose(ref.primal[m], a.primal[m], atol=1e-5)
+        assert not torch.allclose(ref.logit[m], c.logit[m], atol=1e-3)
+        model.train()
+        terms = JigsawLoss()(model, b)
+        terms["loss"].backward()
+        assert torch.isfinite(terms["loss"])
+    assert jigsaw_config("tiny", features="2d").geo_affinity is False
+    with pytest.raises(ValueError, match="sees no 3D"):
+        jigsaw_config("tiny", features="2d", cross_k=4)
+    with pytest.raises(ValueError, match="features"):
+        jigsaw_config("tiny", features="rgb")
+
+
 def test_matching_target_and_loss_reward_the_true_partners():
     partner = torch.tensor([1, 0, -1, 4, 3, -1])
     T = match_target(partner, 6)

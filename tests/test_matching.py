@@ -197,3 +197,23 @@ def test_sparse_sinkhorn_smaller_support_is_certified_or_falls_back():
     s2 = (-torch.cdist(far, far) ** 2 / (2 * 0.01 ** 2)).masked_fill(torch.eye(200, dtype=torch.bool), -1e4)
     r, c, lp = log_sinkhorn_sparse(s2, 20)
     assert len(r) == 200 * 200 and torch.allclose(lp, log_sinkhorn(s2, 20, method="logsumexp").reshape(-1))
+
+
+def test_drop_weak_panel_pairs_removes_pairs_carried_by_few_points():
+    from models.matching import drop_weak_panel_pairs
+
+    # points 0-5 on panel 0, 6-11 on panel 1, 12-13 on panel 2
+    panel = np.array([0] * 6 + [1] * 6 + [2] * 2)
+    partner = np.full(14, -1)
+    for a, b in ((0, 6), (1, 7), (2, 8)):              # a 3-stitch seam 0-1 (6 points), both directions
+        partner[a], partner[b] = b, a
+    partner[3], partner[12] = 12, 3                    # one stray stitch 0-2 (2 points)
+    partner[4], partner[5] = 5, 4                      # a 1-stitch dart on panel 0 (2 points)
+    partner[9] = 13                                     # a one-way match 1-2 (2 points)
+    out = drop_weak_panel_pairs(partner, panel, 3)
+    assert out[[0, 1, 2, 6, 7, 8]].tolist() == [6, 7, 8, 0, 1, 2]
+    assert (out[[3, 12, 4, 5, 9]] == -1).all() and (out >= -1).all()
+    assert np.array_equal(drop_weak_panel_pairs(partner, panel, 0), partner)
+    assert np.array_equal(drop_weak_panel_pairs(partner, panel, 2), partner)      # every pair has >= 2 points
+    assert (drop_weak_panel_pairs(partner, panel, 7) == -1).all()
+    assert partner[3] == 12                                                         # the input is not modified

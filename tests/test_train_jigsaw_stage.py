@@ -113,3 +113,11 @@ def test_train_jigsaw_stage(tiny_corpus, tmp_path):
     assert not (state / "checkpoint.pt").exists() and not (state / "best.pt").exists()
     model = load_jigsaw(tmp_path / "jig")
     assert model.config.enc_dim == rep.info["model"].config.enc_dim
+    # min_pair_points tuned on val (best panel F1 of the grid), written beside the weights, read back
+    from stages.train_jigsaw import decode_config
+
+    tuned = json.loads((tmp_path / "jig" / "decode.json").read_text())
+    scores = {int(k): v for k, v in tuned["val_roundtrip_panel_f1"].items()}
+    assert tuned["tuned"] and set(scores) == set(cfg.min_pair_grid)
+    assert scores[tuned["min_pair_points"]] == max(scores.values())
+    assert decode_config(tmp_path / "jig").min_pair_points == tuned["min_pair_points"] == rep.info["decode"].min_pair_points
