@@ -266,6 +266,8 @@ stages:
     - train_jigsaw.match_method
     - train_jigsaw.min_prob
     - train_jigsaw.max_length
+    - train_jigsaw.min_pair_points
+    - train_jigsaw.min_pair_grid
     - train_jigsaw.baseline_grid
     - train_jigsaw.train.steps
     - train_jigsaw.train.batch_size
