@@ -255,6 +255,7 @@ stages:
     - train_jigsaw.size
     - train_jigsaw.features
     - train_jigsaw.max_points
+    - train_jigsaw.train_kinds
     - train_jigsaw.augment
     - train_jigsaw.val_garments
     - train_jigsaw.test_garments

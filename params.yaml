@@ -54,7 +54,7 @@ train_vae:
   threads: 0
   device: cpu                    # cpu | cuda | cuda:N | auto
   train:                         # the training loop's own TrainConfig (models/train.py)
-    steps: 1600                  # step-bound: the same params give the same bytes
+    steps: 1000                  # step-bound: the same params give the same bytes (~330 s on 2 AVX2 cores, fp32)
     batch_size: 32
     lr: 0.002                    # measured best of 5e-4 / 1e-3 / 2e-3 / 4e-3 at the CPU budget
     weight_decay: 0.00001
@@ -64,7 +64,7 @@ train_vae:
     seed: 0
     log_every: 10
     checkpoint_every: 200        # resume state in .state/train/train_vae (a killed run resumes from it)
-    max_seconds: 600.0           # clock guard only: a run it stops says so in one line (steps bind on 2 cores)
+    max_seconds: 400.0           # clock guard only: a run it stops says so in one line (steps bind on 2 idle cores)
     progress: false
 
 encode:
@@ -77,6 +77,7 @@ train_jigsaw:
   size: cpu                      # cpu | release (the authors' sizes) | tiny
   features: both                 # both (3D + 2D encoders) | 3d | 2d: the paper's ablations (benchmarks/bench_jigsaw_ablation.py)
   max_points: 1000               # training garments subsampled to this many boundary points (inference: all)
+  train_kinds: [clean, roundtrip]  # each training garment clean and as a VAE round trip (the DiT's geometry)
   augment: true                  # paper §5.2 augmentations (per-panel jitter, inward offsets, seam noise)
   val_garments: 12               # val garments: selection loss + the baseline's threshold tuning
   test_garments: 10              # default run: 10 test garments x 3 input kinds (its 4 min share); 0 = the whole test split
@@ -94,7 +95,7 @@ train_jigsaw:
   threads: 0
   device: cpu                    # cpu | cuda | cuda:N | auto
   train:
-    steps: 60                    # ~2.5 s/step on the 2-core box: the whole stage fits its 4 min
+    steps: 200                   # ~0.7 s/step on 2 idle AVX2 cores (fp32): with the round trips ~3 min in all
     batch_size: 2
     lr: 0.001
     weight_decay: 0.00001
@@ -139,7 +140,7 @@ train_sketch:
     precision: auto
     seed: 0
     log_every: 10
-    max_seconds: 300.0           # clock guard only (the steps bind on 2 idle cores)
+    max_seconds: 150.0           # clock guard only (the steps bind on 2 idle cores)
     progress: false
 
 train_points:
@@ -164,7 +165,7 @@ train_points:
     precision: auto
     seed: 0
     log_every: 10
-    max_seconds: 300.0           # clock guard only (the steps bind on 2 idle cores)
+    max_seconds: 150.0           # clock guard only (the steps bind on 2 idle cores)
     progress: false
 
 train_dit:
@@ -178,7 +179,7 @@ train_dit:
   threads: 0
   device: cpu
   train:
-    steps: 1500
+    steps: 1300                  # ~230 s on 2 idle AVX2 cores: the DiT's 4-minute share
     batch_size: 32
     lr: 0.002
     weight_decay: 0.0
@@ -189,7 +190,7 @@ train_dit:
     precision: auto
     seed: 0
     log_every: 10
-    max_seconds: 400.0           # clock guard only (1500 steps take ~3 min on 2 idle cores)
+    max_seconds: 300.0           # clock guard only (the steps bind on 2 idle cores)
     progress: false
 
 generate:
@@ -239,7 +240,7 @@ evaluate:
 simulate:
   split: test                    # held-out split of data/garmages
   max_garments: 8                # held-out garments at most (each draped twice: Garmage init + rigid placement)
-  max_seconds: 150.0             # wall-clock share incl. warp's one-off kernel compilation (~60 s cold)
+  max_seconds: 100.0             # wall-clock share incl. warp's one-off kernel compilation (~60 s cold)
   particle_distance: 0.03        # m, coarse remesh of the check (paper meshes at 6 mm)
   min_angle: 25.0
   inits: [garmage, rigid]        # (a) start from the Garmage's 3D, (b) GarmentCode-style rigid placement

@@ -46,6 +46,7 @@ def main() -> None:
     ap.add_argument("--features", default="both,3d,2d")
     ap.add_argument("--test-garments", type=int, default=-1, help="-1 = as params; 0 = the whole test split")
     ap.add_argument("--steps", type=int, default=0, help="training steps (0 = as params)")
+    ap.add_argument("--train-kinds", default="", help="comma-separated training input kinds (default: as params)")
     ap.add_argument("--out", default="", help="keep each variant's checkpoint folder and report.json here")
     args = ap.parse_args()
 
@@ -57,6 +58,8 @@ def main() -> None:
         base = replace(base, test_garments=args.test_garments)
     if args.steps:
         base = replace(base, train=replace(base.train, steps=args.steps))
+    if args.train_kinds:
+        base = replace(base, train_kinds=tuple(args.train_kinds.split(",")))
     base = replace(base, train=replace(base.train, max_seconds=1e9))      # step-bound: equal training
     art = Path(args.art)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_jigsaw_ablation-"))

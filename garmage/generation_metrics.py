@@ -44,15 +44,28 @@ def chamfer_sq(a: np.ndarray, b: np.ndarray, tree_a=None, tree_b=None) -> float:
 
 
 def chamfer_matrix(gen: Sequence[np.ndarray], ref: Sequence[np.ndarray]) -> np.ndarray:
-    """(len(gen), len(ref)) float64 of :func:`chamfer_sq` (one k-d tree per garment)."""
+    """(len(gen), len(ref)) float64 of :func:`chamfer_sq` (one k-d tree per garment; rows on one thread per
+    core — the queries release the GIL — so the values are those of a serial loop, bit for bit)."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
     from scipy.spatial import cKDTree
 
     tg = [cKDTree(g) if len(g) else None for g in gen]
     tr = [cKDTree(r) if len(r) else None for r in ref]
     M = np.empty((len(gen), len(ref)))
-    for i, g in enumerate(gen):
+
+    def fill(i: int) -> None:
         for j, r in enumerate(ref):
-            M[i, j] = chamfer_sq(g, r, tg[i], tr[j])
+            M[i, j] = chamfer_sq(gen[i], r, tg[i], tr[j])
+
+    workers = min(len(gen), len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+    if workers <= 1:
+        for i in range(len(gen)):
+            fill(i)
+    else:
+        with ThreadPoolExecutor(workers) as ex:
+            list(ex.map(fill, range(len(gen))))
     return M
 
 

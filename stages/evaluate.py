@@ -9,7 +9,8 @@ the reference and is drawn ``repeats`` times (mean ± std):
 * ``dit`` — the trained DiT, one garment per reference caption (seed ``seed + repeat``), decoded by the VAE;
 * ``train_copy`` — random training garments;
 * ``panel_shuffle`` — a random count (a random training garment's) of random training panels;
-* ``untrained`` — the same DiT architecture, freshly initialised, sampled the same way.
+* ``untrained`` — the same DiT architecture, freshly initialised, sampled the same way (one draw: a sanity
+  floor ~15x the DiT's MMD, so its std is 0).
 
 Conditioning, with guidance (``guidance``) and without (``1``): category accuracy (the category of the
 generated garment's nearest training garment by Chamfer equals the prompt's; chance = the accuracy of
@@ -330,8 +331,9 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
         if r == 0:
             dit_rep0 = gs
         sets["dit"].append([gm.panel_points(_generated_panels(g), P, rr) for g in gs])
-        sets["untrained"].append([gm.panel_points(_generated_panels(g), P, rr)
-                                  for g in sample(untrained, captions, cfg.seed + r, cfg.guidance)])
+        if r == 0:   # the untrained DiT is a sanity floor (MMD ~15x the DiT's): one draw, no std
+            sets["untrained"].append([gm.panel_points(_generated_panels(g), P, rr)
+                                      for g in sample(untrained, captions, cfg.seed + r, cfg.guidance)])
         sets["train_copy"].append([gm.panel_points(train[i]["panels"], P, rr) for i in rr.integers(0, len(train), n)])
         counts = [len(train[i]["panels"]) for i in rr.integers(0, len(train), n)]
         sets["panel_shuffle"].append([gm.panel_points([all_panels[j] for j in rr.integers(0, len(all_panels), k)], P, rr)
@@ -391,9 +393,12 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
     # -- sketch / point-cloud conditions (a multi-condition DiT; stages/evaluate_conditions.py) --------
     from stages.evaluate_conditions import evaluate_conditions
 
+    phase_s = {"methods": metric_s}
+    t_phase = time.perf_counter()
     conditions = evaluate_conditions(gen, garmages_dir, ref, train, ref_pts, (lo, hi), ref_occ, points=P,
                                      grid=cfg.grid, steps=cfg.steps, guidance=cfg.guidance, seed=cfg.seed,
                                      garments=cfg.condition_garments)
+    phase_s["conditions"] = time.perf_counter() - t_phase
     d, c_, u, tc = table["dit"], table["panel_shuffle"], table["untrained"], table["train_copy"]
     targets = {
         "beats_panel_shuffle": bool(d["mmd"] < c_["mmd"] and d["cov"] > c_["cov"] and d["jsd"] < c_["jsd"]),
@@ -414,9 +419,11 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
     if cfg.pattern_garments:   # raw sewing pattern -> garment (stages.pattern.pattern_metrics): report["pattern"]
         from stages.pattern import pattern_metrics
 
+        t_phase = time.perf_counter()
         pm = pattern_metrics(gen, garmages_dir, limit=cfg.pattern_garments, steps=cfg.steps, seed=cfg.seed,
                              points=P)
         metrics.update(pm)
+        phase_s["pattern"] = time.perf_counter() - t_phase
     said = []
     if n < cfg.min_reference:
         said.append(f"the reference set (val + test) holds {n} garments, fewer than {cfg.min_reference}")
@@ -438,7 +445,8 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
         write_manifest(tmp, "evaluate", {"dit": str(dit_dir), "vae": str(vae_dir), "input": str(garmages_dir),
                                          **to_dict(cfg)}, metrics, [], [], extra={"warnings": said})
     figures = {k: v for k, v in metrics.items()}
-    figures.update({"seconds": time.perf_counter() - t0, "generation_seconds": t_gen, "metric_seconds": metric_s})
+    figures.update({"seconds": time.perf_counter() - t0, "generation_seconds": t_gen, "metric_seconds": metric_s,
+                    **{f"{k}_seconds": v for k, v in phase_s.items() if k != "methods"}})
     if garment is not None:
         for kind in ("gt", "roundtrip", "generated"):
             figures.update({f"garment_{kind}_{k}": float(v) for k, v in garment[kind].items()

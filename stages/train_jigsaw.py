@@ -67,6 +67,10 @@ class JigsawStageConfig:
     features : ``both`` (the paper's 3D + 2D encoders), ``3d`` or ``2d`` (the paper's ablations, one encoder;
         ``2d`` sees no 3D: :class:`models.jigsaw.JigsawConfig`); ``benchmarks/bench_jigsaw_ablation.py``.
     max_points : training garments are evenly subsampled to this many boundary points (inference: all).
+    train_kinds : the input kinds each training garment is given as (``clean``, ``roundtrip``,
+        ``silhouette``: see :data:`KINDS`); round trips go through the ``vae_dir`` VAE once before training,
+        ground truth carried over as in the evaluation (not in the paper: its GarmageSet Garmages are the
+        only inputs; the DiT hands the Jigsaw decoded geometry, which a model trained on clean points misses).
     augment : train with :class:`models.jigsaw.AugmentConfig` (paper §5.2) or on the raw points.
     val_garments : val garments of the selection loss (and of the baseline's threshold tuning).
     test_garments : test garments evaluated (0 = all).
@@ -91,6 +95,7 @@ class JigsawStageConfig:
     size: str = "cpu"
     features: str = "both"
     max_points: int = 1000
+    train_kinds: tuple[str, ...] = ("clean",)
     augment: bool = True
     val_garments: int = 12
     test_garments: int = 0
@@ -115,6 +120,8 @@ class JigsawStageConfig:
 
         if self.size not in JIGSAW_SIZES:
             raise ConfigError(f"train_jigsaw.size: must be one of {', '.join(JIGSAW_SIZES)}, got {self.size!r}")
+        if not self.train_kinds or set(self.train_kinds) - set(KINDS):
+            raise ConfigError(f"train_jigsaw.train_kinds: a non-empty subset of {', '.join(KINDS)}, got {self.train_kinds}")
         if self.features not in FEATURES:
             raise ConfigError(f"train_jigsaw.features: must be one of {', '.join(FEATURES)}, got {self.features!r}")
         if self.match_method not in MATCH_METHODS:
@@ -339,7 +346,17 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
     val_ids = val_ids[:cfg.val_garments]
     if cfg.test_garments:
         test_ids = test_ids[:cfg.test_garments]
-    train_g = [g["points"] for g in load_split(garmages_dir, "train", train_ids)]
+    noisy = [k for k in cfg.train_kinds if k != "clean"]
+    train_full = load_split(garmages_dir, "train", train_ids, images=bool(noisy))
+    train_g = [g["points"] for g in train_full] if "clean" in cfg.train_kinds else []
+    t_prep = time.perf_counter()
+    if noisy:                                   # round trips of the training garments through the VAE, once
+        vae0 = load_vae(vae_dir)
+        train_g += [noisy_garment(vae0, g, kind, cfg) for kind in noisy for g in train_full]
+        del vae0
+    for g in train_full:
+        g.pop("images", None)
+    prep_s = time.perf_counter() - t_prep
     val_g = load_split(garmages_dir, val_split, val_ids, images=True)
     test_g = load_split(garmages_dir, test_split, test_ids, images=True)
     bs = min(tc.batch_size, len(train_g))
@@ -351,7 +368,7 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
     loss = JigsawLoss()
     tcfg = replace(tc, batch_size=bs)
     fp = fingerprint(mcfg.to_dict(), dataset_fingerprint(garmages_dir), sorted(train_ids), cfg.max_points,
-                     cfg.augment, sorted(val_ids))
+                     cfg.augment, sorted(val_ids), list(cfg.train_kinds), _vae_fingerprint(vae_dir) if noisy else "")
     said: list[str] = []
 
     def _warn(msg: str) -> None:
@@ -442,13 +459,14 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
         if str(device).startswith("cuda"):
             inference["peak_cuda_mb"] = torch.cuda.max_memory_allocated() / 2 ** 20
         report_json = {
-            "tol_m": cfg.tol, "splits": {"train": len(train_g), "val": len(val_g), "test": len(test_g),
+            "tol_m": cfg.tol, "splits": {"train": len(train_full), "val": len(val_g), "test": len(test_g),
                                          "val_split": val_split, "test_split": test_split},
             **results,
             "selection": {"val_loss_best": best["loss"], "val_step_best": best["step"], "final_step": final_step},
             "decode": {"min_pair_points": int(min_pair), "val_roundtrip_panel_f1": pair_scores},
             "targets": targets(results), "inference": inference,
             "peak_rss_mb": peak_rss, "train_seconds": train_s, "eval_seconds": eval_s,
+            "train_inputs": {"kinds": list(cfg.train_kinds), "items": len(train_g), "prepare_seconds": prep_s},
         }
         atomic_write_json(tmp / "metrics.json", json.loads(json.dumps(report_json, default=float)))
         hist = list(res.history)
@@ -456,7 +474,7 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
         first = float(np.mean([h["loss"] for h in hist[: max(1, len(hist) // 10)]])) if hist else float("nan")
         last = float(np.mean([h["loss"] for h in hist[-max(1, len(hist) // 10):]])) if hist else float("nan")
         figures: dict[str, float] = {
-            "train_garments": float(len(train_g)), "val_garments": float(len(val_g)),
+            "train_garments": float(len(train_full)), "train_items": float(len(train_g)), "val_garments": float(len(val_g)),
             "test_garments": float(len(test_g)), "steps": float(res.step), "planned_steps": float(res.planned_steps),
             "clock_bound": float(res.clock_bound), "loss_first": first, "loss_last": last,
             "val_loss_best": best["loss"], "val_step_best": float(best["step"]),

@@ -88,6 +88,7 @@ def test_train_jigsaw_stage(tiny_corpus, tmp_path):
 
     root = tiny_corpus
     cfg = JigsawStageConfig(size="tiny", max_points=400, threads=1, val_garments=2, test_garments=2,
+                            train_kinds=("clean", "roundtrip"),
                             train=TrainConfig(steps=8, batch_size=2, lr=1e-3, warmup_steps=2, val_every=4,
                                               log_every=1, precision="fp32", progress=False))
     state = tmp_path / "state"
@@ -105,6 +106,7 @@ def test_train_jigsaw_stage(tiny_corpus, tmp_path):
     # the baseline on clean ground truth finds most stitches (seam sides coincide)
     assert m["clean"]["baseline"]["stitch_recall"] > 0.5
     assert set(m["targets"]) == {"AMD_beats_baseline", "tACC_beats_baseline", "CP", "CR", "tP"}
+    assert m["train_inputs"]["items"] == 2 * m["splits"]["train"] > 0       # clean + a VAE round trip each
     assert m["selection"]["val_step_best"] in (4, 8) and np.isfinite(m["selection"]["val_loss_best"])
     assert m["inference"]["seconds_per_garment"] > 0 and m["peak_rss_mb"] > 0
     assert rep.info["metrics_files"]["metrics/jigsaw.json"]["tol_m"] == 0.01
