@@ -9,7 +9,8 @@ SSR (a) and (b), per-check failure counts, particles and seconds per garment. Th
 (Garmage init) vs 59.38 % (rigid placement) with Style3D's commercial simulator at 6 mm.
 
 Run: ``PYTHONPATH=. python benchmarks/bench_ssr.py [--garments 50 --garmages data/garmages --frames 30]
-[--jigsaw checkpoints/jigsaw] [--inits garmage]`` (``--jigsaw``: the predicted stitches instead of the ground truth's).
+[--jigsaw checkpoints/jigsaw] [--inits garmage] [--generated outputs/generate]`` (``--jigsaw``: the predicted
+stitches instead of the ground truth's; ``--generated``: generated ``garment.obj`` files instead of Garmages).
 (warp's kernels compile once into ``WARP_CACHE_PATH`` = ``.state/warp`` of the checkout, via ``tasks.env``).
 """
 
@@ -35,6 +36,8 @@ def main() -> None:
     ap.add_argument("--jigsaw", default="", help="a train_jigsaw output folder: stitch every garment with the "
                     "Jigsaw's predicted stitches (on its ground-truth Garmage) instead of the ground truth's")
     ap.add_argument("--inits", default="garmage,rigid", help="comma-separated initialisations to drape")
+    ap.add_argument("--generated", default="", help="a generate output folder: drape its <garment>/garment.obj "
+                    "files instead (coarsened as the simulate stage does; stitches = the Jigsaw's, in the file)")
     ap.add_argument("--stretch-ke", type=float, default=0.0,
                     help="weft/warp stretch stiffness (shear = a tenth of it); 0 = SolverSettings' default")
     args = ap.parse_args()
@@ -44,9 +47,18 @@ def main() -> None:
     from garmage.simulate import SolverSettings, simulate_garment, ssr
     from garmage.synthetic.body import get_body
 
-    ds = GarmageDataset(args.garmages)
-    ids = (ds.ids("test") + ds.ids("val") + ds.ids("train"))[:args.garments]
-    held = set(ds.ids("test") + ds.ids("val"))
+    if args.generated:
+        from pathlib import Path
+
+        from garmage.io.obj import read_obj
+        from garmage.simulate.remesh import coarsen
+
+        objs = {p.parent.name: p for p in sorted(Path(args.generated).glob("*/garment.obj"))}
+        ids, held, ds = list(objs)[:args.garments], set(objs), None
+    else:
+        ds = GarmageDataset(args.garmages)
+        ids = (ds.ids("test") + ds.ids("val") + ds.ids("train"))[:args.garments]
+        held = set(ds.ids("test") + ds.ids("val"))
     body = get_body()
     inits = tuple(x for x in args.inits.split(",") if x)
     model = None
@@ -64,16 +76,20 @@ def main() -> None:
     t0 = time.perf_counter()
     for gid in ids:
         a = time.perf_counter()
-        G = ds.get(gid).garmage
-        st = None
-        if model is not None:   # the Jigsaw's stitches replace the ground truth's
-            st, _, _ = stitch_garmage(model, G.images, G.bbox, decode)
-        g = reconstruct(G, st, particle_distance=args.particle_distance, min_angle=25.0).garment
+        if ds is None:          # a generated garment: its own 3D, its own (predicted) stitches
+            g = coarsen(read_obj(objs[gid]), args.particle_distance, 25.0)
+        else:
+            G = ds.get(gid).garmage
+            st = None
+            if model is not None:   # the Jigsaw's stitches replace the ground truth's
+                st, _, _ = stitch_garmage(model, G.images, G.bbox, decode)
+            g = reconstruct(G, st, particle_distance=args.particle_distance, min_angle=25.0).garment
         t_rec = time.perf_counter() - a
         for init in inits:
             r = simulate_garment(g, init, body=body, settings=settings)
             s = r.summary()
-            row = {"garment": gid, "split": "heldout" if gid in held else "train", "category": g.meta.category,
+            row = {"garment": gid, "split": ("generated" if ds is None else "heldout") if gid in held else "train",
+                   "category": g.meta.category,
                    "init": init, "particles": s["particles"], "success": s["success"], "failed": s["failed"],
                    "seconds": round(s["seconds"]["total_s"] + (t_rec if init == "garmage" else 0.0), 3),
                    "simulate_s": s["seconds"]["simulate_s"],
@@ -93,7 +109,7 @@ def main() -> None:
     for i, key in (("garmage", "ssr_garmage_init"), ("rigid", "ssr_rigid_placement")):
         if i in by:
             rep[key] = ssr(by[i])
-    rep["ssr_heldout_only"] = {i: ssr([r for r in by[i] if r["split"] == "heldout"]) for i in by}
+    rep["ssr_heldout_only"] = {i: ssr([r for r in by[i] if r["split"] == "heldout"]) for i in by} if ds is not None else None
     rep["failures_by_check"] = {i: {c: sum(c in r["failed"] for r in by[i]) for c in
                                     ("penetration", "seams", "slide", "self_intersection", "finite")} for i in by}
     rep["ssr_by_category"] = {i: {c: ssr([r for r in by[i] if r["category"] == c])
