@@ -1,8 +1,8 @@
 """The ``simulate`` stage: the drape check and the simulation success rate (SSR) on held-out garments.
 
 For the held-out split of the rasterized Garmages (``data/garmages``), in split order, while the time share
-lasts (``max_garments``, ``max_seconds``; the first garment also pays warp's one-off kernel compilation
-unless ``WARP_CACHE_PATH`` is warm): reconstruct the garment from its ground-truth Garmage and ground-truth
+lasts (``max_garments``, ``max_seconds``; a single-frame warm-up drape first pays warp's one-off kernel
+compilation unless ``WARP_CACHE_PATH`` is warm, so it does not count as a garment's cost): reconstruct the garment from its ground-truth Garmage and ground-truth
 stitches at the coarse ``particle_distance`` (:func:`garmage.postprocess.assemble.reconstruct`), then drape
 it twice with the same solver settings (:mod:`garmage.simulate`):
 
@@ -11,7 +11,7 @@ it twice with the same solver settings (:mod:`garmage.simulate`):
 
 If ``outputs/generate/*/garment.obj`` exist (GarmageSet OBJ + sidecar, read by :func:`garmage.io.obj.read_obj`),
 up to ``max_generated`` of them are coarsened (:func:`garmage.simulate.remesh.coarsen`) and draped from
-their own 3D as well. Writes ``outputs/simulate/``::
+their own 3D as well, alternating with the held-out garments (so a short share samples both). Writes ``outputs/simulate/``::
 
     simulate.json           SSR per init (and for generated garments), per-garment checks, particles, seconds
     previews/<id>.png       before / after of (a) and (b) for the first ``previews`` garments, and before /
@@ -48,8 +48,8 @@ class SimulateConfig:
 
     split : held-out split of ``data/garmages`` (``test`` or ``val``).
     max_garments : held-out garments at most; max_seconds : wall-clock share (a garment is not started
-        when the quickest one so far would not fit: the first one also pays one-off compilation, so the
-        share is overrun by at most one garment).
+        when the quickest one so far would not fit, so the share is overrun by at most one garment; a
+        single-frame warm-up drape pays the one-off kernel compilation first, inside the share).
     particle_distance : coarse remesh of the check (m; the paper meshes at 6 mm, the CPU check at 30 mm).
     min_angle : triangle quality bound of that mesh (degrees).
     inits : start positions to compare (``garmage``, ``rigid``).
@@ -116,6 +116,27 @@ def _preview(results: list, out_png: Path) -> None:
     contact_sheet(sheets, out_png, cols=2)
 
 
+def _warm_up(ds, ids: list[str], body, cfg: SimulateConfig) -> float:
+    """Seconds of one single-frame drape of the first held-out garment (result discarded): it pays warp's
+    kernel compilation (~60 s cold) and the checks' numba compilation once, so the share's per-garment
+    estimate is a drape's own cost and the share holds more than the first garment."""
+    from dataclasses import replace
+
+    from garmage.postprocess.assemble import reconstruct
+    from garmage.simulate.run import simulate_garment
+
+    if not ids:
+        return 0.0
+    t = time.perf_counter()
+    try:
+        g = reconstruct(ds.get(ids[0]).garmage, particle_distance=cfg.particle_distance, min_angle=cfg.min_angle).garment
+        simulate_garment(g, cfg.inits[0], body=body, settings=replace(cfg.solver, frames=1), thresholds=cfg.thresholds,
+                         clearance=cfg.clearance)
+    except (ValueError, RuntimeError, AttributeError):     # that garment is reported by the loop itself
+        pass
+    return time.perf_counter() - t
+
+
 def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir: str | os.PathLike,
              out_dir: str | os.PathLike) -> StageReport:
     """Drape held-out garments from (a) their Garmage and (b) a rigid placement; see the module docstring."""
@@ -136,6 +157,7 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
     previews: list[tuple[str, list]] = []
     quickest = 0.0
     skipped_time = 0
+    warm_s = _warm_up(ds, ids, body, cfg)          # warp's and numba's one-off compilation, outside the estimate
 
     def fits() -> bool:
         return time.perf_counter() - t0 + quickest <= cfg.max_seconds
@@ -145,17 +167,17 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
         dt = time.perf_counter() - a
         quickest = dt if quickest == 0.0 else min(quickest, dt)
 
-    for gid in ids:
-        if not fits():
-            skipped_time += 1
-            continue
+    gen_rows: list[dict] = []
+    gen_previews: list[tuple[str, list]] = []
+
+    def held_out(gid: str) -> None:
         a = time.perf_counter()
         try:
             g = reconstruct(ds.get(gid).garmage, particle_distance=cfg.particle_distance,
                             min_angle=cfg.min_angle).garment
         except (ValueError, RuntimeError) as e:
             failures.append((gid, one_line(e)))
-            continue
+            return
         rs = []
         try:
             for init in cfg.inits:
@@ -163,7 +185,7 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
                                            clearance=cfg.clearance))
         except (ValueError, RuntimeError, AttributeError) as e:     # the batch goes on past one garment
             failures.append((gid, one_line(e)))
-            continue
+            return
         for init, r in zip(cfg.inits, rs):
             s = r.summary()
             s["source"] = "heldout"
@@ -173,24 +195,19 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
         if len(previews) < cfg.previews:
             previews.append((gid, rs))
         done(a)
-    gen_rows: list[dict] = []
-    gen_previews: list[tuple[str, list]] = []
-    objs, _ = generated_garments(generate_dir, cfg.max_generated)
-    for path in objs:
-        if not fits():
-            skipped_time += 1
-            continue
+
+    def generated(path: Path) -> None:
         a = time.perf_counter()
         try:
             g = coarsen(read_obj(path), cfg.particle_distance, cfg.min_angle)
         except (ValueError, OSError) as e:
             failures.append((str(path), one_line(e)))
-            continue
+            return
         try:
             r = simulate_garment(g, "garmage", body=body, settings=cfg.solver, thresholds=cfg.thresholds)
         except (ValueError, RuntimeError, AttributeError) as e:     # e.g. nothing left to drape: reported
             failures.append((str(path), one_line(e)))
-            continue
+            return
         s = r.summary()
         s["source"] = "generated"
         s["file"] = str(path)
@@ -199,11 +216,22 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
         if len(gen_previews) < cfg.previews:
             gen_previews.append((f"generated-{path.parent.name}", [r]))
         done(a)
+
+    # held-out and generated garments alternate, so a short share samples both kinds
+    objs, _ = generated_garments(generate_dir, cfg.max_generated)
+    jobs = [(held_out, gid) for gid in ids]
+    for k, path in enumerate(objs):
+        jobs.insert(min(2 * k + 1, len(jobs)), (generated, path))
+    for job, arg in jobs:
+        if not fits():
+            skipped_time += 1
+            continue
+        job(arg)
     out = Path(out_dir)
     n_held = len(by_init[cfg.inits[0]])
     metrics = {
         "split": cfg.split, "garments": n_held, "generated_garments": len(gen_rows),
-        "skipped_for_time": skipped_time, "particle_distance": cfg.particle_distance,
+        "skipped_for_time": skipped_time, "warm_up_seconds": warm_s, "particle_distance": cfg.particle_distance,
         "ssr": {init: _rate(rows) for init, rows in by_init.items()},
         "ssr_generated": _rate(gen_rows),
         "check_failures": {init: {c: int(sum(c in r["failed"] for r in rows)) for c in

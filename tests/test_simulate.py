@@ -272,6 +272,7 @@ def test_simulate_stage_writes_ssr_and_previews(tmp_path, corpus_garment):
     rep = simulate(cfg, data, tmp_path / "generate", tmp_path / "out")
     m = json.loads((tmp_path / "out" / "simulate.json").read_text())
     assert m["garments"] == 1 and m["generated_garments"] == 1
+    assert 0 < m["warm_up_seconds"] < m["wall_seconds"]         # compilation paid once, before the share's estimate
     assert set(m["ssr"]) == {"garmage", "rigid"} and all(0.0 <= v <= 1.0 for v in m["ssr"].values())
     rows = m["per_garment"]
     assert [(r["source"], r["init"]) for r in rows] == [("heldout", "garmage"), ("heldout", "rigid"),
