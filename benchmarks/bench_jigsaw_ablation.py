@@ -28,15 +28,9 @@ from benchmarks._emit import Report
 COLUMNS = ("CP", "CR", "AMD_mm", "AMD_coverage", "tACC_paper", "tP_paper", "panel_f1", "stitch_f1")
 
 
-def _f1(p: float, r: float) -> float:
-    return 2 * p * r / (p + r) if p + r > 0 else 0.0
-
-
 def row(m: dict) -> dict:
-    out = {k: m.get(k) for k in COLUMNS[:6]}
-    out["panel_f1"] = _f1(m.get("panel_precision", 0.0), m.get("panel_recall", 0.0))
-    out["stitch_f1"] = _f1(m.get("stitch_precision", 0.0), m.get("stitch_recall", 0.0))
-    return {k: (round(float(v), 4) if v is not None else None) for k, v in out.items()}
+    """The table's columns of :func:`garmage.sewing_metrics.aggregate_sewing_metrics` (nan: undefined)."""
+    return {k: (round(float(m[k]), 4) if k in m else None) for k in COLUMNS}
 
 
 def main() -> None:

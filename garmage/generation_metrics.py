@@ -59,7 +59,7 @@ def chamfer_matrix(gen: Sequence[np.ndarray], ref: Sequence[np.ndarray]) -> np.n
         for j, r in enumerate(ref):
             M[i, j] = chamfer_sq(gen[i], r, tg[i], tr[j])
 
-    workers = min(len(gen), len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+    workers = min(len(gen), os.cpu_count() or 1)
     if workers <= 1:
         for i in range(len(gen)):
             fill(i)

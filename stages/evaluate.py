@@ -393,7 +393,7 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
     # -- sketch / point-cloud conditions (a multi-condition DiT; stages/evaluate_conditions.py) --------
     from stages.evaluate_conditions import evaluate_conditions
 
-    phase_s = {"methods": metric_s}
+    phase_s: dict[str, float] = {}
     t_phase = time.perf_counter()
     conditions = evaluate_conditions(gen, garmages_dir, ref, train, ref_pts, (lo, hi), ref_occ, points=P,
                                      grid=cfg.grid, steps=cfg.steps, guidance=cfg.guidance, seed=cfg.seed,
@@ -446,7 +446,7 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
                                          **to_dict(cfg)}, metrics, [], [], extra={"warnings": said})
     figures = {k: v for k, v in metrics.items()}
     figures.update({"seconds": time.perf_counter() - t0, "generation_seconds": t_gen, "metric_seconds": metric_s,
-                    **{f"{k}_seconds": v for k, v in phase_s.items() if k != "methods"}})
+                    **{f"{k}_seconds": v for k, v in phase_s.items()}})
     if garment is not None:
         for kind in ("gt", "roundtrip", "generated"):
             figures.update({f"garment_{kind}_{k}": float(v) for k, v in garment[kind].items()

@@ -2,16 +2,18 @@
 
 For the held-out split of the rasterized Garmages (``data/garmages``), in split order, while the time share
 lasts (``max_garments``, ``max_seconds``; a single-frame warm-up drape first pays warp's one-off kernel
-compilation unless ``WARP_CACHE_PATH`` is warm, so it does not count as a garment's cost): reconstruct the garment from its ground-truth Garmage and ground-truth
-stitches at the coarse ``particle_distance`` (:func:`garmage.postprocess.assemble.reconstruct`), then drape
-it twice with the same solver settings (:mod:`garmage.simulate`):
+compilation unless ``WARP_CACHE_PATH`` is warm, so it does not count as a garment's cost): reconstruct the
+garment from its ground-truth Garmage and ground-truth stitches at the coarse ``particle_distance``
+(:func:`garmage.postprocess.assemble.reconstruct`), then drape it twice with the same solver settings
+(:mod:`garmage.simulate`):
 
 (a) ``garmage`` — start = the 3D of the Garmage (ours);
 (b) ``rigid`` — start = flat panels rigidly placed around the body (GarmentCode-style baseline).
 
 If ``outputs/generate/*/garment.obj`` exist (GarmageSet OBJ + sidecar, read by :func:`garmage.io.obj.read_obj`),
 up to ``max_generated`` of them are coarsened (:func:`garmage.simulate.remesh.coarsen`) and draped from
-their own 3D as well, alternating with the held-out garments (so a short share samples both). Writes ``outputs/simulate/``::
+their own 3D as well, alternating with the held-out garments (so a short share samples both). Writes
+``outputs/simulate/``::
 
     simulate.json           SSR per init (and for generated garments), per-garment checks, particles, seconds
     previews/<id>.png       before / after of (a) and (b) for the first ``previews`` garments, and before /

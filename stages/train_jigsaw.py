@@ -278,10 +278,8 @@ def tune_min_pair_points(preds: list[tuple[np.ndarray, np.ndarray]], garments: l
 
     scores: dict[int, float] = {}
     for k in sorted(set(int(x) for x in cfg.min_pair_grid)):
-        m = aggregate_sewing_metrics(prediction_counts(preds, garments, cfg, k))
-        p, r = m.get("panel_precision", 0.0), m.get("panel_recall", 0.0)
-        f1 = 2 * p * r / (p + r) if (p + r) > 0 and math.isfinite(p + r) else 0.0
-        scores[k] = f1
+        f1 = aggregate_sewing_metrics(prediction_counts(preds, garments, cfg, k))["panel_f1"]
+        scores[k] = f1 if math.isfinite(f1) else 0.0
     best = max(scores, key=lambda k: (scores[k], -k))
     return best, scores
 
@@ -350,10 +348,9 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
     train_full = load_split(garmages_dir, "train", train_ids, images=bool(noisy))
     train_g = [g["points"] for g in train_full] if "clean" in cfg.train_kinds else []
     t_prep = time.perf_counter()
+    vae = load_vae(vae_dir)                     # the training round trips' and the evaluation's
     if noisy:                                   # round trips of the training garments through the VAE, once
-        vae0 = load_vae(vae_dir)
-        train_g += [noisy_garment(vae0, g, kind, cfg) for kind in noisy for g in train_full]
-        del vae0
+        train_g += [noisy_garment(vae, g, kind, cfg) for kind in noisy for g in train_full]
     for g in train_full:
         g.pop("images", None)
     prep_s = time.perf_counter() - t_prep
@@ -421,7 +418,6 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
 
         # --- evaluation: 3 kinds x (model, baseline) on test; baseline threshold tuned on val per kind
         t_eval = time.perf_counter()
-        vae = load_vae(vae_dir)
         results: dict[str, Any] = {}
         timings: list[tuple[int, float]] = []
         val_by_kind = {kind: [noisy_garment(vae, g, kind, cfg) for g in val_g] for kind in KINDS}
@@ -530,20 +526,16 @@ def load_jigsaw(checkpoint_dir: str | os.PathLike):
 MAX_INFERENCE_POINTS = 5000
 
 
-
 def decode_config(checkpoint_dir: str | os.PathLike):
     """The :class:`models.jigsaw.StitchDecodeConfig` a ``train_jigsaw`` folder was evaluated with: the stage's
     thresholds from ``config.json`` and the tuned ``min_pair_points`` from ``decode.json`` (absent in folders
     of older versions: 0)."""
-    from models.jigsaw import StitchDecodeConfig
-
     d = Path(checkpoint_dir)
     st = json.loads((d / "config.json").read_text()).get("model", {}).get("stage", {})
     tuned = json.loads((d / "decode.json").read_text()) if (d / "decode.json").is_file() else {}
-    k = tuned.get("min_pair_points", max(int(st.get("min_pair_points", 0)), 0))
-    return StitchDecodeConfig(cls_threshold=float(st.get("cls_threshold", 0.5)),
-                              method=str(st.get("match_method", "hungarian")), min_prob=float(st.get("min_prob", 0.1)),
-                              max_length=float(st.get("max_length", 0.12)) or None, min_pair_points=int(k))
+    keys = ("cls_threshold", "match_method", "min_prob", "max_length")
+    cfg = JigsawStageConfig(**{k: st[k] for k in keys if k in st})
+    return cfg.decode(int(tuned.get("min_pair_points", max(int(st.get("min_pair_points", 0)), 0))))
 
 
 def stitch_garmage(model, images: np.ndarray, bbox: np.ndarray, decode=None, *, spacing: float = 0.01,
