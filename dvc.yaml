@@ -332,6 +332,7 @@ stages:
     - embed_text.max_tokens
     - embed_text.variants
     - embed_text.drop_prob
+    - embed_text.drop_prob_max
     - embed_text.seed
     outs:
     - data/text
@@ -522,6 +523,7 @@ stages:
     - train_dit.val_garments
     - train_dit.conditions
     - train_dit.condition_drop
+    - train_dit.text_drop
     - train_dit.train.steps
     - train_dit.train.batch_size
     - train_dit.train.lr

@@ -233,12 +233,25 @@ def augment_caption(caption: str, rng: np.random.Generator, drop_prob: float = 0
     return ", ".join([tags[0]] + rest)
 
 
+def variant_drop_probs(variants: int, drop_prob: float, drop_prob_max: float | None = None) -> list[float]:
+    """The tag-drop probability of each variant: 0 for the first (the caption itself), then evenly spaced
+    from ``drop_prob`` to ``drop_prob_max`` (None = ``drop_prob`` for all), so that the encoded variants
+    run from nearly the full caption down to a few tags: the short prompts a user types."""
+    hi = drop_prob if drop_prob_max is None else drop_prob_max
+    if not 0.0 <= drop_prob <= hi <= 1.0:
+        raise ValueError(f"variant_drop_probs: need 0 <= drop_prob <= drop_prob_max <= 1, got {drop_prob}, {hi}")
+    n = variants - 1
+    return [0.0] + [float(drop_prob + (hi - drop_prob) * (k / (n - 1) if n > 1 else 0.0)) for k in range(n)]
+
+
 def augmented_captions(captions: Sequence[str], variants: int, seed: int = 0, drop_prob: float = 0.2,
-                       shuffle: bool = True) -> list[list[str]]:
+                       shuffle: bool = True, drop_prob_max: float | None = None) -> list[list[str]]:
     """``variants`` augmented versions of every caption (the first is the caption itself), to encode once
-    and pick from per epoch: ``out[k][g]`` is variant k of caption g. Seeded by ``(seed, k)``."""
+    and pick from per epoch: ``out[k][g]`` is variant k of caption g, its tags dropped with
+    :func:`variant_drop_probs` ``[k]``. Seeded by ``(seed, k)``."""
+    probs = variant_drop_probs(variants, drop_prob, drop_prob_max)
     out = [[", ".join(split_tags(c)) for c in captions]]
     for k in range(1, variants):
         rng = np.random.default_rng([seed, k])
-        out.append([augment_caption(c, rng, drop_prob, shuffle) for c in captions])
+        out.append([augment_caption(c, rng, probs[k], shuffle) for c in captions])
     return out

@@ -37,7 +37,10 @@ class TextStageConfig:
     max_tokens : tokens per caption, special tokens included (longer ones are truncated and counted).
     clip_weights, clip_model : an OpenCLIP checkpoint on disk and its architecture (``encoder: clip``).
     variants : caption versions per garment (1 = the caption only; more = tag dropout / shuffle).
-    drop_prob : probability of dropping each non-category tag in a variant.
+    drop_prob, drop_prob_max : the variants after the first drop each non-category tag with a probability
+        evenly spaced from ``drop_prob`` to ``drop_prob_max`` (:func:`models.text.variant_drop_probs`):
+        from nearly the whole caption down to the category and a tag or two, as users prompt
+        (``drop_prob_max`` None = ``drop_prob`` for every variant).
     seed : seed of the variants.
     """
 
@@ -47,6 +50,7 @@ class TextStageConfig:
     clip_model: str = "ViT-H-14"
     variants: int = 4
     drop_prob: float = 0.2
+    drop_prob_max: float | None = None
     seed: int = 0
     threads: int = 0
     device: str = "cpu"
@@ -56,8 +60,9 @@ class TextStageConfig:
             raise ConfigError(f"embed_text.encoder: must be minilm or clip, got {self.encoder!r}")
         if self.variants < 1:
             raise ConfigError(f"embed_text.variants: must be >= 1, got {self.variants}")
-        if not 0 <= self.drop_prob <= 1:
-            raise ConfigError(f"embed_text.drop_prob: must be in [0, 1], got {self.drop_prob}")
+        if not 0 <= self.drop_prob <= (self.drop_prob if self.drop_prob_max is None else self.drop_prob_max) <= 1:
+            raise ConfigError(f"embed_text.drop_prob, drop_prob_max: need 0 <= drop_prob <= drop_prob_max <= 1, "
+                              f"got {self.drop_prob}, {self.drop_prob_max}")
         if self.max_tokens < 3:
             raise ConfigError(f"embed_text.max_tokens: must be >= 3, got {self.max_tokens}")
         check_device(self.device, "embed_text")
@@ -96,7 +101,8 @@ def embed_text(cfg: TextStageConfig, garmages_dir: str | os.PathLike, out_dir: s
         raise ValueError(f"{garmages_dir}: no garments to caption")
     empty = sum(not c.strip() for c in caps)
     enc = load_text_encoder(cfg.encoder_config())
-    variants = augmented_captions(caps, cfg.variants, seed=cfg.seed, drop_prob=cfg.drop_prob)
+    variants = augmented_captions(caps, cfg.variants, seed=cfg.seed, drop_prob=cfg.drop_prob,
+                                  drop_prob_max=cfg.drop_prob_max)
     flat = [c for v in variants for c in v]
     emb = embed_captions(enc, flat)
     V, G = len(variants), len(ids)

@@ -13,10 +13,14 @@ the reference and is drawn ``repeats`` times (mean ± std):
   floor ~15x the DiT's MMD, so its std is 0).
 
 Conditioning, with guidance (``guidance``) and without (``1``): category accuracy (the category of the
-generated garment's nearest training garment by Chamfer equals the prompt's; chance = the accuracy of
-guessing from the training categories' frequencies), length ordering (Spearman of hem height against
+generated garment's nearest training garment by Chamfer equals the prompt's; guided: mean ± std over the
+``repeats`` sample sets; chance = the accuracy of guessing from the training categories' frequencies;
+``category_accuracy_reference`` = the same rule applied to the real held-out garments, the check's own
+ceiling: jackets look like tops, skirts like short pants), length ordering (Spearman of hem height against
 mini > knee > midi > maxi over dress and skirt prompts) and sleeve presence (sleeveless vs long sleeves
-classified by arm span, threshold = the midpoint of the training garments' medians).
+classified by arm span, threshold = the midpoint of the medians of the training tops and dresses of each
+class, :func:`sleeve_class`: any long style counts as long sleeves; ``sleeve_accuracy_reference`` = the
+held-out tops and dresses of either class classified by their arm span).
 
 Sketch and point-cloud conditions (a multi-condition DiT): :mod:`stages.evaluate_conditions` — per
 condition the same MMD / COV / JSD and the Chamfer (mm) of each generated garment to the garment its
@@ -117,6 +121,19 @@ class EvaluateConfig:
             if not getattr(self, k) > 0:
                 raise ConfigError(f"evaluate.{k}: must be > 0 m, got {getattr(self, k)}")
         check_device(self.device, "evaluate")
+
+
+def sleeve_class(caption: str) -> str:
+    """``"sleeveless"``, ``"long sleeves"`` (any long style: long fitted / puff / bell / bishop sleeves) or
+    ``""`` from a caption's tags — the two classes of the sleeve check's threshold."""
+    from models.text import split_tags
+
+    tags = split_tags(caption)
+    if "sleeveless" in tags:
+        return "sleeveless"
+    if any(t.startswith("long ") and t.endswith("sleeves") for t in tags):
+        return "long sleeves"
+    return ""
 
 
 def _garments(garmages_dir: str | os.PathLike, splits: tuple[str, ...]) -> list[dict[str, Any]]:
@@ -324,12 +341,11 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
         return gs
 
     sets: dict[str, list[list[np.ndarray]]] = {"dit": [], "train_copy": [], "panel_shuffle": [], "untrained": []}
-    dit_rep0: list[dict[str, np.ndarray]] = []
+    dit_reps: list[list[dict[str, np.ndarray]]] = []
     for r in range(cfg.repeats):
         rr = np.random.default_rng([cfg.seed, r])
         gs = sample(gen.model, captions, cfg.seed + r, cfg.guidance)
-        if r == 0:
-            dit_rep0 = gs
+        dit_reps.append(gs)
         sets["dit"].append([gm.panel_points(_generated_panels(g), P, rr) for g in gs])
         if r == 0:   # the untrained DiT is a sanity floor (MMD ~15x the DiT's): one draw, no std
             sets["untrained"].append([gm.panel_points(_generated_panels(g), P, rr)
@@ -362,15 +378,27 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
     chance = float(np.mean([q.get(c, 0.0) for c in prompt_cat]))
     train_full = [np.concatenate([p for p in t["panels"] if len(p)] or [np.zeros((0, 3))]) for t in train]
     spans = {k: [gm.arm_span(p) for p, t in zip(train_full, train) if t["category"] in ("tops", "dresses")
-                 and k in t["caption"]] for k in ("sleeveless", "long sleeves")}
+                 and sleeve_class(t["caption"]) == k] for k in ("sleeveless", "long sleeves")}
     have_sleeves = all(len(v) for v in spans.values())
     thr = float(0.5 * (np.median(spans["sleeveless"]) + np.median(spans["long sleeves"]))) if have_sleeves else float("nan")
+
+    def category_accuracy(garments: list[list[np.ndarray]]) -> float:
+        pts = [gm.panel_points(g, cfg.nn_points, nn_rng) for g in garments]
+        nearest = gm.chamfer_matrix([p if len(p) else np.zeros((1, 3)) for p in pts], train_nn).argmin(1)
+        return float(np.mean(train_cat[nearest] == prompt_cat))
+
+    # the checks' own ceiling: the real held-out garments classified by the same rules
+    ceiling = {"category_accuracy_reference": category_accuracy([r["panels"] for r in ref])}
+    ref_sl = [(sleeve_class(r["caption"]), gm.arm_span(np.concatenate([p for p in r["panels"] if len(p)] or
+                                                                       [np.zeros((0, 3))])))
+              for r in ref if r["category"] in ("tops", "dresses") and sleeve_class(r["caption"])]
+    ceiling["sleeve_accuracy_reference"] = (float(np.mean([(a > thr) == (c == "long sleeves") for c, a in ref_sl]))
+                                            if ref_sl and have_sleeves else float("nan"))
     cond: dict[str, dict[str, float]] = {}
     for label, gscale in (("guided", cfg.guidance), ("unguided", 1.0)):
-        gs = dit_rep0 if gscale == cfg.guidance else sample(gen.model, captions, cfg.seed, gscale)
-        pts = [gm.panel_points(_generated_panels(g), cfg.nn_points, nn_rng) for g in gs]
-        nearest = gm.chamfer_matrix([p if len(p) else np.zeros((1, 3)) for p in pts], train_nn).argmin(1)
-        acc = float(np.mean(train_cat[nearest] == prompt_cat))
+        reps = dit_reps if gscale == cfg.guidance else [sample(gen.model, captions, cfg.seed, gscale)]
+        accs = [category_accuracy([_generated_panels(g) for g in gs]) for gs in reps]
+        acc = float(np.mean(accs))
         lp = [f"{c}, a-line, {L} length" for c in ("dress", "skirt") for L in LENGTHS]
         lg = sample(gen.model, [p for p in lp for _ in range(cfg.cond_samples)], cfg.seed + 100, gscale)
         hem = [gm.hem_height(np.concatenate(_generated_panels(g) or [np.zeros((0, 3))])) for g in lg]
@@ -385,7 +413,8 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
         truth = np.array([s == "long sleeves" for c in range(2) for s in ("sleeveless", "long sleeves")
                           for _ in range(cfg.cond_samples)])
         sleeve_acc = float(np.mean((span > thr) == truth)) if have_sleeves else float("nan")
-        cond[label] = {"category_accuracy": acc, "category_chance": chance, "length_spearman": rho_all,
+        cond[label] = {"category_accuracy": acc, "category_accuracy_std": float(np.std(accs)),
+                       "category_chance": chance, "length_spearman": rho_all,
                        "length_spearman_medians": rho_med, "sleeve_accuracy": sleeve_acc,
                        "hem_height_m": {L: float(np.nanmean(per[:, i])) for i, L in enumerate(LENGTHS)},
                        "arm_span_m": {"sleeveless": float(np.nanmean(span[~truth])),
@@ -411,6 +440,7 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
     metrics = {
         **{f"{m}_{k}": v for m, row in table.items() for k, v in row.items()},
         **{f"{k}_{lab}": v for lab, row in cond.items() for k, v in row.items() if isinstance(v, float)},
+        **ceiling,
         "reference_garments": float(n), "points": float(P), "repeats": float(cfg.repeats),
         "targets_met": float(sum(targets.values())), "targets": float(len(targets)),
         **{f"cond_{c}_{k}": v for c, row in conditions.items() if isinstance(row, dict)
@@ -427,7 +457,7 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
     said = []
     if n < cfg.min_reference:
         said.append(f"the reference set (val + test) holds {n} garments, fewer than {cfg.min_reference}")
-    report = {"methods": table, "conditioning": cond, "conditions": conditions, "targets": targets,
+    report = {"methods": table, "conditioning": {**cond, "reference": ceiling}, "conditions": conditions, "targets": targets,
               "pattern": {k: v for k, v in metrics.items() if k.startswith("pattern_")}, "reference": {
         "garments": n, "splits": ["val", "test"], "dataset": str(garmages_dir),
         "sleeve_threshold_m": thr, "warnings": said}, "config": to_dict(cfg)}
@@ -435,7 +465,7 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
     if jigsaw_dir is not None and garments_dir is not None and cfg.garment_samples:
         from stages.generate import Stitcher
 
-        garment = garment_metrics(cfg, gen, Stitcher.from_dir(jigsaw_dir), garmages_dir, garments_dir, ref, dit_rep0)
+        garment = garment_metrics(cfg, gen, Stitcher.from_dir(jigsaw_dir), garmages_dir, garments_dir, ref, dit_reps[0])
         report["garment"] = {k: v for k, v in garment.items() if k != "garments"}
     with staged_output(out_dir) as tmp:
         atomic_write_json(tmp / "report.json", report)

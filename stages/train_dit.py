@@ -65,7 +65,11 @@ class DiTStageConfig:
     val_garments : at most this many val-split garments in the val loss (0 = all).
     conditions : the conditions of the DiT: ``[text]`` (the text-only DiT) or any non-empty subset of
         ``text``, ``sketch``, ``points`` (one multi-condition DiT).
-    condition_drop : multi-condition: each condition's independent dropout probability.
+    condition_drop : multi-condition: the independent dropout probability of each non-text condition
+        (sketch, points).
+    text_drop : multi-condition: the text condition's independent dropout probability. Lower than
+        ``condition_drop`` by default: text is the product's main input and the only one the text checks
+        measure, and every dropped caption is a step the text conditioning does not learn from.
     threads, device : torch threads (0 = one per core) and device.
     train : the loop's :class:`models.train.TrainConfig` (release: AdamW 5e-4; here lr 2e-3, clip 1, EMA).
     """
@@ -77,6 +81,7 @@ class DiTStageConfig:
     val_garments: int = 0
     conditions: tuple[str, ...] = ("text",)
     condition_drop: float = 0.5
+    text_drop: float = 0.5
     threads: int = 0
     device: str = "cpu"
     train: TrainConfig = field(default_factory=_dit_train_default)
@@ -87,8 +92,9 @@ class DiTStageConfig:
                 or not set(self.conditions) <= set(CONDITIONS)):
             raise ConfigError(f"train_dit.conditions: a non-empty subset of {', '.join(CONDITIONS)} without "
                               f"repeats, got {list(self.conditions)}")
-        if not 0 <= self.condition_drop < 1:
-            raise ConfigError(f"train_dit.condition_drop: must be in [0, 1), got {self.condition_drop}")
+        for k in ("condition_drop", "text_drop"):
+            if not 0 <= getattr(self, k) < 1:
+                raise ConfigError(f"train_dit.{k}: must be in [0, 1), got {getattr(self, k)}")
         if self.size not in ("cpu", "release", "tiny"):
             raise ConfigError(f"train_dit.size: must be cpu, release or tiny, got {self.size!r}")
         if self.prediction not in ("sample", "epsilon"):
@@ -96,6 +102,10 @@ class DiTStageConfig:
         if not 0 <= self.cond_drop <= 1:
             raise ConfigError(f"train_dit.cond_drop: must be in [0, 1], got {self.cond_drop}")
         check_device(self.device, "train_dit")
+
+    def drop_probabilities(self) -> dict[str, float]:
+        """Each condition's independent dropout probability (multi-condition training)."""
+        return {k: self.text_drop if k == "text" else self.condition_drop for k in self.conditions}
 
     def diffusion(self):
         from models.diffusion import DiffusionConfig
@@ -239,7 +249,7 @@ def train_dit(cfg: DiTStageConfig, tokens_dir: str | os.PathLike, text_dir: str 
     model = GarmentDiT(mcfg)
     loss = DiTLoss(dcfg)
     if multi:
-        loss = ConditionDropLoss(loss, segs, {k: cfg.condition_drop for k in cfg.conditions})
+        loss = ConditionDropLoss(loss, segs, cfg.drop_probabilities())
     diff = Diffusion(dcfg)
     vb = TokenBatch(torch.from_numpy(pad_tokens(d["tokens"][va], d["mask"][va], stats)),
                     torch.from_numpy(d["mask"][va]), vcond, vmask)
@@ -262,7 +272,7 @@ def train_dit(cfg: DiTStageConfig, tokens_dir: str | os.PathLike, text_dir: str 
     tcfg = replace(tc, batch_size=bs, early_stop_metric="val_loss")
     fp = fingerprint(mcfg.to_dict(), dataclasses.asdict(dcfg), _fingerprint_file(Path(tokens_dir) / "tokens.npz"),
                      _fingerprint_file(Path(text_dir) / "captions.npz"), sorted(d["ids"][tr].tolist()),
-                     *([cfg.condition_drop] + [_fingerprint_file(Path(f) / "embeddings.npz") for f in
+                     *([cfg.drop_probabilities()] + [_fingerprint_file(Path(f) / "embeddings.npz") for f in
                                                (sketch_dir, points_dir) if f is not None] if multi else []))
     said: list[str] = []
 
@@ -325,7 +335,7 @@ def _write_conditions(tmp: Path, cfg: DiTStageConfig, segs, dirs: dict[str, Any]
             if (Path(dirs[name]) / f).is_file():
                 shutil.copy2(Path(dirs[name]) / f, dst / f)
     atomic_write_json(tmp / "conditions.json", {"conditions": list(cfg.conditions), "segments": [list(s) for s in segs],
-                                               "condition_drop": cfg.condition_drop})
+                                               "condition_drop": cfg.drop_probabilities()})
 
 
 def load_dit(checkpoint_dir: str | os.PathLike):

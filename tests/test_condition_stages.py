@@ -57,7 +57,7 @@ def tiny_multi(tmp_path_factory):
     pt = train_points(PointStageConfig(n_points=128, variants=2, sa1_centres=32, sa1_k=8, sa2_centres=8, sa2_k=8,
                                        dim=16, threads=1, train=_loop(30)), root / "garmages", root / "points",
                       warn=lambda m: None)
-    dit = train_dit(DiTStageConfig(size="tiny", threads=1, conditions=("text", "sketch", "points"),
+    dit = train_dit(DiTStageConfig(size="tiny", threads=1, conditions=("text", "sketch", "points"), text_drop=0.2,
                                    train=_loop(40, 8)), root / "tokens", root / "text", root / "ckpt" / "dit",
                     sketch_dir=root / "sketch", points_dir=root / "points", warn=lambda m: None)
     shutil.copytree(root / "vae", root / "ckpt" / "vae")
@@ -91,6 +91,7 @@ def test_multi_dit_folder_and_any_subset(tiny_multi, tmp_path):
     d = root / "ckpt" / "dit"
     conds = json.loads((d / "conditions.json").read_text())
     assert conds["conditions"] == ["text", "sketch", "points"]
+    assert conds["condition_drop"] == {"text": 0.2, "sketch": 0.5, "points": 0.5}    # text_drop: its own
     assert [s[0] for s in conds["segments"]] == ["text", "sketch", "points"] and conds["segments"][1][1:] == [16, 16]
     for f in ("sketch/model.pt", "sketch/encoder.json", "points/model.pt", "points/encoder.json"):
         assert (d / "encoders" / f).is_file(), f

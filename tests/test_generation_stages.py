@@ -204,7 +204,10 @@ def test_evaluate_stage_writes_metrics(tiny_dit, tmp_path):
         assert 0 <= m[f"{meth}_cov"] <= 100 and 0 <= m[f"{meth}_jsd"] <= 1
     for lab in ("guided", "unguided"):
         assert 0 <= m[f"category_accuracy_{lab}"] <= 1 and 0 < m[f"category_chance_{lab}"] <= 1
+    assert m["category_accuracy_std_guided"] >= 0 and m["category_accuracy_std_unguided"] == 0   # 2 repeats vs 1
+    assert 0 <= m["category_accuracy_reference"] <= 1                            # the check's own ceiling
     report = json.loads((tmp_path / "ev" / "report.json").read_text())
+    assert report["conditioning"]["reference"]["category_accuracy_reference"] == m["category_accuracy_reference"]
     assert set(report["targets"]) >= {"beats_panel_shuffle", "beats_untrained", "cov_within_10_of_train_copy"}
     assert report["reference"]["warnings"] and m["reference_garments"] < 64     # the tiny set says so
     assert rep.figures["seconds"] > 0
@@ -283,3 +286,14 @@ def test_garmagenet_pyfunc_champion_gate_and_files(tiny_dit, tmp_path, monkeypat
     assert "pattern" in json.loads(base64.b64decode(row["pattern_json"]))
     again = m.predict(q, params={"particle_distance": 0.02, "preview": False})
     assert again["garment_obj"].iloc[0] == out["garment_obj"].iloc[0]               # same seed, same bytes
+
+
+def test_sleeve_class_of_captions():
+    from stages.evaluate import sleeve_class
+
+    assert sleeve_class("dress, a-line, mini length, sleeveless") == "sleeveless"
+    assert sleeve_class("top, fitted, long puff sleeves, round neck") == "long sleeves"
+    assert sleeve_class("jacket, boxy, long sleeves") == "long sleeves"
+    assert sleeve_class("top, loose, three-quarter sleeves") == ""
+    assert sleeve_class("dress, long length, short sleeves") == ""     # "long" of the length is not a sleeve
+    assert sleeve_class("skirt, a-line, mini length") == ""

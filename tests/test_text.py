@@ -95,3 +95,20 @@ def test_tag_dropout_keeps_category_and_is_seeded():
     v = augmented_captions([cap, "pants, long"], variants=3, seed=1)
     assert v[0] == [cap, "pants, long"] and len(v) == 3 and all(x[1].startswith("pants") for x in v)
     assert v == augmented_captions([cap, "pants, long"], variants=3, seed=1)
+
+
+def test_graded_tag_dropout_reaches_short_prompts():
+    from models.text import variant_drop_probs
+
+    assert variant_drop_probs(1, 0.2, 0.8) == [0.0]
+    assert variant_drop_probs(2, 0.2, 0.8) == [0.0, 0.2]
+    assert np.allclose(variant_drop_probs(5, 0.2, 0.8), [0.0, 0.2, 0.4, 0.6, 0.8])
+    assert variant_drop_probs(4, 0.3) == [0.0, 0.3, 0.3, 0.3]                 # no max: one probability
+    with pytest.raises(ValueError, match="drop_prob_max"):
+        variant_drop_probs(4, 0.5, 0.2)
+    tags = ", ".join(["dress"] + [f"tag {i}" for i in range(20)])
+    v = augmented_captions([tags] * 40, variants=5, seed=0, drop_prob=0.2, drop_prob_max=0.8)
+    kept = [np.mean([len(c.split(", ")) - 1 for c in row]) for row in v]   # tags kept per variant
+    assert kept[0] == 20 and 14 < kept[1] < 18 and 2 < kept[4] < 6            # 20 * (1 - p_k) on average
+    assert all(kept[k] > kept[k + 1] for k in range(4))
+    assert v[:2] == augmented_captions([tags] * 40, variants=5, seed=0, drop_prob=0.2)[:2]   # p_1 = drop_prob
