@@ -110,11 +110,15 @@ def test_dvc_repro_then_noop(tmp_path):
     r2 = _run([str(BIN / "dvc"), "repro"], proj)
     assert "Running stage" not in r2.stdout and "up to date" in r2.stdout
     assert (proj / "data" / "garments" / "manifest.json").stat().st_mtime_ns == mtime
-    # a params change the stage depends on re-runs it
+    # a params change the stage depends on re-runs it and marks its dependants stale (re-run up to
+    # rasterize only: the whole DAG again would double the test's time for nothing new)
     p = yaml.safe_load((proj / "params.yaml").read_text())
     p["ingest"]["particle_distance"] = 0.036
     (proj / "params.yaml").write_text(yaml.safe_dump(p))
-    r3 = _run([str(BIN / "dvc"), "repro"], proj)
+    r3 = _run([str(BIN / "dvc"), "repro", "rasterize"], proj)
     assert "Running stage 'ingest'" in r3.stdout and "Running stage 'rasterize'" in r3.stdout
+    assert "Running stage 'train_vae'" not in r3.stdout
+    stale = _run([str(BIN / "dvc"), "status"], proj).stdout
+    assert "train_vae:" in stale and "simulate:" in stale and "ingest:" not in stale
     man3 = json.loads((proj / "data" / "garments" / "manifest.json").read_text())
     assert man3["figures"]["vertices_mean"] < man["figures"]["vertices_mean"] / 2  # twice the spacing
