@@ -177,7 +177,7 @@ train_dit:
   val_garments: 0
   conditions: [text, sketch, points]   # one DiT, any subset at sampling; [text] = the text-only DiT
   condition_drop: 0.5            # sketch and points each dropped independently with this probability
-  text_drop: 0.1                 # the caption's own dropout (was 0.5; README "Conditioning": with the 8 graded variants, category 0.75 -> 0.77, sleeves 0.63 -> 0.69)
+  text_drop: 0.1                 # the caption's own dropout (was 0.5; README "How far the conditioning checks can go")
   threads: 0
   device: cpu
   train:

@@ -136,6 +136,19 @@ def sleeve_class(caption: str) -> str:
     return ""
 
 
+def _sleeve_spans(garments: list[dict[str, Any]]) -> list[tuple[str, float]]:
+    """``(sleeve_class, arm span m)`` of the tops and dresses (of :func:`_garments`) whose caption has a
+    sleeve class: the training ones set the sleeve threshold, the held-out ones its ceiling."""
+    from garmage.generation_metrics import arm_span
+
+    out = []
+    for g in garments:
+        c = sleeve_class(g["caption"])
+        if c and g["category"] in ("tops", "dresses"):
+            out.append((c, arm_span(np.concatenate([p for p in g["panels"] if len(p)] or [np.zeros((0, 3))]))))
+    return out
+
+
 def _garments(garmages_dir: str | os.PathLike, splits: tuple[str, ...]) -> list[dict[str, Any]]:
     """Ground-truth garments of some splits: per-panel points (TOUCHED pixels), category, caption."""
     from garmage.decode import image_points
@@ -376,9 +389,8 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
     cats, freq = np.unique(train_cat, return_counts=True)
     q = dict(zip(cats, freq / freq.sum()))
     chance = float(np.mean([q.get(c, 0.0) for c in prompt_cat]))
-    train_full = [np.concatenate([p for p in t["panels"] if len(p)] or [np.zeros((0, 3))]) for t in train]
-    spans = {k: [gm.arm_span(p) for p, t in zip(train_full, train) if t["category"] in ("tops", "dresses")
-                 and sleeve_class(t["caption"]) == k] for k in ("sleeveless", "long sleeves")}
+    train_sl = _sleeve_spans(train)
+    spans = {k: [a for c, a in train_sl if c == k] for k in ("sleeveless", "long sleeves")}
     have_sleeves = all(len(v) for v in spans.values())
     thr = float(0.5 * (np.median(spans["sleeveless"]) + np.median(spans["long sleeves"]))) if have_sleeves else float("nan")
 
@@ -389,9 +401,7 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
 
     # the checks' own ceiling: the real held-out garments classified by the same rules
     ceiling = {"category_accuracy_reference": category_accuracy([r["panels"] for r in ref])}
-    ref_sl = [(sleeve_class(r["caption"]), gm.arm_span(np.concatenate([p for p in r["panels"] if len(p)] or
-                                                                       [np.zeros((0, 3))])))
-              for r in ref if r["category"] in ("tops", "dresses") and sleeve_class(r["caption"])]
+    ref_sl = _sleeve_spans(ref)
     ceiling["sleeve_accuracy_reference"] = (float(np.mean([(a > thr) == (c == "long sleeves") for c, a in ref_sl]))
                                             if ref_sl and have_sleeves else float("nan"))
     cond: dict[str, dict[str, float]] = {}
