@@ -43,17 +43,23 @@ def test_invariant_figures_are_measured(figures):
         assert abs(f["area_ratio_median"] - 1) <= 0.05
         assert 0.75 <= f["area_ratio_p5"] and f["area_ratio_p95"] <= 1.25
         assert f["min_signed_distance_mm"] >= 2.0
-        assert f["seams"] >= 3 and f["stitches"] > 0
+        assert f["seams"] >= min(3.0, f["panels"]) and f["stitches"] > 0  # a 2-piece skirt has 2 seams
         assert f["outline_crossings"] == 0  # no pattern piece folds over itself
+        assert f["min_angle_deg"] >= 5.0 and f["min_area_mm2"] >= 0.5 and f["area_ratio_dev_p95"] <= 0.15
 
 
 def test_violations_reports_broken_limits():
     f = {"stitch_gap_max_mm": 3.0, "seam_mismatch_max_pct": 0.1, "area_ratio_median_dev": 0.0,
          "area_ratio_p5": 0.9, "area_ratio_p95": 1.1, "min_signed_distance_mm": -1.0, "warp_ok": 1.0,
-         "outline_crossings": 0.0}
+         "outline_crossings": 0.0, "min_angle_deg": 20.0, "min_area_mm2": 30.0, "area_ratio_dev_p95": 0.05}
     v = violations(f)
     assert len(v) == 2 and any("stitch_gap" in x for x in v) and any("signed_distance" in x for x in v)
     assert any("outline_crossings" in x for x in violations(dict(f, outline_crossings=1.0)))
+    # the quality targets are invariants too: a sliver or a distorted flattening makes the draft redrawn
+    assert [x.split(" =")[0] for x in violations(dict(f, stitch_gap_max_mm=0.1, min_signed_distance_mm=3.0,
+                                                      min_angle_deg=2.3, min_area_mm2=0.4,
+                                                      area_ratio_dev_p95=0.2))] == [
+        "min_angle_deg", "min_area_mm2", "area_ratio_dev_p95"]
 
 
 def test_metadata_captions_and_warp(corpus):
@@ -224,7 +230,23 @@ def test_label_coverage_over_built_garments():
         cats.add(g.meta.category)
     assert labels >= set(PANEL_CLASSES), sorted(set(PANEL_CLASSES) - labels)
     assert cats == set(CATS)
-    assert np.mean(n) >= 11.0 and np.std(n) >= 4.0 and max(n) <= 32, (np.mean(n), np.std(n), max(n))
+    # GarmageSet: 13.6 +- 7.9; independent coin flips per extra gave 12.5 +- 6.2 here
+    assert np.mean(n) >= 11.0 and np.std(n) >= 6.5 and max(n) <= 32, (np.mean(n), np.std(n), max(n))
+    assert np.percentile(n, 5) <= 5 and np.percentile(n, 95) >= 25, np.percentile(n, [5, 95])
+
+
+def test_design_extras_come_together():
+    """One complexity draw per design couples the structural extras (plain and elaborate designs), while
+    each extra keeps a share near its base chance."""
+    from garmage.synthetic.design import sample_design
+
+    rng = np.random.default_rng(7)
+    keys = ("cuffs", "two_piece_sleeves", "center_back_seam", "princess_back", "side_panels")
+    X = np.array([[bool(d[k]) for k in keys] + [d["pockets"] != "none"]
+                  for d in (sample_design("outerwear", rng) for _ in range(600))], float)
+    C = np.corrcoef(X.T)[np.triu_indices(X.shape[1], 1)]
+    assert C.mean() > 0.2, C.round(2)  # independent flips: ~0 (cuffs/two-piece follow sleeves only)
+    assert 0.4 < X[:, 2].mean() < 0.85  # centre back seam, base chance 0.75
 
 
 def test_stratified_split():

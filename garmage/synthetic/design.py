@@ -83,6 +83,18 @@ _GORES = {"skirts": (2, 2, 4, 4, 6, 8, 10, 12, 14, 16), "dresses": (2, 4, 6, 6, 
 _INSEAM = {"skirts": 0.5, "pants": 0.6, "dresses": 0.5}
 
 
+def _with_complexity(base: float, cx: float) -> float:
+    """Chance of a structural extra whose base chance is ``base`` in a design of complexity ``cx``.
+
+    ``cx`` is drawn once per design (U-shaped on [0, 1]: plain and elaborate designs are both common) and
+    scales every extra's chance by ``2.5 cx`` (capped at 1), so the extras come together: a plain design has
+    none, an elaborate one most. That spreads the panel counts towards GarmageSet's 13.6 +- 7.9 (independent
+    coin flips gave 13.2 +- 6.0). Over designs a base chance of 0.3 / 0.45 / 0.6 / 0.85 becomes 0.38 / 0.55
+    / 0.62 / 0.68. Shaping features (darts, front princess seams) and the gore count's floor keep their
+    independent draws: plain pieces distort in the flattening (p95 |area ratio - 1| rises)."""
+    return min(1.0, 2.5 * base * float(cx))
+
+
 def sample_category(rng: np.random.Generator) -> str:
     cats = list(CATEGORY_WEIGHTS)
     p = np.array([CATEGORY_WEIGHTS[c] for c in cats])
@@ -103,25 +115,30 @@ def sample_design(category: str, rng: np.random.Generator) -> dict[str, Any]:
     if category == "other":
         a["sleeve_length"], a["sleeve_type"] = "sleeveless", "none"
     w = rng.random(2)
+    cx, jitter = rng.random(2)  # the design's complexity (see _with_complexity) and the gore pick's jitter
+    cx = 0.5 + 0.5 * np.sign(cx - 0.5) * np.sqrt(abs(2.0 * cx - 1.0))  # more plain and more elaborate designs
+    p = lambda base: _with_complexity(base, cx)  # noqa: E731
     a["pockets"] = "none"
-    if w[0] < _POCKETS[category]:  # in-seam pockets (bags in a side seam) where the garment has side seams
-        a["pockets"] = "in-seam" if w[0] < _INSEAM.get(category, 0.0) * _POCKETS[category] else "patch"
+    if w[0] < p(_POCKETS[category]):  # in-seam pockets (bags in a side seam) where the garment has side seams
+        a["pockets"] = "in-seam" if w[0] < _INSEAM.get(category, 0.0) * p(_POCKETS[category]) else "patch"
     if category in _SIDE_PANELS:
-        a["side_panels"] = bool(w[1] < _SIDE_PANELS[category])
+        a["side_panels"] = bool(w[1] < p(_SIDE_PANELS[category]))
     if category in ("tops", "dresses", "outerwear", "other"):
-        a["center_back_seam"] = bool(u[0] < (0.75 if category == "outerwear" else 0.6))
-        a["darts"] = bool(u[1] < 0.7)
-        a["princess_seams"] = bool(u[2] < (0.6 if category == "dresses" else 0.5))
-        a["cuffs"] = bool(u[3] < 0.7)
-        a["two_piece_sleeves"] = bool(u[4] < (0.8 if category == "outerwear" else 0.6))
-        a["hem_band"] = bool(u[5] < (0.45 if category != "dresses" else 0.0))
-        a["princess_back"] = bool(u[7] < 0.45)
+        a["center_back_seam"] = bool(u[0] < p(0.75 if category == "outerwear" else 0.6))
+        a["darts"] = bool(u[1] < 0.7)  # shaping (darts, front princess seams) keeps its base chance:
+        a["princess_seams"] = bool(u[2] < (0.6 if category == "dresses" else 0.5))  # plain pieces distort
+        a["cuffs"] = bool(u[3] < p(0.7))
+        a["two_piece_sleeves"] = bool(u[4] < p(0.8 if category == "outerwear" else 0.6))
+        a["hem_band"] = bool(u[5] < p(0.45 if category != "dresses" else 0.0))
+        a["princess_back"] = bool(u[7] < p(0.45))
     if category in ("dresses", "skirts"):
-        a["gores"] = int(_pick(rng, _GORES[category]))
-        a["waistband"] = bool(u[6] < 0.6) if category == "skirts" else False
+        g = _GORES[category]  # elaborate designs take more gores (never fewer than the uniform pick)
+        by_cx = g[int(np.clip((cx + 0.4 * (jitter - 0.5)) * len(g), 0, len(g) - 1))]
+        a["gores"] = int(max(_pick(rng, g), by_cx))
+        a["waistband"] = bool(u[6] < p(0.6)) if category == "skirts" else False
     if category == "pants":
-        a["waistband"] = bool(u[6] < 0.85)
-        a["cuffs"] = bool(u[3] < 0.45)
+        a["waistband"] = bool(u[6] < p(0.85))
+        a["cuffs"] = bool(u[3] < p(0.45))
     return normalise(a)
 
 
