@@ -38,9 +38,19 @@ def vertex_normals(xyz: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def boundary_edges(faces: np.ndarray) -> np.ndarray:
     """Directed edges ``(e, 2)`` used by exactly one triangle, oriented as in that triangle."""
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    key = np.sort(e, axis=1)
-    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    return e[counts[inv.reshape(-1)] == 1]
+    if len(e) == 0:
+        return e
+    lo, hi = np.minimum(e[:, 0], e[:, 1]).astype(np.int64), np.maximum(e[:, 0], e[:, 1]).astype(np.int64)
+    key = lo * (int(hi.max()) + 1) + hi  # one int per undirected edge: a 1-D sort, not a row-wise unique
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    dup = ks[1:] == ks[:-1]
+    single = np.ones(len(ks), bool)
+    single[1:] &= ~dup
+    single[:-1] &= ~dup
+    mask = np.empty(len(ks), bool)
+    mask[order] = single
+    return e[mask]
 
 
 def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:

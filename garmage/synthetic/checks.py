@@ -11,7 +11,11 @@
 * ``min_signed_distance_mm`` — smallest signed distance of any vertex to the avatar (>= 2 mm);
 * ``warp_ok`` — every panel's warp is (0, 1);
 * ``outline_crossings`` — 2D boundary loops that touch or cross themselves (0: every pattern piece is a
-  simple polygon, no fold of the flattening).
+  simple polygon, no fold of the flattening);
+* ``min_angle_deg`` / ``min_area_mm2`` / ``area_ratio_dev_p95`` — the corpus quality targets of
+  :data:`QUALITY_LIMITS` (every 2D triangle's smallest angle >= 5 degrees and area >= 0.5 mm^2, the p95 of
+  |2D/3D area ratio - 1| <= 0.15), so the rare draft that breaks them (a pattern outline that pinches to a
+  millimetre gap, meshed as a sliver) is redrawn like any other.
 """
 
 from __future__ import annotations
@@ -30,6 +34,9 @@ LIMITS = {
     "min_signed_distance_mm": (">=", 2.0),
     "warp_ok": (">=", 1.0),
     "outline_crossings": ("<=", 0.0),
+    "min_angle_deg": (">=", 5.0),
+    "min_area_mm2": (">=", 0.5),
+    "area_ratio_dev_p95": ("<=", 0.15),
 }
 
 
@@ -65,15 +72,16 @@ def _seam_runs(g: Garment) -> list[np.ndarray]:
     for (pa, pb), ks in groups.items():
         ks = list(ks)
         used = set()
-        # adjacency between stitches
-        nbr = {k: [] for k in ks}
-        for i, k1 in enumerate(ks):
-            a1, b1 = st[k1, 0, 1], st[k1, 1, 1]
-            for k2 in ks[i + 1:]:
-                a2, b2 = st[k2, 0, 1], st[k2, 1, 1]
-                if adj(pa, a1, a2) and adj(pb, b1, b2):
-                    nbr[k1].append(k2)
-                    nbr[k2].append(k1)
+        # adjacency between stitches: neighbours on both panels' boundaries (found through a vertex index,
+        # linear in the group's size; each list in the group's order, as a pairwise scan would give)
+        by_a: dict[int, list[int]] = {}
+        for k in ks:
+            by_a.setdefault(int(st[k, 0, 1]), []).append(k)
+        nbr = {}
+        for k1 in ks:
+            a1, b1 = int(st[k1, 0, 1]), int(st[k1, 1, 1])
+            nbr[k1] = sorted({k2 for a2 in nxt[pa].get(a1, ()) for k2 in by_a.get(a2, ())
+                              if k2 != k1 and adj(pb, b1, int(st[k2, 1, 1]))})
         for k in ks:
             if k in used:
                 continue
@@ -87,25 +95,32 @@ def _seam_runs(g: Garment) -> list[np.ndarray]:
                         used.add(q)
                         stack.append(q)
             if len(comp) >= 2:
-                runs.append(_order_run(st, comp, pa, adj))
+                runs.append(_order_run(st, comp, nxt[pa]))
     return runs
 
 
-def _order_run(st, comp, pa, adj) -> np.ndarray:
+def _order_run(st, comp, nbrs: dict[int, set[int]]) -> np.ndarray:
+    """Order a connected run of stitches along its first panel's boundary (``nbrs``: that panel's boundary
+    neighbours per vertex): from an end (a stitch with at most one neighbour), each next stitch the first
+    unvisited neighbour in ``comp``'s order."""
     comp = list(comp)
     if len(comp) <= 2:
         return np.asarray(comp)
-    deg = {k: sum(1 for q in comp if q != k and adj(pa, st[k, 0, 1], st[q, 0, 1])) for k in comp}
-    ends = [k for k in comp if deg[k] <= 1]
+    pos = {k: i for i, k in enumerate(comp)}
+    by_a: dict[int, list[int]] = {}
+    for k in comp:
+        by_a.setdefault(int(st[k, 0, 1]), []).append(k)
+    near = {k: [q for a2 in nbrs.get(int(st[k, 0, 1]), ()) for q in by_a.get(a2, ()) if q != k] for k in comp}
+    ends = [k for k in comp if len(near[k]) <= 1]
     start = ends[0] if ends else comp[0]
     order, seen = [start], {start}
     while len(order) < len(comp):
-        cur = order[-1]
-        nx = [q for q in comp if q not in seen and adj(pa, st[cur, 0, 1], st[q, 0, 1])]
+        nx = [q for q in near[order[-1]] if q not in seen]
         if not nx:
             break
-        order.append(nx[0])
-        seen.add(nx[0])
+        q = min(nx, key=pos.__getitem__)
+        order.append(q)
+        seen.add(q)
     return np.asarray(order)
 
 
@@ -151,6 +166,10 @@ def check_invariants(garment: Garment, body=None) -> dict[str, float]:
         a3 = triangle_areas_3d(p.xyz, p.faces)
         ratios.append(a2 / np.maximum(a3, 1e-15))
     r = np.concatenate(ratios)
+    ang, ar = zip(*(triangle_quality(p.uv, p.faces) for p in g.panels))
+    fig["min_angle_deg"] = float(np.concatenate(ang).min())
+    fig["min_area_mm2"] = float(np.concatenate(ar).min() * 1e6)
+    fig["area_ratio_dev_p95"] = float(np.percentile(np.abs(r - 1.0), 95))
     fig["area_ratio_median"] = float(np.median(r))
     fig["area_ratio_median_dev"] = abs(fig["area_ratio_median"] - 1.0)
     fig["area_ratio_p5"] = float(np.percentile(r, 5))
@@ -184,9 +203,9 @@ def violations(figures: dict[str, float]) -> list[str]:
 #: Quality targets of the corpus (per garment unless stated): every triangle's 2D minimum angle and area,
 #: the 95th percentile and the median of |2D/3D area ratio - 1| over the garment's triangles.
 QUALITY_LIMITS = {
-    "min_angle_deg": (">=", 5.0),
-    "min_area_mm2": (">=", 0.5),
-    "ratio_dev_p95": ("<=", 0.15),
+    "min_angle_deg": LIMITS["min_angle_deg"],
+    "min_area_mm2": LIMITS["min_area_mm2"],
+    "ratio_dev_p95": LIMITS["area_ratio_dev_p95"],
 }
 
 
