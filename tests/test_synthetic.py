@@ -361,8 +361,9 @@ QUALITY_SEED = 8642  # used by no other test or benchmark
 
 
 def test_quality_targets_on_unseen_seed():
-    """Per-garment p95 |2D/3D area ratio - 1| <= 0.15, median ratio ~1 and (almost) no sliver triangles on
-    one garment per non-trouser category drawn by the design sampler (trousers: the next test)."""
+    """Per-garment p95 |2D/3D area ratio - 1| <= 0.15, median ratio ~1 and no sliver triangle (2D angle < 5
+    degrees or area < 0.5 mm^2) on one garment per non-trouser category drawn by the design sampler
+    (trousers: the next test)."""
     from garmage.synthetic.checks import quality
 
     p95 = []
@@ -371,7 +372,7 @@ def test_quality_targets_on_unseen_seed():
         p95.append(q["ratio_dev_p95"])
         assert q["ratio_dev_p95"] <= 0.15, (c, q)
         assert abs(q["ratio_median"] - 1) <= 0.02, (c, q)
-        assert q["bad_triangles"] <= 2e-3 * q["triangles"], (c, q)  # target 0: not met everywhere
+        assert q["bad_triangles"] == 0 and q["min_angle_deg"] >= 5.0 and q["min_area_mm2"] >= 0.5, (c, q)
     assert np.median(p95) <= 0.11, p95
 
 
