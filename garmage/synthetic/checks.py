@@ -160,15 +160,9 @@ def check_invariants(garment: Garment, body=None) -> dict[str, float]:
         worst = max(worst, 100.0 * diff / max(den, 1e-9))
     fig["seam_mismatch_max_pct"] = worst
     fig["seams"] = float(nseams)
-    ratios = []
-    for p in g.panels:
-        a2 = triangle_areas_2d(p.uv, p.faces)
-        a3 = triangle_areas_3d(p.xyz, p.faces)
-        ratios.append(a2 / np.maximum(a3, 1e-15))
-    r = np.concatenate(ratios)
-    ang, ar = zip(*(triangle_quality(p.uv, p.faces) for p in g.panels))
-    fig["min_angle_deg"] = float(np.concatenate(ang).min())
-    fig["min_area_mm2"] = float(np.concatenate(ar).min() * 1e6)
+    ang, ar, r, _ = _per_triangle(g)
+    fig["min_angle_deg"] = float(ang.min())
+    fig["min_area_mm2"] = float(ar.min() * 1e6)
     fig["area_ratio_dev_p95"] = float(np.percentile(np.abs(r - 1.0), 95))
     fig["area_ratio_median"] = float(np.median(r))
     fig["area_ratio_median_dev"] = abs(fig["area_ratio_median"] - 1.0)
@@ -240,6 +234,28 @@ def triangle_quality(uv: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.
     return np.min(np.stack(ang, axis=1), axis=1), area
 
 
+def _bad(ang: np.ndarray, area: np.ndarray) -> np.ndarray:
+    """Triangles below the :data:`LIMITS` 2D angle (degrees) or area (m^2)."""
+    return (ang < LIMITS["min_angle_deg"][1]) | (area < LIMITS["min_area_mm2"][1] * 1e-6)
+
+
+def bad_triangle_mask(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``(f,)`` bool: the 2D triangles a corpus garment may not hold (angle < 5 degrees or area < 0.5 mm^2)."""
+    return _bad(*triangle_quality(uv, faces))
+
+
+def _per_triangle(g: Garment) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Over all the garment's triangles: 2D minimum angle (degrees), 2D area, 2D/3D area ratio, 3D area."""
+    ang, a2, a3 = [], [], []
+    for p in g.panels:
+        a, s = triangle_quality(p.uv, p.faces)
+        ang.append(a)
+        a2.append(s)
+        a3.append(triangle_areas_3d(p.xyz, p.faces))
+    ang, a2, a3 = (np.concatenate(x) for x in (ang, a2, a3))
+    return ang, a2, a2 / np.maximum(a3, 1e-15), a3
+
+
 def quality(garment: Garment) -> dict[str, float]:
     """Mesh and flattening quality of one garment (the figures the corpus is held to).
 
@@ -249,21 +265,13 @@ def quality(garment: Garment) -> dict[str, float]:
     whose 2D/3D ratio exceeds 1.05: cloth drawn smaller in 3D than its pattern), ``stretched_frac`` (ratio
     below 0.95), ``panels``, ``seams`` (maximal stitched runs, see :func:`check_invariants`), ``vertices``.
     """
-    ang, ar, rat, a3s = [], [], [], []
-    for p in garment.panels:
-        a, s = triangle_quality(p.uv, p.faces)
-        a3 = triangle_areas_3d(p.xyz, p.faces)
-        ang.append(a)
-        ar.append(s)
-        rat.append(s / np.maximum(a3, 1e-15))
-        a3s.append(a3)
-    ang, ar, rat, a3s = (np.concatenate(x) for x in (ang, ar, rat, a3s))
+    ang, ar, rat, a3s = _per_triangle(garment)
     dev = np.abs(rat - 1.0)
     tot = float(a3s.sum())
     return {
         "min_angle_deg": float(ang.min()),
         "min_area_mm2": float(ar.min() * 1e6),
-        "bad_triangles": float(((ang < 5.0) | (ar < 0.5e-6)).sum()),
+        "bad_triangles": float(_bad(ang, ar).sum()),
         "triangles": float(len(ang)),
         "ratio_median": float(np.median(rat)),
         "ratio_dev_p95": float(np.percentile(dev, 95)),

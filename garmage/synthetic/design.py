@@ -89,9 +89,10 @@ def _with_complexity(base: float, cx: float) -> float:
     ``cx`` is drawn once per design (U-shaped on [0, 1]: plain and elaborate designs are both common) and
     scales every extra's chance by ``2.5 cx`` (capped at 1), so the extras come together: a plain design has
     none, an elaborate one most. That spreads the panel counts towards GarmageSet's 13.6 +- 7.9 (independent
-    coin flips gave 13.2 +- 6.0). Over designs a base chance of 0.3 / 0.45 / 0.6 / 0.85 becomes 0.38 / 0.55
-    / 0.62 / 0.68. Shaping features (darts, front princess seams) and the gore count's floor keep their
-    independent draws: plain pieces distort in the flattening (p95 |area ratio - 1| rises)."""
+    coin flips gave 12.4-13.2 +- 5.2-6.1 on unseen seeds). Over designs a base chance of 0.3 / 0.45 / 0.6 /
+    0.85 becomes 0.38 / 0.55 / 0.62 / 0.68. Shaping features (darts, front princess seams) and the gore
+    count's floor keep their independent draws: plain pieces distort in the flattening (p95 |area ratio - 1|
+    rises)."""
     return min(1.0, 2.5 * base * float(cx))
 
 
@@ -119,8 +120,9 @@ def sample_design(category: str, rng: np.random.Generator) -> dict[str, Any]:
     cx = 0.5 + 0.5 * np.sign(cx - 0.5) * np.sqrt(abs(2.0 * cx - 1.0))  # more plain and more elaborate designs
     p = lambda base: _with_complexity(base, cx)  # noqa: E731
     a["pockets"] = "none"
-    if w[0] < p(_POCKETS[category]):  # in-seam pockets (bags in a side seam) where the garment has side seams
-        a["pockets"] = "in-seam" if w[0] < _INSEAM.get(category, 0.0) * p(_POCKETS[category]) else "patch"
+    pockets = p(_POCKETS[category])
+    if w[0] < pockets:  # in-seam pockets (bags in a side seam) where the garment has side seams
+        a["pockets"] = "in-seam" if w[0] < _INSEAM.get(category, 0.0) * pockets else "patch"
     if category in _SIDE_PANELS:
         a["side_panels"] = bool(w[1] < p(_SIDE_PANELS[category]))
     if category in ("tops", "dresses", "outerwear", "other"):

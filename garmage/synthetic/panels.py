@@ -581,10 +581,9 @@ def _remesh(m: PanelMesh, uv: np.ndarray, pd: float, min_angle: float = 28.0) ->
         return None
     V, F = best[1].vertices, best[1].faces
     for _ in range(3):  # slivers left next to a segment: move Steiner points, re-triangulate them as they are
-        from garmage.synthetic.checks import triangle_quality
+        from garmage.synthetic.checks import bad_triangle_mask
 
-        ang, ar = triangle_quality(V, F)
-        bad = np.flatnonzero((ang < 5.0) | (ar < 0.5e-6))
+        bad = np.flatnonzero(bad_triangle_mask(V, F))
         if len(bad) == 0:
             break
         drop = np.zeros(len(V), bool)
@@ -660,11 +659,10 @@ def _open_darts(m: PanelMesh, uv: np.ndarray, min_angle: float = 7.0) -> bool:
     return moved
 
 
-def _bad_triangles(uv: np.ndarray, faces: np.ndarray, min_angle: float = 5.0, min_area: float = 0.5e-6) -> int:
-    from garmage.synthetic.checks import triangle_quality
+def _bad_triangles(uv: np.ndarray, faces: np.ndarray) -> int:
+    from garmage.synthetic.checks import bad_triangle_mask
 
-    ang, ar = triangle_quality(uv, faces)
-    return int(((ang < min_angle) | (ar < min_area)).sum())
+    return int(bad_triangle_mask(uv, faces).sum())
 
 
 def assemble(garment_id: str, meshes: list[PanelMesh], meta: GarmentMeta, pd: float, body,
