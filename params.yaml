@@ -242,7 +242,7 @@ evaluate:
 simulate:
   split: test                    # held-out split of data/garmages
   max_garments: 8                # held-out garments at most (each draped twice: Garmage init + rigid placement)
-  max_seconds: 100.0             # wall-clock share incl. warp's one-off kernel compilation (~60 s cold)
+  max_seconds: 75.0              # wall-clock share; setup's `garmage warm-up` compiled warp's kernels (cold: ~75 s of it)
   particle_distance: 0.03        # m, coarse remesh of the check (paper meshes at 6 mm)
   min_angle: 25.0
   inits: [garmage, rigid]        # (a) start from the Garmage's 3D, (b) GarmentCode-style rigid placement

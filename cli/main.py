@@ -685,6 +685,21 @@ def cmd_edit(args: argparse.Namespace) -> int:
     return 1 if item["error"] else 0
 
 
+def cmd_warm_up(args: argparse.Namespace) -> int:
+    """Compile the drape check's kernels into the state folder's caches (``scripts/setup.sh`` runs it)."""
+    import tasks.env  # noqa: F401  (WARP_CACHE_PATH -> the state folder)
+    from stages.simulate import warm_kernels
+
+    try:
+        cfg = _params(args.params).simulate
+        seconds = warm_kernels(cfg)
+    except (ConfigError, ValueError, RuntimeError, ImportError, OSError) as e:
+        _err(f"warm-up: {one_line(e)}")
+        return 2
+    _print_json({"warm_up_seconds": round(seconds, 1), "warp_cache": os.environ.get("WARP_CACHE_PATH", "")})
+    return 0
+
+
 def cmd_flow(args: argparse.Namespace) -> int:
     if args.action == "run":
         from flows.pipeline import garmage_pipeline
@@ -885,6 +900,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--alpha", choices=("auto", "coverage", "soft"), default="auto",
                    help="which pixels hold geometry: coverage (rasterized), soft (decoded), auto (by content)")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("warm-up", help="compile the drape check's warp/newton and numba kernels once (setup runs it)")
+    p.add_argument("--params", help="params file (default: ./params.yaml if present)")
+    p.set_defaults(func=cmd_warm_up)
 
     p = sub.add_parser("flow", help="run the end-to-end Prefect flow, or serve it on its schedule")
     p.add_argument("action", choices=("run", "serve"))

@@ -2,7 +2,8 @@
 
 For the held-out split of the rasterized Garmages (``data/garmages``), in split order, while the time share
 lasts (``max_garments``, ``max_seconds``; a single-frame warm-up drape first pays warp's one-off kernel
-compilation unless ``WARP_CACHE_PATH`` is warm, so it does not count as a garment's cost): reconstruct the
+compilation unless ``WARP_CACHE_PATH`` is warm — ``scripts/setup.sh`` warms it, :func:`warm_kernels` — so it
+does not count as a garment's cost): reconstruct the
 garment from its ground-truth Garmage and ground-truth stitches at the coarse ``particle_distance``
 (:func:`garmage.postprocess.assemble.reconstruct`), then drape it twice with the same solver settings
 (:mod:`garmage.simulate`):
@@ -136,6 +137,30 @@ def _warm_up(ds, ids: list[str], body, cfg: SimulateConfig) -> float:
                          clearance=cfg.clearance)
     except (ValueError, RuntimeError, AttributeError):     # that garment is reported by the loop itself
         pass
+    return time.perf_counter() - t
+
+
+def warm_kernels(cfg: SimulateConfig | None = None) -> float:
+    """Seconds spent compiling the drape check's kernels (warp/newton into ``$WARP_CACHE_PATH``, numba into
+    its own cache) once, with no data: a one-frame drape of a small corpus dress from each of ``cfg.inits``
+    (the stage's solver settings, so the same kernels). ``scripts/setup.sh`` runs it (``garmage warm-up``),
+    like building a compiled extension at install time; a warm cache makes it ~2 s."""
+    from dataclasses import replace
+
+    from garmage.postprocess.assemble import reconstruct
+    from garmage.rasterize import rasterize_garment
+    from garmage.simulate.run import simulate_garment
+    from garmage.synthetic import generate_garment
+    from garmage.synthetic.body import get_body
+
+    cfg = cfg or SimulateConfig()
+    t = time.perf_counter()
+    G = rasterize_garment(generate_garment(5, 7, particle_distance=0.03), resolution=48)
+    g = reconstruct(G, particle_distance=max(cfg.particle_distance, 0.04), min_angle=cfg.min_angle).garment
+    body = get_body()
+    for init in cfg.inits:
+        simulate_garment(g, init, body=body, settings=replace(cfg.solver, frames=1), thresholds=cfg.thresholds,
+                         clearance=cfg.clearance)
     return time.perf_counter() - t
 
 

@@ -219,6 +219,29 @@ def test_garment_without_a_body_falls_and_fails_slide(corpus_garment):
     assert r.checks["measures"]["support_drop_m"] > 0.2  # free fall over 0.25 s: 0.31 m
 
 
+def test_warm_kernels_drapes_one_frame_per_init(good, monkeypatch, tmp_path, capsys):
+    """``garmage warm-up`` (setup runs it): one single-frame drape per configured init, the stage's settings."""
+    from cli.main import main
+    from garmage.simulate import run
+    from stages.simulate import SimulateConfig, warm_kernels
+
+    seen, real = [], run.simulate_garment
+
+    def spy(g, init, **kw):
+        seen.append((init, kw["settings"].frames, kw["settings"].substeps))
+        return real(g, init, **kw)
+
+    monkeypatch.setattr(run, "simulate_garment", spy)
+    cfg = SimulateConfig(solver=SolverSettings(frames=30, substeps=3))
+    assert 0 < warm_kernels(cfg) < 60          # the kernels are warm in this process
+    assert seen == [("garmage", 1, 3), ("rigid", 1, 3)]
+    bad = tmp_path / "p.yaml"
+    bad.write_text("simulate: {max_seconds: -1}\n")
+    assert main(["warm-up", "--params", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "max_seconds" in err[0], err
+
+
 HAND_OBJ_PANEL = """g {name}
 {v}
 {vt}
