@@ -90,7 +90,7 @@ train_jigsaw:
   min_prob: 0.1
   max_length: 0.12               # m, release inference; 0 = off
   min_pair_points: -1            # panel pairs matched through fewer points are dropped; -1 = tuned on val round trips
-  min_pair_grid: [0, 2, 3, 4, 6, 8]
+  min_pair_grid: [0, 2, 4, 6, 8, 10, 12, 16, 20, 24]
   baseline_grid: [0.002, 0.004, 0.006, 0.008, 0.01, 0.015, 0.02, 0.03, 0.05, 0.08, 0.12]  # m, tuned on val per input kind (stitch F1)
   threads: 0
   device: cpu                    # cpu | cuda | cuda:N | auto

@@ -108,7 +108,7 @@ class JigsawStageConfig:
     min_prob: float = 0.1
     max_length: float = 0.12
     min_pair_points: int = -1
-    min_pair_grid: tuple[int, ...] = (0, 2, 3, 4, 6, 8)
+    min_pair_grid: tuple[int, ...] = (0, 2, 4, 6, 8, 10, 12, 16, 20, 24)
     baseline_grid: tuple[float, ...] = (0.002, 0.004, 0.006, 0.008, 0.01, 0.015, 0.02, 0.03, 0.05, 0.08, 0.12)
     threads: int = 0
     device: str = "cpu"
