@@ -518,6 +518,8 @@ stages:
     params:
     - train_dit.size
     - train_dit.prediction
+    - train_dit.loss_weighting
+    - train_dit.snr_gamma
     - train_dit.geometry_weight
     - train_dit.cond_drop
     - train_dit.val_garments
@@ -784,6 +786,8 @@ stages:
     - garmage/postprocess/mesh.py
     - garmage/postprocess/seams.py
     - garmage/postprocess/vectorize.py
+    - garmage/raster_kernels.py
+    - garmage/rasterize.py
     - garmage/render/__init__.py
     - garmage/render/contact.py
     - garmage/shards.py
@@ -795,6 +799,7 @@ stages:
     - garmage/simulate/solver.py
     - garmage/simulate/weld.py
     - garmage/split.py
+    - garmage/stitch_codec.py
     - garmage/synthetic/__init__.py
     - garmage/synthetic/body.py
     - garmage/synthetic/checks.py

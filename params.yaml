@@ -172,6 +172,8 @@ train_points:
 train_dit:
   size: cpu                      # cpu (128 wide, 4 deep) | release (768 / 12 / 12) | tiny
   prediction: sample             # sample (x0) | epsilon (paper / release)
+  loss_weighting: uniform        # uniform (release) | min_snr | truncated_snr: measured, mixed (README "Noise process")
+  snr_gamma: 5.0
   geometry_weight: 7.0           # release: 7
   cond_drop: 0.1                 # classifier-free guidance dropout (all conditions at once)
   val_garments: 0

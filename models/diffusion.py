@@ -35,6 +35,7 @@ __all__ = ["TokenBatch", "DiffusionConfig", "Diffusion", "DiTLoss", "guided_eps"
 
 SAMPLERS = ("ddim", "ddpm")
 PREDICTIONS = ("epsilon", "sample")
+WEIGHTINGS = ("uniform", "min_snr", "truncated_snr")
 Model = Callable[..., Tensor]
 
 
@@ -72,6 +73,12 @@ class DiffusionConfig:
     geometry_weight : weight of the (D, B) noise MSE against the latent MSE (release: 7).
     cond_drop : probability per sample of training with the null condition (classifier-free guidance;
         the release has none; 0.1 is the usual choice).
+    loss_weighting : per-timestep weight of the MSE, as a weight on the ε-equivalent error (x0 error² =
+        ε error² / SNR): ``"uniform"`` (the release: the plain MSE of the prediction), ``"min_snr"``
+        (Hang et al. 2023, Min-SNR-γ: ε-equivalent weight ``min(SNR, γ)``, i.e. x0 MSE · ``min(SNR, γ)``
+        or ε MSE · ``min(SNR, γ) / SNR``) or ``"truncated_snr"`` (Salimans & Ho 2022: ε-equivalent weight
+        ``max(SNR, 1)``, capped at γ: x0 MSE · ``min(max(SNR, 1), γ)``). Weights are normalised to mean 1
+        over the timesteps so the lr means the same. snr_gamma : γ.
     prediction : what the network predicts: ``"sample"`` (x0, diffusers' ``prediction_type="sample"``;
         our default) or ``"epsilon"`` (the noise; the paper and the release); the loss compares the
         prediction to that target. Why x0 by default: with ε the sampler's x0 estimate at t ≈ 999 is
@@ -88,14 +95,33 @@ class DiffusionConfig:
     geometry_weight: float = 7.0
     cond_drop: float = 0.1
     prediction: str = "sample"
+    loss_weighting: str = "uniform"
+    snr_gamma: float = 5.0
 
     def __post_init__(self) -> None:
+        if self.loss_weighting not in WEIGHTINGS:
+            raise ValueError(f"DiffusionConfig.loss_weighting: {self.loss_weighting!r} is not one of {', '.join(WEIGHTINGS)}")
+        if not self.snr_gamma > 0:
+            raise ValueError(f"DiffusionConfig.snr_gamma must be > 0, got {self.snr_gamma}")
         if not 0.0 <= self.cond_drop <= 1.0:
             raise ValueError(f"DiffusionConfig.cond_drop must be in [0, 1], got {self.cond_drop}")
         if self.prediction not in PREDICTIONS:
             raise ValueError(f"DiffusionConfig.prediction: {self.prediction!r} is not one of {', '.join(PREDICTIONS)}")
         if self.train_steps < 2:
             raise ValueError("DiffusionConfig.train_steps must be >= 2")
+
+
+def loss_weights(alphas_cumprod: Tensor, cfg: DiffusionConfig) -> Tensor:
+    """(T,) float32 weights of the prediction's MSE per timestep (:class:`DiffusionConfig` ``loss_weighting``),
+    mean 1 over the timesteps; all ones for ``"uniform"``."""
+    a = alphas_cumprod.double()
+    snr = a / (1 - a)
+    if cfg.loss_weighting == "uniform":
+        return torch.ones_like(a, dtype=torch.float32)
+    eps_w = (torch.clamp(snr, max=cfg.snr_gamma) if cfg.loss_weighting == "min_snr"
+             else torch.clamp(torch.clamp(snr, min=1.0), max=cfg.snr_gamma))          # weight on the ε error
+    w = eps_w if cfg.prediction == "sample" else eps_w / snr                            # x0 err = ε err / SNR
+    return (w / w.mean()).float()
 
 
 def guided_eps(model: Model, x: Tensor, t: Tensor, cond: Tensor | None, cond_mask: Tensor | None,
@@ -129,6 +155,7 @@ class Diffusion:
                        beta_schedule=cfg.beta_schedule, prediction_type=cfg.prediction, clip_sample=False)
         self.train_scheduler = DDPMScheduler(**self.kw)
         self.alphas_cumprod = self.train_scheduler.alphas_cumprod.float()              # (T,)
+        self.loss_weights = loss_weights(self.alphas_cumprod, cfg)                     # (T,)
 
     # -- training -----------------------------------------------------------------------------------
     def q_sample(self, x0: Tensor, noise: Tensor, t: Tensor) -> Tensor:
@@ -148,6 +175,8 @@ class Diffusion:
         pred = model(xt, t, batch.cond, batch.cond_mask, drop)                         # (B, N, 72)
         target = noise if self.cfg.prediction == "epsilon" else x0
         err = (pred.float() - target.float()).pow(2)                                   # (B, N, 72)
+        if self.cfg.loss_weighting != "uniform":
+            err = err * self.loss_weights.to(dev)[t].reshape(B, 1, 1)
         latent = err[..., GEOMETRY_DIM:].mean()
         geometry = err[..., :GEOMETRY_DIM].mean()
         return {"loss": latent + self.cfg.geometry_weight * geometry, "latent": latent.detach(),

@@ -60,6 +60,8 @@ class DiTStageConfig:
     size : ``cpu`` (128 wide, 4 deep: the CPU default), ``release`` (768 / 12 / 12, the authors') or ``tiny``.
     prediction : ``sample`` (x0, our default; see :class:`models.diffusion.DiffusionConfig`) or ``epsilon``
         (paper / release).
+    loss_weighting, snr_gamma : per-timestep loss weight (``uniform`` = the release, ``min_snr``,
+        ``truncated_snr``; see :class:`models.diffusion.DiffusionConfig`) and its γ.
     geometry_weight : weight of the D ⊕ B error against the latent error (release: 7).
     cond_drop : probability of training a sample with the null condition (classifier-free guidance).
     val_garments : at most this many val-split garments in the val loss (0 = all).
@@ -76,6 +78,8 @@ class DiTStageConfig:
 
     size: str = "cpu"
     prediction: str = "sample"
+    loss_weighting: str = "uniform"
+    snr_gamma: float = 5.0
     geometry_weight: float = 7.0
     cond_drop: float = 0.1
     val_garments: int = 0
@@ -101,6 +105,11 @@ class DiTStageConfig:
             raise ConfigError(f"train_dit.prediction: must be sample or epsilon, got {self.prediction!r}")
         if not 0 <= self.cond_drop <= 1:
             raise ConfigError(f"train_dit.cond_drop: must be in [0, 1], got {self.cond_drop}")
+        if self.loss_weighting not in ("uniform", "min_snr", "truncated_snr"):
+            raise ConfigError(f"train_dit.loss_weighting: must be uniform, min_snr or truncated_snr, "
+                              f"got {self.loss_weighting!r}")
+        if not self.snr_gamma > 0:
+            raise ConfigError(f"train_dit.snr_gamma: must be > 0, got {self.snr_gamma}")
         check_device(self.device, "train_dit")
 
     def drop_probabilities(self) -> dict[str, float]:
@@ -111,7 +120,8 @@ class DiTStageConfig:
         from models.diffusion import DiffusionConfig
 
         return DiffusionConfig(geometry_weight=self.geometry_weight, cond_drop=self.cond_drop,
-                               prediction=self.prediction)
+                               prediction=self.prediction, loss_weighting=self.loss_weighting,
+                               snr_gamma=self.snr_gamma)
 
 
 def load_training_set(tokens_dir: str | os.PathLike, text_dir: str | os.PathLike) -> dict[str, Any]:

@@ -115,6 +115,35 @@ def test_loss_dict_and_gradients():
     assert m.final_layer.linear.weight.grad.abs().sum() > 0
 
 
+def test_loss_weightings_follow_the_snr():
+    from models.diffusion import loss_weights
+
+    d = Diffusion(DiffusionConfig())
+    a = d.alphas_cumprod.double()
+    snr = a / (1 - a)
+    assert torch.equal(d.loss_weights, torch.ones(1000))
+    w = loss_weights(d.alphas_cumprod, DiffusionConfig(prediction="sample", loss_weighting="min_snr", snr_gamma=5.0))
+    assert abs(float(w.mean()) - 1) < 1e-5
+    expect = torch.clamp(snr, max=5.0)                      # x0 MSE * min(SNR, 5)
+    torch.testing.assert_close(w.double(), expect / expect.mean(), rtol=1e-5, atol=1e-7)
+    assert w[-1] < 1e-3 and float(w[:50].std()) < 1e-6     # ~0 at t = 999, flat where SNR > 5
+    e = loss_weights(d.alphas_cumprod, DiffusionConfig(prediction="epsilon", loss_weighting="min_snr"))
+    expect = torch.clamp(snr, max=5.0) / snr                # eps MSE * min(SNR, 5) / SNR
+    torch.testing.assert_close(e.double(), expect / expect.mean(), rtol=1e-5, atol=1e-7)
+    v = loss_weights(d.alphas_cumprod, DiffusionConfig(prediction="sample", loss_weighting="truncated_snr"))
+    assert float(v.min()) > 0.1 and torch.all(v[1:] <= v[:-1] + 1e-6)   # never ~0, falls with t
+    # the loss applies the weight of each sample's timestep (same draws, another loss)
+    torch.manual_seed(0)
+    m = GarmentDiT(dit_config("tiny", cond_dim=16))
+    x, _, cond, cm = _inputs(B=4)
+    batch = TokenBatch(x, torch.ones(4, 32, dtype=torch.bool), cond, torch.ones(4, 5, dtype=torch.bool))
+    plain = Diffusion(DiffusionConfig()).loss(m, batch, generator=torch.Generator().manual_seed(0))
+    weighted = Diffusion(DiffusionConfig(loss_weighting="min_snr")).loss(m, batch, generator=torch.Generator().manual_seed(0))
+    assert float(weighted["latent"]) != pytest.approx(float(plain["latent"]), rel=1e-3)
+    with pytest.raises(ValueError, match="loss_weighting"):
+        DiffusionConfig(loss_weighting="snr")
+
+
 def test_cfg_scale_one_is_conditional_prediction():
     m = _randomised(GarmentDiT(dit_config("tiny", cond_dim=16))).eval()
     x, t, cond, cm = _inputs()
