@@ -24,7 +24,7 @@ pipq install -q --upgrade pip
 pipq install -q torch==2.13.0
 pipq install -q -c constraints.txt -e ".[dev]"
 echo "setup: .venv ready ($(.venv/bin/python -c 'import torch; print("torch", torch.__version__)'))"
-# The drape check's warp/newton and numba kernels compile once into .state/ (30-70 s cold, ~2 s warm), here
+# The drape check's warp/newton and numba kernels compile once into .state/ (~75 s cold, ~10 s warm), here
 # rather than inside the first `dvc repro` or test session; a failure only means they compile on first use.
 if .venv/bin/garmage warm-up >.state/setup-warm-up.log 2>&1; then
     echo "setup: kernels ready $(tail -1 .state/setup-warm-up.log)"

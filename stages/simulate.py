@@ -119,22 +119,31 @@ def _preview(results: list, out_png: Path) -> None:
     contact_sheet(sheets, out_png, cols=2)
 
 
-def _warm_up(ds, ids: list[str], body, cfg: SimulateConfig) -> float:
-    """Seconds of one single-frame drape of the first held-out garment (result discarded): it pays warp's
-    kernel compilation (~60 s cold) and the checks' numba compilation once, so the share's per-garment
-    estimate is a drape's own cost and the share holds more than the first garment."""
+def _one_frame(g, inits, body, cfg: SimulateConfig) -> None:
+    """A single-frame drape of ``g`` from each of ``inits`` with the stage's settings (results discarded):
+    the one place the warm-ups below run the solver, so they compile exactly the stage's kernels."""
     from dataclasses import replace
 
-    from garmage.postprocess.assemble import reconstruct
     from garmage.simulate.run import simulate_garment
+
+    for init in inits:
+        simulate_garment(g, init, body=body, settings=replace(cfg.solver, frames=1), thresholds=cfg.thresholds,
+                         clearance=cfg.clearance)
+
+
+def _warm_up(ds, ids: list[str], body, cfg: SimulateConfig) -> float:
+    """Seconds of one single-frame drape of the first held-out garment (result discarded): it pays warp's
+    kernel compilation (~75 s cold, unless set-up's :func:`warm_kernels` did) and the checks' numba
+    compilation once, so the share's per-garment estimate is a drape's own cost and the share holds more
+    than the first garment."""
+    from garmage.postprocess.assemble import reconstruct
 
     if not ids:
         return 0.0
     t = time.perf_counter()
     try:
         g = reconstruct(ds.get(ids[0]).garmage, particle_distance=cfg.particle_distance, min_angle=cfg.min_angle).garment
-        simulate_garment(g, cfg.inits[0], body=body, settings=replace(cfg.solver, frames=1), thresholds=cfg.thresholds,
-                         clearance=cfg.clearance)
+        _one_frame(g, cfg.inits[:1], body, cfg)
     except (ValueError, RuntimeError, AttributeError):     # that garment is reported by the loop itself
         pass
     return time.perf_counter() - t
@@ -144,12 +153,9 @@ def warm_kernels(cfg: SimulateConfig | None = None) -> float:
     """Seconds spent compiling the drape check's kernels (warp/newton into ``$WARP_CACHE_PATH``, numba into
     its own cache) once, with no data: a one-frame drape of a small corpus dress from each of ``cfg.inits``
     (the stage's solver settings, so the same kernels). ``scripts/setup.sh`` runs it (``garmage warm-up``),
-    like building a compiled extension at install time; a warm cache makes it ~2 s."""
-    from dataclasses import replace
-
+    like building a compiled extension at install time: ~75 s cold, ~10 s warm on 2 AVX2 cores."""
     from garmage.postprocess.assemble import reconstruct
     from garmage.rasterize import rasterize_garment
-    from garmage.simulate.run import simulate_garment
     from garmage.synthetic import generate_garment
     from garmage.synthetic.body import get_body
 
@@ -157,10 +163,7 @@ def warm_kernels(cfg: SimulateConfig | None = None) -> float:
     t = time.perf_counter()
     G = rasterize_garment(generate_garment(5, 7, particle_distance=0.03), resolution=48)
     g = reconstruct(G, particle_distance=max(cfg.particle_distance, 0.04), min_angle=cfg.min_angle).garment
-    body = get_body()
-    for init in cfg.inits:
-        simulate_garment(g, init, body=body, settings=replace(cfg.solver, frames=1), thresholds=cfg.thresholds,
-                         clearance=cfg.clearance)
+    _one_frame(g, cfg.inits, get_body(), cfg)
     return time.perf_counter() - t
 
 
