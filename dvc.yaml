@@ -269,6 +269,7 @@ stages:
     - train_jigsaw.max_length
     - train_jigsaw.min_pair_points
     - train_jigsaw.min_pair_grid
+    - train_jigsaw.seam_refine
     - train_jigsaw.baseline_grid
     - train_jigsaw.train.steps
     - train_jigsaw.train.batch_size

@@ -91,6 +91,7 @@ train_jigsaw:
   max_length: 0.12               # m, release inference; 0 = off
   min_pair_points: -1            # panel pairs matched through fewer points are dropped; -1 = tuned on val round trips
   min_pair_grid: [0, 2, 4, 6, 8, 10, 12, 16, 20, 24]
+  seam_refine: -1                # partners moved onto their seam's fitted line (README); -1 = on when it lowers the val round trips' AMD
   baseline_grid: [0.002, 0.004, 0.006, 0.008, 0.01, 0.015, 0.02, 0.03, 0.05, 0.08, 0.12]  # m, tuned on val per input kind (stitch F1)
   threads: 0
   device: cpu                    # cpu | cuda | cuda:N | auto

@@ -62,7 +62,7 @@ from torch.utils.checkpoint import checkpoint
 
 from models.matching import (MATCH_METHODS, SINKHORN_METHODS, decode_matches, decode_matches_sparse,
                              drop_weak_panel_pairs, log_sinkhorn, log_sinkhorn_dustbin, log_sinkhorn_sparse, PROB_FLOOR,
-                             SPARSE_SUPPORT_NATS)
+                             SPARSE_SUPPORT_NATS, refine_along_seams)
 from models.point_ops import (ball_query, farthest_point_sample, gather, interpolate, knn, knn_same_and_other,
                               square_distance)
 
@@ -854,6 +854,9 @@ class StitchDecodeConfig:
         sends the garment back to the exact support (:func:`models.matching.log_sinkhorn_sparse`).
     min_pair_points : a panel pair (or a dart) whose matches involve fewer distinct points than this loses
         them (:func:`models.matching.drop_weak_panel_pairs`; 0 = off); ``train_jigsaw`` tunes it on val.
+    seam_refine : after that, move each partner onto the line its seam's run of matches fits in 3D arc
+        length (:func:`models.matching.refine_along_seams`; not in the paper or the release);
+        ``train_jigsaw`` chooses it on val.
     candidates : the fast path's matching graph keeps each row's ``candidates`` most probable partners
         (None = every entry above the floor). A row of the doubly stochastic matrix sums to 1, so at most
         ``1 / min_prob`` of its entries can ever be a kept stitch; the rest only complete the assignment.
@@ -871,6 +874,7 @@ class StitchDecodeConfig:
     sparse_certify: float | None = 1e-12
     candidates: int | None = 32
     min_pair_points: int = 0
+    seam_refine: bool = False
 
     def __post_init__(self) -> None:
         if self.min_pair_points < 0:
@@ -998,6 +1002,8 @@ def predict_stitches(model: GarmageJigsaw, garments: Sequence[Any], decode: Stit
                     if decode.min_pair_points > 1:
                         partner = drop_weak_panel_pairs(partner, d["panel"], decode.min_pair_points)
                         pprob[partner < 0] = 0.0
+                    if decode.seam_refine:
+                        partner = refine_along_seams(partner, d["xyz"], d["loop"])
                 pairs, prob = _pairs_from_partner(partner, pprob)
                 preds.append(StitchPrediction(stitches_to_panel_pixel(pairs, d["panel"], d["uv"]), prob, pairs,
                                               partner, pprob, sp.astype(np.float32)))

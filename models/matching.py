@@ -33,7 +33,7 @@ import torch
 from torch import Tensor
 
 __all__ = ["log_sinkhorn", "log_sinkhorn_dustbin", "log_sinkhorn_sparse", "decode_matches", "decode_matches_sparse",
-           "drop_weak_panel_pairs", "MATCH_METHODS", "SINKHORN_METHODS"]
+           "drop_weak_panel_pairs", "refine_along_seams", "MATCH_METHODS", "SINKHORN_METHODS"]
 
 MATCH_METHODS = ("hungarian", "argmax")
 
@@ -342,4 +342,109 @@ def drop_weak_panel_pairs(partner: np.ndarray, panel: np.ndarray, min_points: in
     pairs, count = np.unique(ends[:, 0], return_counts=True)
     weak = pairs[count < int(min_points)]
     partner[i[np.isin(key, weak)]] = -1
+    return partner
+
+
+def _loop_arclength(xyz: np.ndarray, loop: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per point: arc length ``s`` from its loop's first point (3D, along the loop order); per loop run:
+    ``start`` index, point ``count`` and closed ``length`` (the closing segment included)."""
+    n = len(loop)
+    change = np.r_[True, loop[1:] != loop[:-1]]
+    run = np.cumsum(change) - 1
+    start = np.flatnonzero(change)
+    count = np.bincount(run)
+    seg = np.zeros(n)
+    seg[1:] = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+    seg[start] = 0.0
+    s = np.cumsum(seg)
+    s -= s[start][run]
+    last = start + count - 1
+    length = s[last] + np.linalg.norm(xyz[last] - xyz[start], axis=1)
+    return s, run, start, np.maximum(length, 1e-9)
+
+
+def refine_along_seams(partner: np.ndarray, xyz: np.ndarray, loop: np.ndarray, *, min_run: int = 4,
+                       gap_points: float = 3.5, fit_tol: float = 0.03, max_shift: float = 0.06,
+                       slope_range: tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
+    """Partners made consistent along each seam: ``partner (n,)`` (``-1`` = none) -> refined copy.
+
+    A seam joins two stretches of boundary that advance together: in 3D arc length the partner of a point
+    at ``s`` on loop A sits at ``t = c + b s`` on loop B, with ``|b|`` near 1 (sewn sides have equal length;
+    gathers make it larger) and the sign the seam's orientation. The matcher picks each partner on its own,
+    so on noisy geometry (VAE round trips, generated Garmages) partners scatter centimetres along the right
+    edge. Per directed loop pair, the matched points of A sorted by ``s`` are cut into runs wherever
+    consecutive ones are more than ``gap_points`` median point spacings apart (joined across the loop
+    start); a run of at least ``min_run`` points gets a line ``t = c + b s`` fitted to its partners' arc
+    lengths (least squares, refitted twice on the points within ``fit_tol`` metres of the line; ``|b|``
+    clipped to ``slope_range``), and each point whose partner is at most ``max_shift`` metres (arc length)
+    off the line moves to the point of loop B nearest to ``c + b s``; farther ones keep their partner (a
+    different seam sharing the loop pair, or a run the line does not describe). Darts (A = B) are handled
+    alike. ``xyz (n, 3)``, ``loop (n,)`` ids in consecutive runs (boundary order), as the Jigsaw's inputs.
+    """
+    partner = np.asarray(partner, np.int64).copy()
+    xyz = np.asarray(xyz, np.float64)
+    loop = np.asarray(loop)
+    i_all = np.flatnonzero(partner >= 0)
+    if len(i_all) < min_run:
+        return partner
+    s, run, start, length = _loop_arclength(xyz, loop)
+    count = np.bincount(run)
+    spacing = float(np.median(np.diff(s)[np.diff(run) == 0])) if len(s) > 1 else 0.01
+    gap = gap_points * max(spacing, 1e-6)
+    ra, rb = run[i_all], run[partner[i_all]]
+    key = ra * (int(run.max()) + 1) + rb
+    lo_lim, hi_lim = slope_range
+    for k in np.unique(key):
+        grp = i_all[key == k]
+        if len(grp) < min_run:
+            continue
+        a, b = int(ra[key == k][0]), int(rb[key == k][0])
+        La, Lb = float(length[a]), float(length[b])
+        grp = grp[np.argsort(s[grp], kind="stable")]
+        sa = s[grp]
+        cut = np.flatnonzero(np.diff(sa) > gap) + 1
+        chains = np.split(np.arange(len(grp)), cut)
+        if len(chains) > 1 and sa[0] + La - sa[-1] <= gap:                 # join across the loop start
+            chains[0] = np.r_[chains[-1], chains[0]]
+            chains.pop()
+        sb_all = s[partner[grp]]
+        jb0, nb = int(start[b]), int(count[b])
+        sb_loop = s[jb0:jb0 + nb]
+        for ch in chains:
+            if len(ch) < min_run:
+                continue
+            x = sa[ch].copy()
+            x[1:] = x[0] + np.cumsum(np.mod(np.diff(x), La))                # unwrap A across the loop start
+            y = sb_all[ch].copy()
+            dy = np.diff(y)
+            y[1:] = y[0] + np.cumsum(dy - Lb * np.round(dy / Lb))             # B cyclically unwrapped
+            if np.ptp(x) <= 1e-9:
+                continue
+            sign = float(np.sign(np.polyfit(x, y, 1)[0]))                  # the seam's orientation
+            if sign == 0:
+                continue
+            inl = np.ones(len(x), bool)
+            for it in range(3):                       # a median line first, then least squares on inliers
+                if inl.sum() < 2 or np.ptp(x[inl]) <= 1e-9:
+                    break
+                slope = float(np.polyfit(x[inl], y[inl], 1)[0])
+                slope = sign * float(np.clip(abs(slope) if slope * sign > 0 else 1.0, lo_lim, hi_lim))
+                res = y[inl] - slope * x[inl]
+                icpt = float(np.median(res) if it == 0 else np.mean(res))
+                inl = np.abs(y - (icpt + slope * x)) <= fit_tol
+            if inl.sum() < min_run // 2 + 1:
+                continue
+            pred = icpt + slope * x
+            move = np.abs(y - pred) <= max_shift
+            t = np.mod(pred[move], Lb)
+            pos = np.searchsorted(sb_loop, t)
+            lo_i, hi_i = np.clip(pos - 1, 0, nb - 1), np.clip(pos, 0, nb - 1)
+            d_lo, d_hi = np.abs(sb_loop[lo_i] - t), np.abs(sb_loop[hi_i] - t)
+            near = np.where(d_lo <= d_hi, lo_i, hi_i)
+            wrapd = Lb - t < np.minimum(d_lo, d_hi)                          # the loop's first point, cyclically
+            near = np.where(wrapd, 0, near)
+            new = jb0 + near
+            src = grp[ch[move]]
+            ok = new != src                                                  # never its own partner
+            partner[src[ok]] = new[ok]
     return partner

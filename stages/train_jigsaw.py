@@ -86,6 +86,9 @@ class JigsawStageConfig:
         ``min_pair_grid`` (best pooled strict panel F1, ties: the smaller), then used for every input kind
         and written to ``decode.json`` beside the weights, which inference (``Stitcher``, ``garmage stitch``,
         the pyfunc) reads.
+    seam_refine : partners moved onto the line their seam's run of matches fits
+        (:func:`models.matching.refine_along_seams`, after the weak pairs are dropped): ``1`` on, ``0`` off,
+        ``-1`` = on when it lowers the val round trips' AMD (written to ``decode.json`` as well).
     baseline_grid : candidate distance thresholds (m) of the mutual-NN baseline, tuned on val.
     threads : torch threads (0 = one per core).
     device : ``cpu``, ``cuda`` (``cuda:N``) or ``auto``.
@@ -109,6 +112,7 @@ class JigsawStageConfig:
     max_length: float = 0.12
     min_pair_points: int = -1
     min_pair_grid: tuple[int, ...] = (0, 2, 4, 6, 8, 10, 12, 16, 20, 24)
+    seam_refine: int = -1
     baseline_grid: tuple[float, ...] = (0.002, 0.004, 0.006, 0.008, 0.01, 0.015, 0.02, 0.03, 0.05, 0.08, 0.12)
     threads: int = 0
     device: str = "cpu"
@@ -134,18 +138,22 @@ class JigsawStageConfig:
             raise ConfigError(f"train_jigsaw.max_points: must be >= 16, got {self.max_points}")
         if self.min_pair_points < -1 or not self.min_pair_grid or min(self.min_pair_grid) < 0:
             raise ConfigError("train_jigsaw.min_pair_points: -1 (tuned from min_pair_grid, counts >= 0) or a count >= 0")
+        if self.seam_refine not in (-1, 0, 1):
+            raise ConfigError(f"train_jigsaw.seam_refine: -1 (chosen on val), 0 (off) or 1 (on), got {self.seam_refine}")
         if not self.baseline_grid or min(self.baseline_grid) <= 0:
             raise ConfigError("train_jigsaw.baseline_grid: needs positive distances (m)")
         check_device(self.device, "train_jigsaw")
 
-    def decode(self, min_pair_points: int | None = None):
-        """The decoding of these params (``min_pair_points`` given, or this config's when it is not tuned)."""
+    def decode(self, min_pair_points: int | None = None, seam_refine: bool | None = None):
+        """The decoding of these params (``min_pair_points`` / ``seam_refine`` given, or this config's when
+        it is not tuned)."""
         from models.jigsaw import StitchDecodeConfig
 
         k = self.min_pair_points if min_pair_points is None else min_pair_points
+        r = self.seam_refine == 1 if seam_refine is None else bool(seam_refine)
         return StitchDecodeConfig(cls_threshold=self.cls_threshold, method=self.match_method,
                                   min_prob=self.min_prob, max_length=self.max_length or None,
-                                  min_pair_points=max(int(k), 0))
+                                  min_pair_points=max(int(k), 0), seam_refine=r)
 
 
 # ----------------------------------------------------------------------------------------------- data
@@ -262,12 +270,31 @@ def model_predictions(model, garments: list[dict[str, np.ndarray]], decode, devi
 
 
 def prediction_counts(preds: list[tuple[np.ndarray, np.ndarray]], garments: list[dict[str, np.ndarray]],
-                      cfg: JigsawStageConfig, min_pair_points: int = 0) -> list[dict[str, float]]:
-    """Per-garment counts of :func:`model_predictions` (weak panel pairs dropped at ``min_pair_points``)."""
-    from models.matching import drop_weak_panel_pairs
+                      cfg: JigsawStageConfig, min_pair_points: int = 0, seam_refine: bool = False
+                      ) -> list[dict[str, float]]:
+    """Per-garment counts of :func:`model_predictions` (weak panel pairs dropped at ``min_pair_points``,
+    then, with ``seam_refine``, partners refined along their seams) — the decoding's own order."""
+    from models.matching import drop_weak_panel_pairs, refine_along_seams
 
-    return [_counts(sp >= cfg.cls_threshold, drop_weak_panel_pairs(partner, p["panel"], min_pair_points), p, cfg.tol)
-            for (sp, partner), p in zip(preds, garments)]
+    rows = []
+    for (sp, partner), p in zip(preds, garments):
+        q = drop_weak_panel_pairs(partner, p["panel"], min_pair_points)
+        if seam_refine:
+            q = refine_along_seams(q, p["xyz"], p["loop"])
+        rows.append(_counts(sp >= cfg.cls_threshold, q, p, cfg.tol))
+    return rows
+
+
+def tune_seam_refine(preds: list[tuple[np.ndarray, np.ndarray]], garments: list[dict[str, np.ndarray]],
+                     cfg: JigsawStageConfig, min_pair_points: int) -> tuple[bool, dict[str, float]]:
+    """Whether refining partners along their seams lowers the pooled AMD of ``preds`` on ``garments`` (it
+    moves partners, never adds or drops one, so the AMD's coverage is the same both ways);
+    ``(on, {"off": AMD_mm, "on": AMD_mm})``."""
+    from garmage.sewing_metrics import aggregate_sewing_metrics
+
+    amd = {name: aggregate_sewing_metrics(prediction_counts(preds, garments, cfg, min_pair_points, on))["AMD_mm"]
+           for name, on in (("off", False), ("on", True))}
+    return bool(math.isfinite(amd["on"]) and (not math.isfinite(amd["off"]) or amd["on"] < amd["off"])), amd
 
 
 def tune_min_pair_points(preds: list[tuple[np.ndarray, np.ndarray]], garments: list[dict[str, np.ndarray]],
@@ -422,13 +449,21 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
         timings: list[tuple[int, float]] = []
         val_by_kind = {kind: [noisy_garment(vae, g, kind, cfg) for g in val_g] for kind in KINDS}
         min_pair, pair_scores = max(cfg.min_pair_points, 0), {}
-        if cfg.min_pair_points < 0 and val_g:      # tuned on the val round trips (the DiT's geometry)
+        refine, refine_amd = cfg.seam_refine == 1, {}
+        if (cfg.min_pair_points < 0 or cfg.seam_refine < 0) and val_g:   # on the val round trips (the DiT's geometry)
             vp = val_by_kind["roundtrip"]
-            min_pair, pair_scores = tune_min_pair_points(model_predictions(model, vp, cfg.decode(0), device), vp, cfg)
-        decode = cfg.decode(min_pair)
+            vpred = model_predictions(model, vp, cfg.decode(0, False), device)
+            if cfg.min_pair_points < 0:
+                min_pair, pair_scores = tune_min_pair_points(vpred, vp, cfg)
+            if cfg.seam_refine < 0:
+                refine, refine_amd = tune_seam_refine(vpred, vp, cfg, min_pair)
+        decode = cfg.decode(min_pair, refine)
         atomic_write_json(tmp / "decode.json", {"min_pair_points": int(min_pair),
                                                 "tuned": cfg.min_pair_points < 0 and bool(val_g),
-                                                "val_roundtrip_panel_f1": {str(k): v for k, v in pair_scores.items()}})
+                                                "val_roundtrip_panel_f1": {str(k): v for k, v in pair_scores.items()},
+                                                "seam_refine": bool(refine),
+                                                "seam_refine_tuned": cfg.seam_refine < 0 and bool(val_g),
+                                                "val_roundtrip_amd_mm": refine_amd})
         for kind in KINDS:
             val_pts = val_by_kind[kind]
             test_pts = [noisy_garment(vae, g, kind, cfg) for g in test_g]
@@ -459,7 +494,8 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
                                          "val_split": val_split, "test_split": test_split},
             **results,
             "selection": {"val_loss_best": best["loss"], "val_step_best": best["step"], "final_step": final_step},
-            "decode": {"min_pair_points": int(min_pair), "val_roundtrip_panel_f1": pair_scores},
+            "decode": {"min_pair_points": int(min_pair), "val_roundtrip_panel_f1": pair_scores,
+                       "seam_refine": bool(refine), "val_roundtrip_amd_mm": refine_amd},
             "targets": targets(results), "inference": inference,
             "peak_rss_mb": peak_rss, "train_seconds": train_s, "eval_seconds": eval_s,
             "train_inputs": {"kinds": list(cfg.train_kinds), "items": len(train_g), "prepare_seconds": prep_s},
@@ -474,7 +510,7 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
             "test_garments": float(len(test_g)), "steps": float(res.step), "planned_steps": float(res.planned_steps),
             "clock_bound": float(res.clock_bound), "loss_first": first, "loss_last": last,
             "val_loss_best": best["loss"], "val_step_best": float(best["step"]),
-            "min_pair_points": float(min_pair), "peak_rss_mb": peak_rss, **{f"inference_{k}": v for k, v in inference.items()
+            "min_pair_points": float(min_pair), "seam_refine": float(refine), "peak_rss_mb": peak_rss, **{f"inference_{k}": v for k, v in inference.items()
                                         if isinstance(v, float)},
         }
         for kind in KINDS:
@@ -535,7 +571,8 @@ def decode_config(checkpoint_dir: str | os.PathLike):
     tuned = json.loads((d / "decode.json").read_text()) if (d / "decode.json").is_file() else {}
     keys = ("cls_threshold", "match_method", "min_prob", "max_length")
     cfg = JigsawStageConfig(**{k: st[k] for k in keys if k in st})
-    return cfg.decode(int(tuned.get("min_pair_points", max(int(st.get("min_pair_points", 0)), 0))))
+    return cfg.decode(int(tuned.get("min_pair_points", max(int(st.get("min_pair_points", 0)), 0))),
+                      bool(tuned.get("seam_refine", int(st.get("seam_refine", 0)) == 1)))
 
 
 def stitch_garmage(model, images: np.ndarray, bbox: np.ndarray, decode=None, *, spacing: float = 0.01,

@@ -217,3 +217,51 @@ def test_drop_weak_panel_pairs_removes_pairs_carried_by_few_points():
     assert np.array_equal(drop_weak_panel_pairs(partner, panel, 2), partner)      # every pair has >= 2 points
     assert (drop_weak_panel_pairs(partner, panel, 7) == -1).all()
     assert partner[3] == 12                                                         # the input is not modified
+
+
+def _two_panels_one_seam(rng, jitter: int):
+    """Two 0.3 x 0.5 m rectangles (1 cm points, counter-clockwise loops) sewn along their shared edge
+    x = 0.3 (so the seam is reversed: A goes up it, B down); true partners and partners shifted by up to
+    ``jitter`` points along the loop."""
+    def rect(x0, w=0.3, h=0.5, sp=0.01):
+        out = []
+        for a, b in (((x0, 0), (x0 + w, 0)), ((x0 + w, 0), (x0 + w, h)), ((x0 + w, h), (x0, h)), ((x0, h), (x0, 0))):
+            a, b = np.array(a, float), np.array(b, float)
+            k = int(round(np.linalg.norm(b - a) / sp))
+            out.append(a + (b - a) * (np.arange(k) / k)[:, None])
+        p = np.concatenate(out)
+        return np.c_[p, np.zeros(len(p))]
+
+    A, B = rect(0.0), rect(0.3) + [0.0, 0.0, 0.002]
+    xyz, loop, nA = np.r_[A, B], np.r_[np.zeros(len(A), int), np.ones(len(B), int)], len(A)
+    ia = np.flatnonzero(np.isclose(A[:, 0], 0.3) & (A[:, 1] > 0.025) & (A[:, 1] < 0.475))
+    ib = nA + np.flatnonzero(np.isclose(B[:, 0], 0.3) & (B[:, 1] > 0.025) & (B[:, 1] < 0.475))
+    true = np.full(len(xyz), -1)
+    true[ia] = ib[np.abs(xyz[ib, 1][None] - xyz[ia, 1][:, None]).argmin(1)]
+    true[ib] = ia[np.abs(xyz[ia, 1][None] - xyz[ib, 1][:, None]).argmin(1)]
+    noisy = true.copy()
+    for i in np.r_[ia, ib]:
+        st, n = (0, nA) if true[i] < nA else (nA, len(B))
+        noisy[i] = st + (true[i] - st + rng.integers(-jitter, jitter + 1)) % n
+    return xyz, loop, true, noisy
+
+
+def test_refine_along_seams_pulls_scattered_partners_onto_the_seam_line():
+    from models.matching import refine_along_seams
+
+    xyz, loop, true, noisy = _two_panels_one_seam(np.random.default_rng(0), jitter=2)
+
+    def amd(p):
+        m = (p >= 0) & (true >= 0)
+        return float(np.linalg.norm(xyz[p[m]] - xyz[true[m]], axis=1).mean() * 1e3)
+
+    out = refine_along_seams(noisy, xyz, loop)
+    assert amd(noisy) > 8.0 and amd(out) < 1.0                       # ~12 mm of scatter -> ~0
+    assert (out >= 0).sum() == (noisy >= 0).sum()                    # partners move, none added or dropped
+    assert not (out == np.arange(len(out))).any()
+    assert np.array_equal(refine_along_seams(true, xyz, loop), true)  # exact seams stay exact
+    # a run too short to fit, and no matches at all, are left alone
+    few = np.full(len(true), -1)
+    few[np.flatnonzero(true >= 0)[:3]] = noisy[np.flatnonzero(true >= 0)[:3]]
+    assert np.array_equal(refine_along_seams(few, xyz, loop), few)
+    assert np.array_equal(refine_along_seams(np.full(len(true), -1), xyz, loop), np.full(len(true), -1))

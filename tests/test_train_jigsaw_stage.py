@@ -123,3 +123,8 @@ def test_train_jigsaw_stage(tiny_corpus, tmp_path):
     assert tuned["tuned"] and set(scores) == set(cfg.min_pair_grid)
     assert scores[tuned["min_pair_points"]] == max(scores.values())
     assert decode_config(tmp_path / "jig").min_pair_points == tuned["min_pair_points"] == rep.info["decode"].min_pair_points
+    # seam_refine chosen on the same val round trips: on exactly when it lowered their AMD
+    amd = tuned["val_roundtrip_amd_mm"]
+    assert tuned["seam_refine_tuned"] and set(amd) == {"off", "on"}
+    assert tuned["seam_refine"] == (amd["on"] < amd["off"])
+    assert decode_config(tmp_path / "jig").seam_refine == tuned["seam_refine"] == rep.info["decode"].seam_refine
