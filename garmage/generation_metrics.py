@@ -11,11 +11,12 @@ All functions are numpy / scipy; garments are ``(n, 3)`` float arrays of points 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 
-__all__ = ["panel_points", "chamfer_sq", "chamfer_matrix", "mmd_cov", "occupancy", "jsd", "spearman",
+__all__ = ["panel_points", "chamfer_sq", "chamfer_matrix", "chamfer_nearest", "ChamferNearest", "mmd_cov", "mmd_cov_nearest", "occupancy", "jsd", "spearman",
            "hem_height", "arm_span"]
 
 
@@ -67,6 +68,98 @@ def chamfer_matrix(gen: Sequence[np.ndarray], ref: Sequence[np.ndarray]) -> np.n
         with ThreadPoolExecutor(workers) as ex:
             list(ex.map(fill, range(len(gen))))
     return M
+
+
+def _threaded(fn, items) -> None:
+    """``fn(item)`` for every item, on one thread per core (the k-d tree queries release the GIL)."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    workers = min(len(items), os.cpu_count() or 1)
+    if workers <= 1:
+        for it in items:
+            fn(it)
+    else:
+        with ThreadPoolExecutor(workers) as ex:
+            list(ex.map(fn, items))
+
+
+@dataclass(frozen=True)
+class ChamferNearest:
+    """What MMD / COV and nearest-garment searches read of a Chamfer matrix (:func:`chamfer_nearest`).
+
+    row_min, row_arg : (G,) — each generated garment's smallest Chamfer and its reference index
+    col_min : (R,) — each reference garment's smallest Chamfer (``nan`` when ``cols=False``)
+    evaluated : fraction of the ``G x R`` pairs whose full Chamfer was computed
+    """
+
+    row_min: np.ndarray
+    row_arg: np.ndarray
+    col_min: np.ndarray
+    evaluated: float
+
+
+def chamfer_nearest(gen: Sequence[np.ndarray], ref: Sequence[np.ndarray], cols: bool = True) -> ChamferNearest:
+    """Row minima / argmins (and, with ``cols``, column minima) of :func:`chamfer_matrix` without all of it.
+
+    Exact branch and bound: the ``gen -> ref`` half of the Chamfer (``mean_a min_b d²``) is a lower bound of
+    the whole, so it is computed for every pair first (half the queries); the full value then only for each
+    row's and column's smallest bound, and for every pair whose bound is below the larger of its row's and
+    column's best full value so far — any other pair is at least that best and cannot be a minimum. The
+    values found are those of :func:`chamfer_sq`, bit for bit; an argmin can differ from
+    ``chamfer_matrix(...).argmin(1)`` only between pairs of exactly equal Chamfer. Empty clouds follow
+    :func:`chamfer_sq` (``inf`` against a non-empty one).
+    """
+    import os
+
+    from scipy.spatial import cKDTree
+
+    gen = [np.asarray(g, np.float64) for g in gen]
+    ref = [np.asarray(r, np.float64) for r in ref]
+    G, R = len(gen), len(ref)
+    if G == 0 or R == 0:
+        raise ValueError("chamfer_nearest: empty generated or reference set")
+    tg = [cKDTree(g) if len(g) else None for g in gen]
+    tr = [cKDTree(r) if len(r) else None for r in ref]
+    half = np.empty((G, R))
+    full = np.full((G, R), np.nan)
+
+    def bound(i: int) -> None:
+        for j in range(R):
+            if len(gen[i]) and len(ref[j]):
+                half[i, j] = (tr[j].query(gen[i])[0] ** 2).mean()
+            else:
+                half[i, j] = full[i, j] = chamfer_sq(gen[i], ref[j])
+
+    def complete(pairs: np.ndarray) -> None:
+        def one(chunk: np.ndarray) -> None:
+            for i, j in chunk:
+                db = tg[i].query(ref[j])[0]
+                full[i, j] = float(half[i, j] + (db ** 2).mean())
+        todo = pairs[np.isnan(full[pairs[:, 0], pairs[:, 1]])] if len(pairs) else pairs
+        if len(todo):
+            _threaded(one, np.array_split(todo, min(len(todo), 4 * (os.cpu_count() or 1))))
+
+    _threaded(bound, list(range(G)))
+    first = [np.c_[np.arange(G), half.argmin(1)]]
+    if cols:
+        first.append(np.c_[half.argmin(0), np.arange(R)])
+    complete(np.unique(np.concatenate(first), axis=0))
+    with np.errstate(invalid="ignore"):
+        best = np.fmin.reduce(full, 1)[:, None]
+        if cols:
+            best = np.maximum(best, np.fmin.reduce(full, 0)[None, :])
+    complete(np.argwhere(half < best))
+    f = np.where(np.isnan(full), np.inf, full)
+    return ChamferNearest(f.min(1), f.argmin(1), f.min(0) if cols else np.full(R, np.nan),
+                          float((~np.isnan(full)).mean()))
+
+
+def mmd_cov_nearest(gen: Sequence[np.ndarray], ref: Sequence[np.ndarray]) -> tuple[float, float]:
+    """``mmd_cov(chamfer_matrix(gen, ref))`` through :func:`chamfer_nearest` (the same values, ~half the
+    queries)."""
+    c = chamfer_nearest(gen, ref, cols=True)
+    return float(c.col_min.mean()), float(len(np.unique(c.row_arg)) / len(ref))
 
 
 def mmd_cov(d: np.ndarray) -> tuple[float, float]:

@@ -341,11 +341,15 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
     captions = [r["caption"] or r["category"] for r in ref]
     all_panels = [p for t in train for p in t["panels"] if len(p)]
     t_gen = 0.0
+    embedded: dict[tuple[str, ...], Any] = {}      # the same captions are sampled from several times
 
     def sample(model, prompts, seed, guidance):
         nonlocal t_gen
         t = time.perf_counter()
-        emb = gen.encode(prompts)
+        key = tuple(prompts)
+        if key not in embedded:
+            embedded[key] = gen.encode(prompts)
+        emb = embedded[key]
         with torch.no_grad():
             toks = gen.sample_tokens(emb.tokens, emb.mask, len(prompts), seed=seed, steps=cfg.steps,
                                      guidance=guidance, model=model)
@@ -373,7 +377,7 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
         vals = {"mmd": [], "cov": [], "jsd": []}
         for cand in reps:
             ok = [c if len(c) else np.zeros((1, 3)) for c in cand]      # an empty garment: one point at 0
-            mmd, cov = gm.mmd_cov(gm.chamfer_matrix(ok, ref_pts))
+            mmd, cov = gm.mmd_cov_nearest(ok, ref_pts)
             vals["mmd"].append(mmd * 1e3)
             vals["cov"].append(cov * 100)
             vals["jsd"].append(gm.jsd(gm.occupancy(ok, lo, hi, cfg.grid), ref_occ))
@@ -396,7 +400,7 @@ def evaluate(cfg: EvaluateConfig, dit_dir: str | os.PathLike, vae_dir: str | os.
 
     def category_accuracy(garments: list[list[np.ndarray]]) -> float:
         pts = [gm.panel_points(g, cfg.nn_points, nn_rng) for g in garments]
-        nearest = gm.chamfer_matrix([p if len(p) else np.zeros((1, 3)) for p in pts], train_nn).argmin(1)
+        nearest = gm.chamfer_nearest([p if len(p) else np.zeros((1, 3)) for p in pts], train_nn, cols=False).row_arg
         return float(np.mean(train_cat[nearest] == prompt_cat))
 
     # the checks' own ceiling: the real held-out garments classified by the same rules

@@ -122,7 +122,7 @@ def evaluate_conditions(gen, garmages_dir, ref: list[dict[str, Any]], train: lis
         fid = {k: [chamfer_mm(p, s) for p, s in zip(v, src_pts)]
                for k, v in (("generated", g_pts), ("unconditional", unc_pts), ("retrieval", ret_pts))}
         ok = [c if len(c) else np.zeros((1, 3)) for c in g_pts]
-        mmd, cov = gm.mmd_cov(gm.chamfer_matrix(ok, ref_pts))
+        mmd, cov = gm.mmd_cov_nearest(ok, ref_pts)
         row = {f"chamfer_mm_{k}": float(np.nanmean(v)) for k, v in fid.items()}
         row.update({f"chamfer_mm_{k}_median": float(np.nanmedian(v)) for k, v in fid.items()})
         row.update({"mmd": mmd * 1e3, "cov": cov * 100, "jsd": gm.jsd(gm.occupancy(ok, *box, grid), ref_occ),

@@ -32,6 +32,27 @@ def test_mmd_cov_on_a_matrix():
     assert cov == 0.25 and mmd > 0.5
 
 
+def test_chamfer_nearest_equals_the_full_matrix_with_fewer_pairs():
+    rng = np.random.default_rng(3)
+    centres = rng.normal(0, 0.3, (6, 3))                       # clustered "categories", as real garments are
+    def cloud():
+        c = centres[rng.integers(0, 6)]
+        return c + rng.normal(0, 1, (int(rng.integers(50, 300)), 3)) * rng.uniform(0.05, 0.2, 3)
+    gen, ref = [cloud() for _ in range(25)], [cloud() for _ in range(30)]
+    gen[3] = np.zeros((0, 3))                                  # an empty generated garment: inf everywhere
+    M = gm.chamfer_matrix(gen, ref)
+    c = gm.chamfer_nearest(gen, ref)
+    assert np.array_equal(c.row_min, M.min(1)) and np.array_equal(c.col_min, M.min(0))
+    assert np.array_equal(c.row_arg, M.argmin(1)) and c.evaluated < 0.8          # pruned, values bit-identical
+    ok = [g for g in gen if len(g)]
+    assert gm.mmd_cov_nearest(ok, ref) == gm.mmd_cov(gm.chamfer_matrix(ok, ref))
+    rows = gm.chamfer_nearest(ok, ref, cols=False)
+    assert np.array_equal(rows.row_arg, gm.chamfer_matrix(ok, ref).argmin(1)) and np.isnan(rows.col_min).all()
+    assert rows.evaluated < c.evaluated
+    with pytest.raises(ValueError, match="empty"):
+        gm.chamfer_nearest([], ref)
+
+
 def test_occupancy_and_jsd():
     lo, hi = np.zeros(3), np.ones(3)
     g = gm.occupancy([np.array([[0.01, 0.01, 0.01], [0.99, 0.99, 0.99], [2.0, 2.0, 2.0]])], lo, hi, res=4)
