@@ -824,6 +824,7 @@ stages:
     - simulate.min_angle
     - simulate.inits
     - simulate.clearance
+    - simulate.resolve_clearance
     - simulate.max_generated
     - simulate.previews
     - simulate.solver.frames

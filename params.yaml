@@ -250,6 +250,7 @@ simulate:
   min_angle: 25.0
   inits: [garmage, rigid]        # (a) start from the Garmage's 3D, (b) GarmentCode-style rigid placement
   clearance: 0.02                # m, rigid placement's gap to the body
+  resolve_clearance: 0.005      # m, particles starting inside the body moved this far out first, any init (0 = off)
   max_generated: 2               # outputs/generate/*/garment.obj draped when present (0 = none)
   previews: 2                    # before/after PNGs
   solver:

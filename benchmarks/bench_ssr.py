@@ -40,6 +40,8 @@ def main() -> None:
                     "files instead (coarsened as the simulate stage does; stitches = the Jigsaw's, in the file)")
     ap.add_argument("--stretch-ke", type=float, default=0.0,
                     help="weft/warp stretch stiffness (shear = a tenth of it); 0 = SolverSettings' default")
+    ap.add_argument("--resolve-clearance", type=float, default=None,
+                    help="particles starting inside the body moved this far out first (m); default: params.yaml's")
     args = ap.parse_args()
 
     from garmage.postprocess.assemble import reconstruct
@@ -71,7 +73,14 @@ def main() -> None:
         from dataclasses import replace
 
         settings = replace(settings, tri_aniso_ke=(args.stretch_ke, args.stretch_ke, args.stretch_ke / 10.0))
+    if args.resolve_clearance is None:
+        from stages.params import load_params
+
+        resolve = load_params("params.yaml").simulate.resolve_clearance
+    else:
+        resolve = args.resolve_clearance
     rep = Report()
+    rep["resolve_clearance_m"] = resolve
     rows: list[dict] = []
     t0 = time.perf_counter()
     for gid in ids:
@@ -86,7 +95,7 @@ def main() -> None:
             g = reconstruct(G, st, particle_distance=args.particle_distance, min_angle=25.0).garment
         t_rec = time.perf_counter() - a
         for init in inits:
-            r = simulate_garment(g, init, body=body, settings=settings)
+            r = simulate_garment(g, init, body=body, settings=settings, resolve_clearance=resolve)
             s = r.summary()
             row = {"garment": gid, "split": ("generated" if ds is None else "heldout") if gid in held else "train",
                    "category": g.meta.category,
@@ -96,7 +105,8 @@ def main() -> None:
                    "max_penetration_mm": round(s["measures"].get("max_penetration_mm", float("nan")), 2),
                    "centroid_drop_m": round(s["measures"].get("centroid_drop_m", float("nan")), 4),
                    "support_drop_m": round(s["measures"].get("support_drop_m", float("nan")), 4),
-                   "seam_stretch": round(s["measures"].get("seam_stretch", float("nan")), 3)}
+                   "seam_stretch": round(s["measures"].get("seam_stretch", float("nan")), 3),
+                   "resolved_particles": s["measures"].get("resolved_particles", 0)}
             rows.append(row)
             print(json.dumps(row), flush=True)
     by = {i: [r for r in rows if r["init"] == i] for i in inits}

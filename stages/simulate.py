@@ -57,6 +57,9 @@ class SimulateConfig:
     min_angle : triangle quality bound of that mesh (degrees).
     inits : start positions to compare (``garmage``, ``rigid``).
     clearance : rigid placement's gap to the body (m).
+    resolve_clearance : particles that *start* inside the body (any init, held-out or generated) are first
+        moved this far outside it (:func:`garmage.simulate.placement.push_out_of_body`: the pre-simulation
+        intersection resolve; m, 0 = off).
     max_generated : generated ``garment.obj`` files simulated at most (0 = none).
     previews : garments with a before/after PNG.
     solver, thresholds : :class:`garmage.simulate.SolverSettings`, :class:`garmage.simulate.DrapeThresholds`.
@@ -69,6 +72,7 @@ class SimulateConfig:
     min_angle: float = 25.0
     inits: tuple[str, ...] = ("garmage", "rigid")
     clearance: float = 0.02
+    resolve_clearance: float = 0.0
     max_generated: int = 2
     previews: int = 2
     solver: SolverSettings = field(default_factory=SolverSettings)
@@ -87,6 +91,8 @@ class SimulateConfig:
             raise ConfigError("simulate.max_garments, max_generated, previews: must be >= 0")
         if not self.max_seconds > 0:
             raise ConfigError(f"simulate.max_seconds: must be > 0, got {self.max_seconds}")
+        if not 0.0 <= self.resolve_clearance <= 0.05:
+            raise ConfigError(f"simulate.resolve_clearance: must be in [0, 0.05] m, got {self.resolve_clearance}")
         if not 0.005 <= self.particle_distance <= 0.1:
             raise ConfigError(f"simulate.particle_distance: must be in [0.005, 0.1] m, got {self.particle_distance}")
 
@@ -128,7 +134,7 @@ def _one_frame(g, inits, body, cfg: SimulateConfig) -> None:
 
     for init in inits:
         simulate_garment(g, init, body=body, settings=replace(cfg.solver, frames=1), thresholds=cfg.thresholds,
-                         clearance=cfg.clearance)
+                         clearance=cfg.clearance, resolve_clearance=cfg.resolve_clearance)
 
 
 def _warm_up(ds, ids: list[str], body, cfg: SimulateConfig) -> float:
@@ -212,7 +218,7 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
         try:
             for init in cfg.inits:
                 rs.append(simulate_garment(g, init, body=body, settings=cfg.solver, thresholds=cfg.thresholds,
-                                           clearance=cfg.clearance))
+                                           clearance=cfg.clearance, resolve_clearance=cfg.resolve_clearance))
         except (ValueError, RuntimeError, AttributeError) as e:     # the batch goes on past one garment
             failures.append((gid, one_line(e)))
             return
@@ -234,7 +240,8 @@ def simulate(cfg: SimulateConfig, garmages_dir: str | os.PathLike, generate_dir:
             failures.append((str(path), one_line(e)))
             return
         try:
-            r = simulate_garment(g, "garmage", body=body, settings=cfg.solver, thresholds=cfg.thresholds)
+            r = simulate_garment(g, "garmage", body=body, settings=cfg.solver, thresholds=cfg.thresholds,
+                                 resolve_clearance=cfg.resolve_clearance)
         except (ValueError, RuntimeError, AttributeError) as e:     # e.g. nothing left to drape: reported
             failures.append((str(path), one_line(e)))
             return

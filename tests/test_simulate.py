@@ -85,6 +85,23 @@ def test_winding_number_and_penetration_depth_on_a_box():
     assert np.allclose(d, [0.5, 0.2, 0.0, 0.0], atol=1e-5)
 
 
+def test_push_out_of_body_moves_inside_points_just_outside_and_keeps_them_apart():
+    from garmage.simulate.placement import push_out_of_body
+
+    b = _box()
+    grid = np.stack(np.meshgrid(np.linspace(-0.2, 0.2, 5), np.linspace(-0.2, 0.2, 5), indexing="ij"), -1).reshape(-1, 2)
+    inside = np.c_[grid, np.full(len(grid), 0.45)]              # a patch 5 cm under the top face
+    outside = np.array([[0.0, 0.0, 0.8], [2.0, 0.0, 0.0]])
+    pts = np.r_[inside, outside]
+    out, moved = push_out_of_body(pts, b.vertices, b.faces, clearance=0.005)
+    assert moved == len(inside)
+    assert np.allclose(out[len(inside):], outside)                # outside points untouched
+    assert (winding_number(out, b.vertices, b.faces) < 0.5).all()
+    assert np.allclose(out[:len(inside), 2], 0.505, atol=1e-6)    # to the surface + clearance, along +z
+    assert np.allclose(out[:len(inside), :2], grid)               # translated, not collapsed
+    assert push_out_of_body(outside, b.vertices, b.faces)[1] == 0
+
+
 def test_self_intersections_counts_crossing_pairs_only():
     pos = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0],  # triangle 0 in z = 0
                     [0.2, 0.2, -0.5], [0.2, 0.2, 0.5], [0.3, 0.6, 0.0],  # 1 pierces 0

@@ -94,3 +94,45 @@ def rigid_placement(g: Garment, body_vertices: np.ndarray, body_faces: np.ndarra
         ok = np.flatnonzero(sd.min(1) >= clearance)
         out.append(cand[ok[0]] if len(ok) else cand[-1])
     return np.concatenate(out).astype(np.float64)
+
+
+def push_out_of_body(points: np.ndarray, body_vertices: np.ndarray, body_faces: np.ndarray,
+                     clearance: float = 0.005, rounds: int = 3) -> tuple[np.ndarray, int]:
+    """Start positions with every point inside the body moved just outside it: ``(out (n, 3), moved)``.
+
+    A cloth solver's body contact is a penalty on vertices near the surface; cloth that *starts* inside the
+    body (a generated Garmage's panels cut into the torso) is held there rather than pushed out, and the
+    drape fails its penetration check for where it began. This is the usual pre-simulation step of resolving
+    initial intersections: each point whose generalised winding number exceeds 1/2
+    (:func:`garmage.simulate.checks.winding_number`) is translated along the outward normal of its closest
+    body triangle by its distance to the surface plus ``clearance`` metres (Open3D raycasting scene), up to
+    ``rounds`` times (a point near a body edge can need a second step). Translating rather than projecting
+    onto the closest point keeps neighbouring points apart (projection collapses every point whose closest
+    point is one body vertex, and the solver then drops the degenerate triangles). Points outside are
+    untouched; the drape and its checks then run as before — only the start changes.
+    """
+    import open3d as o3d
+
+    from garmage.simulate.checks import winding_number
+
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    out = pts.copy()
+    moved = np.zeros(len(pts), bool)
+    if not len(pts):
+        return out, 0
+    bv, bf = np.asarray(body_vertices, np.float64), np.asarray(body_faces, np.int64)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(bv.astype(np.float32)), o3d.core.Tensor(bf.astype(np.uint32)))
+    for _ in range(rounds):
+        inside = np.flatnonzero(winding_number(out, bv, bf) > 0.5)
+        if not len(inside):
+            break
+        ans = scene.compute_closest_points(o3d.core.Tensor(out[inside].astype(np.float32)))
+        near = ans["points"].numpy().astype(np.float64)
+        tri = bv[bf[ans["primitive_ids"].numpy().astype(np.int64)]]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        depth = np.linalg.norm(near - out[inside], axis=1)
+        out[inside] += (depth + clearance)[:, None] * n
+        moved[inside] = True
+    return out, int(moved.sum())

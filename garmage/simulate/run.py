@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from garmage.garment import Garment
 from garmage.simulate.checks import DrapeThresholds, check_drape
-from garmage.simulate.placement import rigid_placement
+from garmage.simulate.placement import push_out_of_body, rigid_placement
 from garmage.simulate.solver import SolverSettings, drape
 from garmage.simulate.weld import WeldedMesh, weld
 
@@ -65,7 +65,7 @@ class SimulationResult:
 
 def simulate_garment(g: Garment, init: str = "garmage", *, body=None, settings: SolverSettings = SolverSettings(),
                      thresholds: DrapeThresholds = DrapeThresholds(), sew: np.ndarray | None = None,
-                     with_body: bool = True, clearance: float = 0.02,
+                     with_body: bool = True, clearance: float = 0.02, resolve_clearance: float = 0.0,
                      cache_dir: str | os.PathLike | None = None) -> SimulationResult:
     """Weld, place, drape and check one garment.
 
@@ -84,6 +84,10 @@ def simulate_garment(g: Garment, init: str = "garmage", *, body=None, settings: 
         False simulates without the avatar (the garment falls; a test case) but checks against it.
     clearance : float
         Rigid placement's body clearance (m).
+    resolve_clearance : float
+        > 0: particles that start inside the body are first moved this far outside it
+        (:func:`garmage.simulate.placement.push_out_of_body`; counted in ``checks["measures"]["resolved_particles"]``);
+        0 = off.
     cache_dir : warp kernel cache (default ``$WARP_CACHE_PATH``).
     """
     if init not in INITS:
@@ -95,17 +99,22 @@ def simulate_garment(g: Garment, init: str = "garmage", *, body=None, settings: 
     bv, bf = np.asarray(body.vertices, np.float64), np.asarray(body.faces, np.int64)
     t0 = time.perf_counter()
     xyz = rigid_placement(g, bv, bf, clearance=clearance) if init == "rigid" else None
-    t_place = time.perf_counter() - t0
     mesh = weld(g, sew, xyz)
+    own = weld(g, sew) if xyz is not None else mesh      # the garment's own 3D, before any start change
+    resolved = 0
+    if resolve_clearance > 0 and with_body:
+        q, resolved = push_out_of_body(mesh.particles, bv, bf, resolve_clearance)
+        mesh = replace(mesh, particles=q)
+    t_place = time.perf_counter() - t0
     run = drape(mesh, bv if with_body else None, bf if with_body else None, settings, cache_dir)
     t1 = time.perf_counter()
     final = mesh.vertex_positions(run.positions)
     start = mesh.vertex_positions(run.start)
-    own = weld(g, sew) if xyz is not None else mesh
     ref = own.vertex_positions(own.particles)  # where it is meant to hang: the garment's own 3D
     checks = check_drape(final, start, mesh.uv, mesh.uv_faces, g.global_stitches(), bv, bf,
                          groups=mesh.vertex_particle, thresholds=thresholds, reference=ref)
     t_check = time.perf_counter() - t1
+    checks["measures"]["resolved_particles"] = resolved
     tim = {"placement_s": t_place, **run.timings, "check_s": t_check, "total_s": time.perf_counter() - t0}
     return SimulationResult(g, init, mesh, start, final, checks, tim)
 
