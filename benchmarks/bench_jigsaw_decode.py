@@ -1,9 +1,11 @@
-"""GarmageJigsaw decoding choices on a trained checkpoint: the weak-pair count and the classifier threshold.
+"""GarmageJigsaw decoding choices on a trained checkpoint: the weak-pair count, the classifier threshold and the
+seam refinement.
 
 For the default run's ``checkpoints/jigsaw`` (no training): the val and test garments as VAE round trips
 (the stage's :func:`stages.train_jigsaw.noisy_garment`), predicted once per classifier threshold, then every
-``min_pair_points`` of the grid applied (:func:`stages.train_jigsaw.prediction_counts`, the stage's own
-counting) — CP, CR, AMD, tACC / tP (paper-compatible), strict panel precision / recall / F1, stitch F1. The
+``min_pair_points`` of the grid applied, without and with ``seam_refine``
+(:func:`stages.train_jigsaw.prediction_counts`, the stage's own counting) — CP, CR, AMD, tACC / tP
+(paper-compatible), strict panel precision / recall / F1, stitch F1. The
 stage tunes ``min_pair_points`` on the val rows' panel F1 (``train_jigsaw.min_pair_grid``); this shows what
 the test rows do across the grid and why no classifier threshold meets CP >= 0.95 and CR >= 0.90 together.
 
@@ -21,7 +23,7 @@ from pathlib import Path
 
 from benchmarks._emit import Report
 
-COLUMNS = ("CP", "CR", "AMD_mm", "tACC_paper", "tP_paper", "panel_precision", "panel_recall", "panel_f1", "stitch_f1")
+COLUMNS = ("CP", "CR", "AMD_mm", "AMD_coverage", "tACC_paper", "tP_paper", "panel_precision", "panel_recall", "panel_f1", "stitch_f1")
 
 
 def main() -> None:
@@ -60,9 +62,10 @@ def main() -> None:
             c = replace(cfg, cls_threshold=thr)
             preds = tj.model_predictions(model, pts, c.decode(0), "cpu")
             for k in (int(x) for x in args.grid.split(",")):
-                m = aggregate_sewing_metrics(tj.prediction_counts(preds, pts, c, k))
-                rep[f"{split} cls_threshold={thr} min_pair_points={k}"] = {
-                    col: round(float(m[col]), 4) for col in COLUMNS if col in m}
+                for refine in (False, True):
+                    m = aggregate_sewing_metrics(tj.prediction_counts(preds, pts, c, k, refine))
+                    rep[f"{split} cls_threshold={thr} min_pair_points={k} seam_refine={int(refine)}"] = {
+                        col: round(float(m[col]), 4) for col in COLUMNS if col in m}
     rep["seconds"] = round(time.perf_counter() - t0, 1)
 
 
