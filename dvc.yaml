@@ -234,10 +234,25 @@ stages:
     - garmage/modalities/pointcloud.py
     - garmage/modalities/preview.py
     - garmage/modalities/sketch.py
+    - garmage/render/__init__.py
+    - garmage/render/contact.py
+    - garmage/render/seams.py
     - garmage/sewing_metrics.py
     - garmage/sewing_transfer.py
     - garmage/shards.py
+    - garmage/split.py
     - garmage/stitch_codec.py
+    - garmage/synthetic/__init__.py
+    - garmage/synthetic/body.py
+    - garmage/synthetic/checks.py
+    - garmage/synthetic/design.py
+    - garmage/synthetic/drafting.py
+    - garmage/synthetic/extras.py
+    - garmage/synthetic/flatten.py
+    - garmage/synthetic/garments.py
+    - garmage/synthetic/panels.py
+    - garmage/synthetic/shapes.py
+    - garmage/synthetic/surfaces.py
     - garmage/triangulate.py
     - models/__init__.py
     - models/data.py
@@ -585,6 +600,7 @@ stages:
     - garmage/render/__init__.py
     - garmage/render/contact.py
     - garmage/render/raster.py
+    - garmage/render/seams.py
     - garmage/sewing_metrics.py
     - garmage/sewing_transfer.py
     - garmage/shards.py
@@ -687,6 +703,7 @@ stages:
     - garmage/render/__init__.py
     - garmage/render/contact.py
     - garmage/render/raster.py
+    - garmage/render/seams.py
     - garmage/sewing_metrics.py
     - garmage/sewing_transfer.py
     - garmage/shards.py

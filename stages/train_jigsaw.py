@@ -469,8 +469,14 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
             test_pts = [noisy_garment(vae, g, kind, cfg) for g in test_g]
             d, f1_val = tune_baseline(val_pts, cfg.baseline_grid, cfg.tol)
             base = aggregate_sewing_metrics(baseline_counts(test_pts, d, cfg.tol))
-            mod = aggregate_sewing_metrics(prediction_counts(
-                model_predictions(model, test_pts, decode, device, timings if kind == "clean" else None), test_pts, cfg))
+            preds = model_predictions(model, test_pts, decode, device, timings if kind == "clean" else None)
+            mod = aggregate_sewing_metrics(prediction_counts(preds, test_pts, cfg))
+            if kind == "roundtrip" and test_pts:      # what the errors look like, on the first test garment
+                from garmage.render.seams import seam_comparison
+
+                p0 = test_pts[0]
+                seam_comparison(p0["xyz"], p0["panel"], p0["partner"], preds[0][1], tmp / "seams_roundtrip.png",
+                                tol=cfg.tol, title=f"{test_g[0]['id']}: VAE round trip, true vs predicted stitches")
             results[kind] = {"model": mod, "baseline": base, "baseline_max_dist_m": d,
                              "baseline_val_stitch_f1": f1_val,
                              "points_per_garment": float(np.mean([len(p["xyz"]) for p in test_pts])),
@@ -530,6 +536,7 @@ def train_jigsaw(cfg: JigsawStageConfig, garmages_dir: str | os.PathLike, vae_di
     return StageReport("train_jigsaw", Path(out_dir), figures, [], {
         "history": hist, "model": model, "metrics": results, "tags": {"precision": res.precision},
         "decode": decode,
+        "artifacts": [str(p) for p in [Path(out_dir) / "seams_roundtrip.png"] if p.is_file()],
         "metrics_files": {METRICS_FILE: json.loads((Path(out_dir) / "metrics.json").read_text())},
         "selection": {"metric": f"{ref_kind}_AMD_mm", "value": results[ref_kind]["model"]["AMD_mm"]},
         "reference": {"dataset": dataset_fingerprint(garmages_dir), "split": test_split,

@@ -128,3 +128,10 @@ def test_train_jigsaw_stage(tiny_corpus, tmp_path):
     assert tuned["seam_refine_tuned"] and set(amd) == {"off", "on"}
     assert tuned["seam_refine"] == (amd["on"] < amd["off"])
     assert decode_config(tmp_path / "jig").seam_refine == tuned["seam_refine"] == rep.info["decode"].seam_refine
+    # what the errors look like: true vs predicted stitches of one round-trip test garment, logged to MLflow
+    import imageio.v3 as iio
+
+    png = tmp_path / "jig" / "seams_roundtrip.png"
+    assert rep.info["artifacts"] == [str(png)]
+    im = iio.imread(png)
+    assert im.ndim == 3 and im.shape[0] > 500 and im.shape[1] > 500 and im[..., :3].std() > 5   # drawn, not blank
