@@ -2,7 +2,8 @@
 
 On a default run's ``data/garmages``: the held-out reference set (val + test) against ``--sets`` draws of as
 many random training garments (the train-copy baseline's sets), ``--points`` per garment, timed both ways
-(:func:`garmage.generation_metrics.chamfer_matrix` + ``mmd_cov`` vs :func:`~garmage.generation_metrics.mmd_cov_nearest`),
+(:func:`garmage.generation_metrics.chamfer_matrix` + ``mmd_cov`` vs
+:func:`~garmage.generation_metrics.chamfer_nearest` and its ``mmd_cov``),
 the MMD / COV of both (equal), and the share of pairs the search completed; then the category check's
 nearest-training-garment search (256 points, rows only).
 
@@ -41,10 +42,11 @@ def main() -> None:
         full = gm.mmd_cov(gm.chamfer_matrix(G, R))
         t_full += time.perf_counter() - t
         t = time.perf_counter()
-        near = gm.mmd_cov_nearest(G, R)
+        c = gm.chamfer_nearest(G, R)
+        near = c.mmd_cov()
         t_near += time.perf_counter() - t
         rep[f"set {s}"] = {"mmd_full": full[0], "mmd_nearest": near[0], "cov_full": full[1], "cov_nearest": near[1],
-                           "equal": full == near, "evaluated": round(gm.chamfer_nearest(G, R).evaluated, 3)}
+                           "equal": full == near, "evaluated": round(c.evaluated, 3)}
     rep["mmd_cov seconds per set"] = {"full_matrix": round(t_full / args.sets, 2), "nearest": round(t_near / args.sets, 2)}
     tn = [gm.panel_points(t["panels"], 256, rng) for t in train]
     G = [gm.panel_points(r["panels"], 256, rng) for r in ref]

@@ -16,8 +16,8 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["panel_points", "chamfer_sq", "chamfer_matrix", "chamfer_nearest", "ChamferNearest", "mmd_cov", "mmd_cov_nearest", "occupancy", "jsd", "spearman",
-           "hem_height", "arm_span"]
+__all__ = ["panel_points", "chamfer_sq", "chamfer_matrix", "chamfer_nearest", "ChamferNearest", "mmd_cov",
+           "mmd_cov_nearest", "occupancy", "jsd", "spearman", "hem_height", "arm_span"]
 
 
 def panel_points(panels: Sequence[np.ndarray], n: int, rng: np.random.Generator) -> np.ndarray:
@@ -44,32 +44,6 @@ def chamfer_sq(a: np.ndarray, b: np.ndarray, tree_a=None, tree_b=None) -> float:
     return float((da ** 2).mean() + (db ** 2).mean())
 
 
-def chamfer_matrix(gen: Sequence[np.ndarray], ref: Sequence[np.ndarray]) -> np.ndarray:
-    """(len(gen), len(ref)) float64 of :func:`chamfer_sq` (one k-d tree per garment; rows on one thread per
-    core — the queries release the GIL — so the values are those of a serial loop, bit for bit)."""
-    import os
-    from concurrent.futures import ThreadPoolExecutor
-
-    from scipy.spatial import cKDTree
-
-    tg = [cKDTree(g) if len(g) else None for g in gen]
-    tr = [cKDTree(r) if len(r) else None for r in ref]
-    M = np.empty((len(gen), len(ref)))
-
-    def fill(i: int) -> None:
-        for j, r in enumerate(ref):
-            M[i, j] = chamfer_sq(gen[i], r, tg[i], tr[j])
-
-    workers = min(len(gen), os.cpu_count() or 1)
-    if workers <= 1:
-        for i in range(len(gen)):
-            fill(i)
-    else:
-        with ThreadPoolExecutor(workers) as ex:
-            list(ex.map(fill, range(len(gen))))
-    return M
-
-
 def _threaded(fn, items) -> None:
     """``fn(item)`` for every item, on one thread per core (the k-d tree queries release the GIL)."""
     import os
@@ -82,6 +56,23 @@ def _threaded(fn, items) -> None:
     else:
         with ThreadPoolExecutor(workers) as ex:
             list(ex.map(fn, items))
+
+
+def chamfer_matrix(gen: Sequence[np.ndarray], ref: Sequence[np.ndarray]) -> np.ndarray:
+    """(len(gen), len(ref)) float64 of :func:`chamfer_sq` (one k-d tree per garment; rows on one thread per
+    core — the queries release the GIL — so the values are those of a serial loop, bit for bit)."""
+    from scipy.spatial import cKDTree
+
+    tg = [cKDTree(g) if len(g) else None for g in gen]
+    tr = [cKDTree(r) if len(r) else None for r in ref]
+    M = np.empty((len(gen), len(ref)))
+
+    def fill(i: int) -> None:
+        for j, r in enumerate(ref):
+            M[i, j] = chamfer_sq(gen[i], r, tg[i], tr[j])
+
+    _threaded(fill, list(range(len(gen))))
+    return M
 
 
 @dataclass(frozen=True)
@@ -97,6 +88,10 @@ class ChamferNearest:
     row_arg: np.ndarray
     col_min: np.ndarray
     evaluated: float
+
+    def mmd_cov(self) -> tuple[float, float]:
+        """:func:`mmd_cov` of the matrix these were read from (needs ``cols=True``)."""
+        return float(self.col_min.mean()), float(len(np.unique(self.row_arg)) / len(self.col_min))
 
 
 def chamfer_nearest(gen: Sequence[np.ndarray], ref: Sequence[np.ndarray], cols: bool = True) -> ChamferNearest:
@@ -158,8 +153,7 @@ def chamfer_nearest(gen: Sequence[np.ndarray], ref: Sequence[np.ndarray], cols: 
 def mmd_cov_nearest(gen: Sequence[np.ndarray], ref: Sequence[np.ndarray]) -> tuple[float, float]:
     """``mmd_cov(chamfer_matrix(gen, ref))`` through :func:`chamfer_nearest` (the same values, ~half the
     queries)."""
-    c = chamfer_nearest(gen, ref, cols=True)
-    return float(c.col_min.mean()), float(len(np.unique(c.row_arg)) / len(ref))
+    return chamfer_nearest(gen, ref, cols=True).mmd_cov()
 
 
 def mmd_cov(d: np.ndarray) -> tuple[float, float]:

@@ -345,9 +345,10 @@ def drop_weak_panel_pairs(partner: np.ndarray, panel: np.ndarray, min_points: in
     return partner
 
 
-def _loop_arclength(xyz: np.ndarray, loop: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per point: arc length ``s`` from its loop's first point (3D, along the loop order); per loop run:
-    ``start`` index, point ``count`` and closed ``length`` (the closing segment included)."""
+def _loop_arclength(xyz: np.ndarray, loop: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per point: arc length ``s`` from its loop's first point (3D, along the loop order) and its loop ``run``;
+    per loop run: ``start`` index, point ``count`` and closed ``length`` (the closing segment included)."""
     n = len(loop)
     change = np.r_[True, loop[1:] != loop[:-1]]
     run = np.cumsum(change) - 1
@@ -360,7 +361,7 @@ def _loop_arclength(xyz: np.ndarray, loop: np.ndarray) -> tuple[np.ndarray, np.n
     s -= s[start][run]
     last = start + count - 1
     length = s[last] + np.linalg.norm(xyz[last] - xyz[start], axis=1)
-    return s, run, start, np.maximum(length, 1e-9)
+    return s, run, start, count, np.maximum(length, 1e-9)
 
 
 def refine_along_seams(partner: np.ndarray, xyz: np.ndarray, loop: np.ndarray, *, min_run: int = 4,
@@ -387,8 +388,7 @@ def refine_along_seams(partner: np.ndarray, xyz: np.ndarray, loop: np.ndarray, *
     i_all = np.flatnonzero(partner >= 0)
     if len(i_all) < min_run:
         return partner
-    s, run, start, length = _loop_arclength(xyz, loop)
-    count = np.bincount(run)
+    s, run, start, count, length = _loop_arclength(xyz, loop)
     spacing = float(np.median(np.diff(s)[np.diff(run) == 0])) if len(s) > 1 else 0.01
     gap = gap_points * max(spacing, 1e-6)
     ra, rb = run[i_all], run[partner[i_all]]
@@ -398,7 +398,7 @@ def refine_along_seams(partner: np.ndarray, xyz: np.ndarray, loop: np.ndarray, *
         grp = i_all[key == k]
         if len(grp) < min_run:
             continue
-        a, b = int(ra[key == k][0]), int(rb[key == k][0])
+        a, b = int(run[grp[0]]), int(run[partner[grp[0]]])
         La, Lb = float(length[a]), float(length[b])
         grp = grp[np.argsort(s[grp], kind="stable")]
         sa = s[grp]

@@ -20,7 +20,7 @@ def _segments(xyz: np.ndarray, partner: np.ndarray, axes: tuple[int, int]) -> tu
     i = np.flatnonzero(partner >= 0)
     j = partner[i]
     keep = i < j
-    keep |= partner[np.maximum(j, 0)] != i          # one-directional matches are drawn too
+    keep |= partner[j] != i                         # one-directional matches are drawn too
     i, j = i[keep], j[keep]
     a, b = axes
     seg = np.stack([xyz[i][:, [a, b]], xyz[j][:, [a, b]]], 1)

@@ -129,15 +129,22 @@ def winding_number(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) 
     return out
 
 
-def surface_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Exact unsigned distance ``(q,) float64`` from each point to a triangle mesh (Open3D raycasting scene)."""
+def raycasting_scene(vertices: np.ndarray, faces: np.ndarray):
+    """An Open3D ``RaycastingScene`` holding one triangle mesh (distances, closest points, signed distances)."""
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)),
                         o3d.core.Tensor(np.asarray(faces, np.uint32)))
+    return scene
+
+
+def surface_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Exact unsigned distance ``(q,) float64`` from each point to a triangle mesh (Open3D raycasting scene)."""
+    import open3d as o3d
+
     q = o3d.core.Tensor(np.asarray(points, np.float32).reshape(-1, 3))
-    return scene.compute_distance(q).numpy().astype(np.float64)
+    return raycasting_scene(vertices, faces).compute_distance(q).numpy().astype(np.float64)
 
 
 def penetration_depth(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -32,10 +32,10 @@ SIDE = ("body_side", "skirt_pant_side")
 def _signed_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     import open3d as o3d
 
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)),
-                        o3d.core.Tensor(np.asarray(faces, np.uint32)))
-    return scene.compute_signed_distance(o3d.core.Tensor(np.asarray(points, np.float32))).numpy()
+    from garmage.simulate.checks import raycasting_scene
+
+    return raycasting_scene(vertices, faces).compute_signed_distance(
+        o3d.core.Tensor(np.asarray(points, np.float32))).numpy()
 
 
 def _procrustes_2d(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -113,7 +113,7 @@ def push_out_of_body(points: np.ndarray, body_vertices: np.ndarray, body_faces: 
     """
     import open3d as o3d
 
-    from garmage.simulate.checks import winding_number
+    from garmage.simulate.checks import raycasting_scene, winding_number
 
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     out = pts.copy()
@@ -121,8 +121,7 @@ def push_out_of_body(points: np.ndarray, body_vertices: np.ndarray, body_faces: 
     if not len(pts):
         return out, 0
     bv, bf = np.asarray(body_vertices, np.float64), np.asarray(body_faces, np.int64)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(bv.astype(np.float32)), o3d.core.Tensor(bf.astype(np.uint32)))
+    scene = raycasting_scene(bv, bf)
     for _ in range(rounds):
         inside = np.flatnonzero(winding_number(out, bv, bf) > 0.5)
         if not len(inside):
