@@ -244,8 +244,8 @@ evaluate:
 
 simulate:
   split: test                    # held-out split of data/garmages
-  max_garments: 8                # held-out garments at most (each draped twice: Garmage init + rigid placement)
-  max_seconds: 75.0              # wall-clock share; setup's `garmage warm-up` compiled warp's kernels (cold: ~75 s of it)
+  max_garments: 4                # held-out garments (each draped twice: Garmage init + rigid placement); the count binds, not the clock
+  max_seconds: 100.0             # clock guard only: 4 + 2 generated took 67 s here (AVX-512); ~72 s expected on AVX2 (6.2 s per drape)
   particle_distance: 0.03        # m, coarse remesh of the check (paper meshes at 6 mm)
   min_angle: 25.0
   inits: [garmage, rigid]        # (a) start from the Garmage's 3D, (b) GarmentCode-style rigid placement
