@@ -10,6 +10,11 @@
 ``garmage generate --pattern F`` the 3D garment of a flat pattern; ``garmage edit`` keep panels, regenerate the rest
 ``garmage generate`` garments from a prompt / sketch / point cloud: mesh, pattern, stitches, Garmage, preview
 ``garmage export``   a Garmage ``.npz`` -> garment files (OBJ + sidecar, GLB, GarmentCode JSON, USD)
+``garmage drape``    drape any garment in the newton check: draped OBJ/GLB, before/after PNG, verdict
+``garmage release``  build / check / register the shipped weights in ``release/``
+
+Commands that need trained models take ``--model``, else this checkout's ``checkpoints/``, else the shipped
+``release/`` (:func:`stages.release.resolve_model`), and say on one stderr line which when not given.
 
 Exit codes: 0 success; 1 a batch finished but some inputs failed (each reported on one stderr line, the
 good outputs written); 2 bad usage, bad params, an unreadable input, an output folder the command refuses
@@ -24,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 from pathlib import Path
@@ -34,56 +38,10 @@ import numpy as np
 
 from garmage.config import ConfigError
 from garmage.io.safe import printable
-from stages.common import OutputError, StageFailed, one_line
+from stages.common import StageFailed, one_line
 from stages.ingest import SOURCES
 from stages.params import Params, load_params
-
-
-def _err(msg: str) -> None:
-    """One stderr line ``garmage: msg`` (control characters escaped, so a file name cannot break it)."""
-    print(f"garmage: {printable(msg)}", file=sys.stderr)
-
-
-def _named(msg: str, path: object) -> str:
-    """``msg`` when it already names ``path``, else ``path: msg``."""
-    where = printable(path)
-    return msg if where in msg else f"{where}: {msg}"
-
-
-def _finite(x: Any) -> Any:
-    """``x`` with every non-finite float replaced by None (JSON has no NaN/Infinity)."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
-    if isinstance(x, np.generic):
-        return _finite(x.item())
-    return x
-
-
-def _print_json(obj: Any, indent: int | None = None) -> None:
-    """Print strict JSON (non-finite numbers become null, never ``Infinity``)."""
-    print(json.dumps(_finite(obj), indent=indent, allow_nan=False, default=str))
-
-
-def _ranged(kind: type, lo: float | None = None, hi: float | None = None, lo_open: bool = False):
-    """An argparse type: a finite ``kind`` within ``[lo, hi]`` (``(lo, hi]`` when ``lo_open``)."""
-    def parse(text: str):
-        try:
-            v = kind(text)
-        except (ValueError, OverflowError):
-            raise argparse.ArgumentTypeError(f"{printable(text)[:40]!r} is not {'an integer' if kind is int else 'a number'}")
-        if isinstance(v, float) and not math.isfinite(v):
-            raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
-        if (lo is not None and (v < lo or (lo_open and v == lo))) or (hi is not None and v > hi):
-            left = "(" if lo_open else "["
-            raise argparse.ArgumentTypeError(f"{v} is outside {left}{lo}, {hi}]")
-        return v
-
-    parse.__name__ = kind.__name__
-    return parse
+from cli.common import _err, _finite, _named, _print_json, _ranged  # noqa: F401  (shared by every command)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -419,6 +377,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
     from stages.generate import GarmentGenerator, index_items, write_conditioned, write_outputs
 
     torch.set_num_threads(args.threads) if args.threads else None
+    if not _resolve_model(args, "generate"):
+        return 2
     model = Path(args.model)
     outputs = _garment_outputs(args, "generate")
     if outputs is None:
@@ -489,6 +449,10 @@ def cmd_export(args: argparse.Namespace) -> int:
     if args.stitch:
         from stages.generate import Stitcher
 
+        if args.model is None:
+            if not _resolve_model(args, "export", ("jigsaw",)):
+                return 2
+            args.model = str(Path(args.model) / "jigsaw")
         try:
             stitcher = Stitcher.from_dir(args.model)
         except (OSError, KeyError, ValueError, RuntimeError) as e:
@@ -558,6 +522,20 @@ def _add_garment_output_args(p: argparse.ArgumentParser) -> None:
                    help="files per garment, comma-separated from obj,glb,json,usd,png (garmage.npz always)")
 
 
+def _resolve_model(args: argparse.Namespace, cmd: str, parts: tuple[str, ...] | None = None) -> bool:
+    """Set ``args.model`` to the model folder ``cmd`` uses (``--model``, else ``checkpoints/``, else
+    ``release/``: :func:`cli.models.model_root`); False after one stderr line when there is none."""
+    from cli.models import model_root
+
+    if parts is None:
+        parts = ("dit", "vae") + (() if getattr(args, "jigsaw", None) else ("jigsaw",))
+    root = model_root(args.model, cmd, parts)
+    if root is None:
+        return False
+    args.model = str(root)
+    return True
+
+
 def _load_generator(model: Path, cmd: str, dit: str | None = None):
     from stages.generate import GarmentGenerator
 
@@ -585,6 +563,8 @@ def cmd_generate_pattern(args: argparse.Namespace) -> int:
         pattern = read_flat_pattern(args.pattern)
     except (FormatError, OSError, ValueError) as e:
         _err(_named(one_line(e), args.pattern))
+        return 2
+    if not _resolve_model(args, "generate"):
         return 2
     gen = _load_generator(Path(args.model), "generate", getattr(args, "pattern_dit", None))
     outputs = _garment_outputs(args, "generate") if gen is not None else None
@@ -665,6 +645,8 @@ def cmd_edit(args: argparse.Namespace) -> int:
     import torch
 
     torch.set_num_threads(args.threads) if args.threads else None
+    if not _resolve_model(args, "edit"):
+        return 2
     gen = _load_generator(Path(args.model), "edit")
     outputs = _garment_outputs(args, "edit") if gen is not None else None
     if outputs is None:
@@ -727,6 +709,10 @@ def cmd_stitch(args: argparse.Namespace) -> int:
     if files is None:
         return 2
     batch = src.is_dir()
+    if args.model is None:
+        if not _resolve_model(args, "stitch", ("jigsaw",)):
+            return 2
+        args.model = str(Path(args.model) / "jigsaw")
     mdir = Path(args.model)
     try:
         model = load_jigsaw(mdir)
@@ -761,6 +747,10 @@ def cmd_stitch(args: argparse.Namespace) -> int:
     print(json.dumps({"out": str(out), "garmages": written, "failed": failed, "stitches": stitches,
                       "seconds_per_garmage": round(float(np.mean(seconds)), 4) if seconds else None}))
     return 1 if failed else 0
+
+
+_MODEL_HELP = ("folder holding dit/, vae/ and jigsaw/ (default: this checkout's trained checkpoints/ when complete, "
+               "else the shipped release/; the choice is printed on stderr)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -848,8 +838,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--steps", type=int, default=50, help="DDIM steps K (default 50)")
     p.add_argument("--guidance", type=float, default=2.0, help="classifier-free guidance scale (default 2)")
-    p.add_argument("--model", default="checkpoints",
-                   help="folder holding dit/, vae/ and jigsaw/ (default: checkpoints)")
+    p.add_argument("--model", default=None, help=_MODEL_HELP)
     _add_garment_output_args(p)
     p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
     p.set_defaults(func=cmd_generate)
@@ -865,7 +854,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--steps", type=int, default=50, help="DDIM steps K (default 50)")
     p.add_argument("--guidance", type=float, default=2.0, help="classifier-free guidance scale (default 2)")
-    p.add_argument("--model", default="checkpoints", help="folder holding dit/, vae/ and jigsaw/ (default: checkpoints)")
+    p.add_argument("--model", default=None, help=_MODEL_HELP)
     _add_garment_output_args(p)
     p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
     p.set_defaults(func=cmd_edit)
@@ -893,7 +882,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (OUT/<stem>/ per file when the input is a folder)")
     p.add_argument("--stitch", action="store_true", help="predict the stitches with the GarmageJigsaw (default: "
                                                           "the file's own stitches)")
-    p.add_argument("--model", default="checkpoints/jigsaw", help="with --stitch: the train_jigsaw folder")
+    p.add_argument("--model", default=None, help="with --stitch: the train_jigsaw folder (default: checkpoints/jigsaw, "
+                                                 "else the shipped release/jigsaw)")
     p.add_argument("--particle-distance", type=_ranged(float, 0.001, 0.1), default=0.01,
                    help="boundary spacing / triangle edge, m, in [0.001, 0.1] (default 0.01; paper 0.006)")
     p.add_argument("--min-angle", type=_ranged(float, 0.0, 34.0), default=25.0, help="Delaunay quality bound, degrees")
@@ -914,7 +904,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("stitch", help="predict stitches of Garmage .npz files (GarmageJigsaw)")
     p.add_argument("--input", required=True, help="a Garmage .npz (as garmage rasterize writes), or a folder of them")
     p.add_argument("--out", required=True, help="output .npz (a folder when --input is one; same file names)")
-    p.add_argument("--model", default="checkpoints/jigsaw", help="train_jigsaw output folder (default: checkpoints/jigsaw)")
+    p.add_argument("--model", default=None, help="train_jigsaw output folder (default: checkpoints/jigsaw, else the "
+                                                 "shipped release/jigsaw)")
     p.add_argument("--spacing", type=float, default=0.01, help="3D spacing of the boundary points, m (default 0.01)")
     p.add_argument("--threshold", type=float, default=0.5, help="inside threshold of the boundary (default 0.5)")
     p.add_argument("--smooth-px", type=int, default=2, help="loop smoothing half-window, boundary pixels (0 = off)")
@@ -926,6 +917,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="drop panel pairs matched through fewer points (default: the model's tuned value, decode.json)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     p.set_defaults(func=cmd_stitch)
+
+    from cli.models import add_parsers
+
+    add_parsers(sub)
     return ap
 
 

@@ -329,3 +329,68 @@ def test_simulate_stage_writes_ssr_and_previews(tmp_path, corpus_garment):
     # no generated garments: the stage runs on the held-out split alone
     simulate(SimulateConfig(max_garments=0, max_generated=1, previews=0), data, tmp_path / "none", tmp_path / "o2")
     assert json.loads((tmp_path / "o2" / "simulate.json").read_text())["generated_garments"] == 0
+
+
+# ---------------------------------------------------------------------------------------------------------
+# garmage drape: any garment file through the same check (in-process, so the kernels stay compiled)
+
+
+def _drape_params(tmp_path: Path) -> Path:
+    p = tmp_path / "drape-params.yaml"
+    p.write_text("simulate:\n  particle_distance: 0.04\n  solver:\n    frames: 8\n    substeps: 3\n")
+    return p
+
+
+def test_drape_cli_writes_draped_files_verdicts_and_keeps_the_contract(tmp_path, corpus_garment, capfd):
+    from cli.main import main
+    from garmage.garmage_image import save_garmage
+    from garmage.io.obj import read_obj, write_obj
+
+    g0, G, rec = corpus_garment
+    src = tmp_path / "in"
+    src.mkdir()
+    write_obj(rec, src / "dress.obj")
+    save_garmage(src / "dress-garmage.npz", G)
+    (src / "broken.obj").write_text("v 0 0 0\nf 1 2 3\n")
+    gen = src / "gen-0"                                        # a garmage generate output's layout
+    gen.mkdir()
+    (gen / "garment.obj").write_text(_hand_obj())
+    params = _drape_params(tmp_path)
+    out = tmp_path / "out"
+    rc = main(["drape", str(src), "--out", str(out), "--params", str(params)])
+    cap = capfd.readouterr()
+    assert rc == 1                                             # one bad file: the batch goes on, exit 1
+    lines = [json.loads(x) for x in cap.out.strip().splitlines()]   # stdout: strict JSON, one line per garment
+    assert [Path(x["input"]).name for x in lines] == ["dress-garmage.npz", "dress.obj", "garment.obj"]
+    errs = [x for x in cap.err.splitlines() if x.startswith("garmage:")]
+    assert len([e for e in errs if "broken.obj" in e]) == 1
+    idx = json.loads((out / "index.json").read_text())
+    assert [f["input"] for f in idx["failures"]] == [str(src / "broken.obj")]
+    names = [r["name"] for r in idx["garments"]]
+    assert names == ["dress-garmage", "dress", "gen-0"]
+    for r in idx["garments"]:
+        d = out / r["name"]
+        v = json.loads((d / "verdict.json").read_text())
+        assert set(v["measures"]) >= {"max_penetration_mm", "seam_gap_mm", "support_drop_m"}
+        assert v["success"] == r["success"] and 0.0 < v["one_piece_fraction"] <= 1.0
+        assert (d / "drape.png").stat().st_size > 10_000 and (d / "draped.glb").stat().st_size > 1000
+        back = read_obj(d / "draped.obj")                      # the draped garment reads back, sewn
+        assert back.n_vertices >= 20 and len(back.stitches) > 0
+    dress = json.loads((out / "dress" / "verdict.json").read_text())
+    assert dress["one_piece_fraction"] >= 0.95 and dress["stitches"] > 0
+    assert idx["ssr"] == np.mean([r["success"] for r in idx["garments"]])
+    # OUT is ours: a rerun replaces it; a foreign folder or an input inside OUT is refused, untouched
+    assert main(["drape", str(src / "dress.obj"), "--out", str(out), "--params", str(params)]) == 0
+    assert [r["name"] for r in json.loads((out / "index.json").read_text())["garments"]] == ["dress"]
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me")
+    capfd.readouterr()
+    assert main(["drape", str(src / "dress.obj"), "--out", str(mine), "--params", str(params)]) == 2
+    cap = capfd.readouterr()
+    assert cap.out == "" and len(cap.err.strip().splitlines()) == 1 and "refusing" in cap.err
+    assert (mine / "notes.txt").read_text() == "keep me" and len(list(mine.iterdir())) == 1
+    assert main(["drape", str(out / "dress" / "draped.obj"), "--out", str(out), "--params", str(params)]) == 2
+    assert "inside --out" in capfd.readouterr().err and (out / "dress" / "draped.obj").is_file()
+    assert main(["drape", str(tmp_path / "nope.obj"), "--out", str(tmp_path / "o3")]) == 2
+    assert "no such file" in capfd.readouterr().err and not (tmp_path / "o3").exists()

@@ -239,3 +239,13 @@ def check_coordinates(g: Any, where: str, max_m: float | None = None) -> Any:
                 raise _format_error(f"{where}: panel {printable(p.id)!r} vertex {k}: {name} coordinate {val} "
                                     f"is outside the physical range (|x| <= {mx:g} m)")
     return g
+
+
+def unique_name(base: str, used: set[str], sep: str = "-") -> str:
+    """``base``, or ``base<sep>2``, ``base<sep>3``, ... — the first not in ``used`` (which it is added to)."""
+    name, k = base, 1
+    while name in used:
+        k += 1
+        name = f"{base}{sep}{k}"
+    used.add(name)
+    return name

@@ -43,12 +43,9 @@ def _ident(name: str, used: set[str]) -> str:
     s = re.sub(r"[^A-Za-z0-9_]", "_", name) or "panel"
     if s[0].isdigit():
         s = "_" + s
-    base, k = s, 1
-    while s in used:
-        k += 1
-        s = f"{base}_{k}"
-    used.add(s)
-    return s
+    from garmage.io.safe import unique_name
+
+    return unique_name(s, used, "_")
 
 
 def write_usd(g: Garment, path: str | os.PathLike) -> Path:

@@ -16,6 +16,9 @@
 * :func:`generated_report` — a generated garment against the reference of its condition (no shared
   panel ids): Hungarian panel matching on 3D boxes, #Panels, matched Panel-IoU, seam-graph Stitch-F1,
   Chamfer (rules: its docstring).
+* :func:`one_piece_fraction` — the share of the garment's vertices in its largest piece, pieces being what
+  the triangles and the stitches join (a panel no seam reaches is a loose piece); :data:`ONE_PIECE` is the
+  share above which a garment counts as one piece (issue 23's rule: faces + stitches join >= 95 %).
 * :func:`area_ratios` / :func:`area_ratio_stats` — per-triangle 2D/3D area ratios (the pattern's area over
   the draped area), their median, the 95th percentile of ``|ratio - 1|``, and the per-panel ratios.
 """
@@ -147,6 +150,30 @@ def _stitch_f1_by(pred: Garment, gt: Garment, tol: float, attr: str) -> dict[str
     rec = float(tp_g.mean()) if len(tp_g) else 0.0
     f1 = 2 * prec * rec / (prec + rec) if prec + rec > 0 else 0.0
     return {"precision": prec, "recall": rec, "f1": f1, "pred": int(len(pp)), "gt": int(len(gp)), "tol_m": tol}
+
+
+#: a garment is "one piece" when its largest connected piece holds at least this share of its vertices
+ONE_PIECE = 0.95
+
+
+def one_piece_fraction(g: Garment) -> float:
+    """Fraction of ``g``'s vertices in its largest connected component of the graph whose edges are the
+    triangle edges of every panel and the point-to-point stitches (0 for a garment with no vertices)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = g.n_vertices
+    if n == 0:
+        return 0.0
+    off = g.panel_offsets()
+    faces = [p.faces.astype(np.int64) + off[k] for k, p in enumerate(g.panels) if len(p.faces)]
+    f = np.concatenate(faces) if faces else np.zeros((0, 3), np.int64)
+    st = g.global_stitches().reshape(-1, 2) if len(g.stitches) else np.zeros((0, 2), np.int64)
+    a = np.concatenate([f[:, 0], f[:, 1], st[:, 0]])
+    b = np.concatenate([f[:, 1], f[:, 2], st[:, 1]])
+    graph = coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(n, n))
+    _, lab = connected_components(graph, directed=False)
+    return float(np.bincount(lab).max() / n)
 
 
 def area_ratios(g: Garment) -> np.ndarray:

@@ -98,7 +98,11 @@ def load_warp(cache_dir: str | os.PathLike | None = None):
     os.environ["WARP_CACHE_PATH"] = cache
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.quiet = True                       # warp < 1.10
+    if hasattr(wp.config, "log_level"):          # warp >= 1.10: its init banner and module loads are INFO
+        import logging
+
+        wp.config.log_level = logging.ERROR
     wp.config.kernel_cache_dir = cache
     wp.init()
     wp.set_device("cpu")
