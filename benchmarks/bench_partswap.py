@@ -22,6 +22,8 @@ garment's own caption, ``--steps`` DDIM steps, guidance ``--guidance``, seed ``-
 * ``gen_truecount`` — everything generated, the keep rule replaced by the true panel count (the slots of
   largest latent variance);
 * ``generated`` — everything generated, the release's variance keep rule (what ``garmage generate`` does);
+* ``generated_connect`` — ``generated`` with loose panel groups sewn to their nearest neighbour after the
+  Jigsaw (``StitchDecodeConfig.connect_loose = --connect``, :func:`models.matching.connect_loose_panels`);
 * ``generated_baseline`` — ``generated`` with the mutual-nearest-neighbour stitches instead of the Jigsaw's.
 
 Also printed: the latent space (nearest-training-latent distance, normalised units, of held-out ground-truth
@@ -45,7 +47,7 @@ import tasks.env  # noqa: F401  (WARP_CACHE_PATH -> the checkout's .state/warp)
 from benchmarks._emit import Report
 
 VARIANTS = ("gt_garmage", "gt_garmage_jigsaw", "gt_tokens", "gt_z_noise", "gen_z", "gen_db", "gen_truecount",
-            "generated", "generated_baseline")
+            "generated", "generated_connect", "generated_baseline")
 
 
 def baseline_stitches(images: np.ndarray, bbox: np.ndarray, max_dist: float, spacing: float = 0.01,
@@ -106,6 +108,7 @@ def main() -> None:
     ap.add_argument("--baseline-dist", type=float, default=0.0,
                     help="mutual-NN baseline distance, m (0 = the round-trip value tuned in metrics/jigsaw.json)")
     ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--connect", type=float, default=0.08, help="generated_connect: connect_loose distance, m")
     ap.add_argument("--no-drape", action="store_true")
     ap.add_argument("--params", default="params.yaml", help="its simulate section sets the drape check")
     ap.add_argument("--threads", type=int, default=0)
@@ -135,6 +138,8 @@ def main() -> None:
     model = Path(args.model)
     gen = GarmentGenerator.from_dirs(model / "dit", model / "vae")
     stitcher = Stitcher.from_dir(model / "jigsaw")
+    connector = Stitcher(stitcher.model, dataclasses.replace(stitcher.decode, connect_loose=args.connect),
+                         stitcher.spacing, stitcher.smooth_px)
     sim = load_params(args.params).simulate if Path(args.params).is_file() else None
     dist = args.baseline_dist
     if not dist:
@@ -206,7 +211,7 @@ def main() -> None:
             z_gen = gen.stats.denormalise(full[0].double()).float().numpy()  # raw; normalised below
             gen_nn.append(nn_dist(full[0].float().numpy()[kept, 8:]))
             garmages["generated"] = g_gen
-            garmages["generated_baseline"] = g_gen
+            garmages["generated_baseline"] = garmages["generated_connect"] = g_gen
             var = torch.from_numpy(z_gen[:, 8:]).var(-1, unbiased=False)
             tk = np.zeros((1, N), bool)
             tk[0, np.argsort(-var.numpy())[:P]] = True
@@ -240,8 +245,8 @@ def main() -> None:
                     alpha = "coverage"
                 else:
                     gm, _ = garmage_of(garmages[v], f"{v}-{gid}", caption, seed, 0)
-                    st = baseline_stitches(gm.images, gm.bbox, dist) if v == "generated_baseline" \
-                        else stitcher.predict(gm.images, gm.bbox)[0]
+                    st = baseline_stitches(gm.images, gm.bbox, dist) if v == "generated_baseline" else \
+                        (connector if v == "generated_connect" else stitcher).predict(gm.images, gm.bbox)[0]
                     alpha = "soft"
                 h = reconstruct_garmage(gm, st, ExportConfig(particle_distance=args.particle_distance,
                                                              alpha=alpha)).garment

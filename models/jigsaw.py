@@ -60,7 +60,7 @@ import torch.nn.functional as F
 from torch import Tensor
 from torch.utils.checkpoint import checkpoint
 
-from models.matching import (MATCH_METHODS, SINKHORN_METHODS, decode_matches, decode_matches_sparse,
+from models.matching import (MATCH_METHODS, SINKHORN_METHODS, connect_loose_panels, decode_matches, decode_matches_sparse,
                              drop_weak_panel_pairs, log_sinkhorn, log_sinkhorn_dustbin, log_sinkhorn_sparse, PROB_FLOOR,
                              SPARSE_SUPPORT_NATS, refine_along_seams)
 from models.point_ops import (ball_query, farthest_point_sample, gather, interpolate, knn, knn_same_and_other,
@@ -857,6 +857,9 @@ class StitchDecodeConfig:
     seam_refine : after that, move each partner onto the line its seam's run of matches fits in 3D arc
         length (:func:`models.matching.refine_along_seams`; not in the paper or the release);
         ``train_jigsaw`` chooses it on val.
+    connect_loose : metres; > 0 sews every group of panels no match joins to the rest to its nearest
+        neighbour within this distance (:func:`models.matching.connect_loose_panels`, after the filters
+        above; not in the paper or the release; 0 = off, the stage's evaluation).
     candidates : the fast path's matching graph keeps each row's ``candidates`` most probable partners
         (None = every entry above the floor). A row of the doubly stochastic matrix sums to 1, so at most
         ``1 / min_prob`` of its entries can ever be a kept stitch; the rest only complete the assignment.
@@ -875,6 +878,7 @@ class StitchDecodeConfig:
     candidates: int | None = 32
     min_pair_points: int = 0
     seam_refine: bool = False
+    connect_loose: float = 0.0
 
     def __post_init__(self) -> None:
         if self.min_pair_points < 0:
@@ -1004,6 +1008,9 @@ def predict_stitches(model: GarmageJigsaw, garments: Sequence[Any], decode: Stit
                         pprob[partner < 0] = 0.0
                     if decode.seam_refine:
                         partner = refine_along_seams(partner, d["xyz"], d["loop"])
+                    if decode.connect_loose > 0:
+                        partner = connect_loose_panels(partner, d["xyz"], d["panel"], decode.connect_loose)
+                        pprob[(partner >= 0) & (pprob == 0)] = decode.min_prob
                 pairs, prob = _pairs_from_partner(partner, pprob)
                 preds.append(StitchPrediction(stitches_to_panel_pixel(pairs, d["panel"], d["uv"]), prob, pairs,
                                               partner, pprob, sp.astype(np.float32)))

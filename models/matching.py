@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["log_sinkhorn", "log_sinkhorn_dustbin", "log_sinkhorn_sparse", "decode_matches", "decode_matches_sparse",
+__all__ = ["connect_loose_panels", "log_sinkhorn", "log_sinkhorn_dustbin", "log_sinkhorn_sparse", "decode_matches", "decode_matches_sparse",
            "drop_weak_panel_pairs", "refine_along_seams", "MATCH_METHODS", "SINKHORN_METHODS"]
 
 MATCH_METHODS = ("hungarian", "argmax")
@@ -317,6 +317,70 @@ def decode_matches_sparse(n: int, rows: np.ndarray, cols: np.ndarray, log_p: np.
         keep &= np.linalg.norm(x - x[np.maximum(partner, 0)], axis=1) < max_length
     partner = np.where(keep, partner, -1)
     return MatchResult(partner, np.where(keep, pp, 0.0))
+
+
+def _panel_components(partner: np.ndarray, panel: np.ndarray, n_panels: int) -> np.ndarray:
+    """(n_panels,) component label of each panel in the graph whose edges are the matched point pairs."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    i = np.flatnonzero(partner >= 0)
+    a, b = panel[i], panel[partner[i]]
+    g = coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(n_panels, n_panels))
+    return connected_components(g, directed=False)[1]
+
+
+def connect_loose_panels(partner: np.ndarray, xyz: np.ndarray, panel: np.ndarray, max_dist: float,
+                         min_points: int = 4) -> np.ndarray:
+    """``partner`` with every group of panels that no match joins to the rest sewn to its nearest
+    neighbour, when that neighbour lies within ``max_dist`` metres in 3D (not in the paper or the release).
+
+    A garment is one piece of cloth: a panel (or a group of panels sewn only to each other) that no seam
+    reaches falls off in a drape. Repeatedly, the loose group nearest to the rest (closest boundary points)
+    is joined by the mutual nearest neighbours between its *unmatched* boundary points and the rest's
+    unmatched points within ``max_dist`` (at least ``min_points`` of them, else that group stays loose);
+    existing matches are never changed. ``partner (n,)`` int (``-1`` none), ``xyz (n, 3)``, ``panel (n,)``.
+    """
+    from scipy.spatial import cKDTree
+
+    partner = np.asarray(partner, np.int64).copy()
+    pan = np.asarray(panel, np.int64)
+    xyz = np.asarray(xyz, np.float64)
+    if len(pan) == 0 or max_dist <= 0:
+        return partner
+    P = int(pan.max()) + 1
+    present = np.unique(pan)
+    stuck: set[int] = set()
+    for _ in range(len(present)):
+        comp = _panel_components(partner, pan, P)
+        labels = np.unique(comp[present])
+        if len(labels) <= 1:
+            break
+        size = {c: int(np.sum(comp[pan] == c)) for c in labels}
+        main = max(labels, key=lambda c: size[c])
+        best = None
+        for c in labels:
+            if c == main or c in stuck:
+                continue
+            inside = comp[pan] == c
+            a, b = np.flatnonzero(inside & (partner < 0)), np.flatnonzero(~inside & (partner < 0))
+            if len(a) == 0 or len(b) == 0:
+                stuck.add(int(c))
+                continue
+            d, k = cKDTree(xyz[b]).query(xyz[a])
+            if best is None or d.min() < best[0]:
+                best = (float(d.min()), int(c), a, b, d, k)
+        if best is None or best[0] > max_dist:
+            break
+        _, c, a, b, d, k = best
+        back = cKDTree(xyz[a]).query(xyz[b])[1]                     # b's nearest point of the group
+        mutual = (back[k] == np.arange(len(a))) & (d <= max_dist)
+        ia, ib = a[mutual], b[k[mutual]]
+        if len(ia) < min_points:
+            stuck.add(c)
+            continue
+        partner[ia], partner[ib] = ib, ia
+    return partner
 
 
 def drop_weak_panel_pairs(partner: np.ndarray, panel: np.ndarray, min_points: int) -> np.ndarray:

@@ -265,3 +265,32 @@ def test_refine_along_seams_pulls_scattered_partners_onto_the_seam_line():
     few[np.flatnonzero(true >= 0)[:3]] = noisy[np.flatnonzero(true >= 0)[:3]]
     assert np.array_equal(refine_along_seams(few, xyz, loop), few)
     assert np.array_equal(refine_along_seams(np.full(len(true), -1), xyz, loop), np.full(len(true), -1))
+
+
+def test_connect_loose_panels_sews_the_nearest_loose_group_within_reach():
+    from models.matching import connect_loose_panels
+
+    # three panels side by side along x: 0 and 1 already sewn, 2 loose 3 cm away, 3 loose 40 cm away
+    xs = np.arange(10) * 0.01
+    pts, pan = [], []
+    for p, x0 in enumerate((0.0, 0.0, 0.0, 0.0)):
+        for x in xs:
+            pts.append([x, 0.1 * p if p < 3 else 0.7, 0.0])
+            pan.append(p)
+    xyz, pan = np.array(pts), np.array(pan)
+    partner = np.full(len(pan), -1)
+    partner[:10], partner[10:20] = np.arange(10, 20), np.arange(10)   # 0 <-> 1
+    xyz[20:30, 1] = 0.1 + 0.03                                        # panel 2: 3 cm from panel 1
+    out = connect_loose_panels(partner, xyz, pan, max_dist=0.05, min_points=4)
+    assert (out[:20] == partner[:20]).all()                           # existing matches untouched
+    assert (out[20:30] >= 0).sum() == 0                               # panel 1's points are all taken ...
+    xyz2 = xyz.copy()
+    partner2 = partner.copy()
+    partner2[:10] = partner2[10:20] = -1
+    partner2[:5], partner2[10:15] = np.arange(10, 15), np.arange(5)   # ... so free half of the seam
+    out = connect_loose_panels(partner2, xyz2, pan, max_dist=0.05, min_points=4)
+    joined = np.flatnonzero(out[20:30] >= 0) + 20
+    assert len(joined) >= 4 and set(pan[out[joined]]) == {1}          # panel 2 sewn to its neighbour 1
+    assert (out[out[joined]] == joined).all()                          # symmetric
+    assert (out[30:40] < 0).all()                                      # panel 3 is 0.57 m away: left loose
+    assert (connect_loose_panels(partner2, xyz2, pan, max_dist=0.0) == partner2).all()
