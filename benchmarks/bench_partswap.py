@@ -24,6 +24,8 @@ garment's own caption, ``--steps`` DDIM steps, guidance ``--guidance``, seed ``-
 * ``generated`` — everything generated, the release's variance keep rule (what ``garmage generate`` does);
 * ``generated_connect`` — ``generated`` with loose panel groups sewn to their nearest neighbour after the
   Jigsaw (``StitchDecodeConfig.connect_loose = --connect``, :func:`models.matching.connect_loose_panels`);
+* ``generated_closed`` — ``generated_connect`` with each panel then translated so its seams meet
+  (:func:`garmage.postprocess.close.close_seams`) before measuring and draping;
 * ``generated_baseline`` — ``generated`` with the mutual-nearest-neighbour stitches instead of the Jigsaw's.
 
 Also printed: the latent space (nearest-training-latent distance, normalised units, of held-out ground-truth
@@ -47,7 +49,7 @@ import tasks.env  # noqa: F401  (WARP_CACHE_PATH -> the checkout's .state/warp)
 from benchmarks._emit import Report
 
 VARIANTS = ("gt_garmage", "gt_garmage_jigsaw", "gt_tokens", "gt_z_noise", "gen_z", "gen_db", "gen_truecount",
-            "generated", "generated_connect", "generated_baseline")
+            "generated", "generated_connect", "generated_closed", "generated_baseline")
 
 
 def baseline_stitches(images: np.ndarray, bbox: np.ndarray, max_dist: float, spacing: float = 0.01,
@@ -82,6 +84,8 @@ def summarise(rows: list[dict]) -> dict:
         "panel_count_accuracy": mean("panels_correct"), "panel_iou": mean("panel_iou"),
         "stitch_f1": mean("stitch_f1"), "chamfer_mm": mean("chamfer_mm"), "inside_body": mean("inside_body"),
         "panels": mean("panels"), "reference_panels": mean("reference_panels"), "stitches": mean("stitches"),
+        "seam_gap_mm_median": (round(float(np.median([r["seam_gap_mm"] for r in ok if r.get("seam_gap_mm") is not None])), 1)
+                               if any(r.get("seam_gap_mm") is not None for r in ok) else None),
     })
     dr = [r for r in ok if "drape_success" in r]
     if dr:
@@ -119,6 +123,7 @@ def main() -> None:
 
     from garmage.export import ExportConfig, reconstruct_garmage
     from garmage.io.obj import read_obj
+    from garmage.postprocess.close import close_seams, seam_gaps
     from garmage.postprocess.metrics import generated_report, one_piece_fraction
     from garmage.shards import GarmageDataset
     from garmage.simulate.remesh import coarsen
@@ -211,7 +216,7 @@ def main() -> None:
             z_gen = gen.stats.denormalise(full[0].double()).float().numpy()  # raw; normalised below
             gen_nn.append(nn_dist(full[0].float().numpy()[kept, 8:]))
             garmages["generated"] = g_gen
-            garmages["generated_baseline"] = garmages["generated_connect"] = g_gen
+            garmages["generated_baseline"] = garmages["generated_connect"] = garmages["generated_closed"] = g_gen
             var = torch.from_numpy(z_gen[:, 8:]).var(-1, unbiased=False)
             tk = np.zeros((1, N), bool)
             tk[0, np.argsort(-var.numpy())[:P]] = True
@@ -246,15 +251,21 @@ def main() -> None:
                 else:
                     gm, _ = garmage_of(garmages[v], f"{v}-{gid}", caption, seed, 0)
                     st = baseline_stitches(gm.images, gm.bbox, dist) if v == "generated_baseline" else \
-                        (connector if v == "generated_connect" else stitcher).predict(gm.images, gm.bbox)[0]
+                        (connector if v in ("generated_connect", "generated_closed") else stitcher).predict(
+                            gm.images, gm.bbox)[0]
                     alpha = "soft"
                 h = reconstruct_garmage(gm, st, ExportConfig(particle_distance=args.particle_distance,
                                                              alpha=alpha)).garment
+                gap0 = float(np.median(seam_gaps(h))) if len(h.stitches) else None
+                if v == "generated_closed":
+                    h = close_seams(h)
                 r = generated_report(h, source, chamfer_samples=5000)
                 xyz = np.concatenate([p.xyz for p in h.panels])
                 row.update({k: r[k] for k in ("panels_correct", "panel_iou", "stitch_f1", "chamfer_mm", "panels",
                                               "reference_panels")},
                            one_piece_fraction=one_piece_fraction(h), stitches=int(len(h.stitches)),
+                           seam_gap_mm=(float(np.median(seam_gaps(h))) * 1e3 if len(h.stitches) else None),
+                           seam_gap_before_mm=(gap0 * 1e3 if gap0 is not None else None),
                            inside_body=float(np.mean(body.signed_distance(xyz) < 0)))
                 if not args.no_drape and sim is not None:
                     res = simulate_garment(coarsen(h, sim.particle_distance, sim.min_angle), "garmage", body=body,

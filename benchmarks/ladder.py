@@ -46,6 +46,21 @@ def _one_piece(root: Path) -> tuple[float | None, int]:
     return (float(np.sum(np.asarray(fr) >= ONE_PIECE) / n) if n else None), n
 
 
+def stage_seconds(log: Path) -> dict[str, dict[str, float]]:
+    """Per stage, the ``seconds`` / ``train_seconds`` of the stage's JSON line in a ``dvc repro`` log."""
+    out: dict[str, dict[str, float]] = {}
+    for line in log.read_text(errors="replace").splitlines():
+        line = line.strip()
+        if not (line.startswith("{") and '"stage"' in line):
+            continue
+        try:
+            d = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        out[str(d["stage"])] = {k: float(d[k]) for k in ("seconds", "train_seconds") if k in d}
+    return out
+
+
 def rung_figures(root: Path) -> dict[str, Any]:
     gen = _load(root / "metrics" / "generation.json")
     gar = _load(root / "metrics" / "garment.json").get("generated", {})
@@ -149,8 +164,11 @@ def plot(rungs: dict[str, dict], png: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--rung", action="append", required=True, help="NAME=DIR (a checkout that ran dvc repro)")
+    ap.add_argument("--rung", action="append", default=[], help="NAME=DIR (a checkout that ran dvc repro)")
     ap.add_argument("--wall", action="append", default=[], help="NAME=SECONDS: the rung's measured dvc repro wall time")
+    ap.add_argument("--log", action="append", default=[], help="NAME=FILE: the rung's dvc repro log (stage seconds)")
+    ap.add_argument("--figures", action="append", default=[],
+                    help="NAME=JSON: figures measured elsewhere for that rung (override; say where in the docs)")
     ap.add_argument("--png", default="", help="write the plot here")
     ap.add_argument("--json", default="", help="write the figures here")
     ap.add_argument("--mlflow", action="store_true", help="log the plot and figures to MLflow (run 'ladder')")
@@ -159,6 +177,19 @@ def main() -> None:
     for spec in args.rung:
         name, _, d = spec.partition("=")
         rungs[name] = rung_figures(Path(d))
+    for spec in args.log:
+        name, _, f = spec.partition("=")
+        st = stage_seconds(Path(f))
+        rungs[name]["stage_seconds"] = st
+        tr = {k: v.get("train_seconds", v.get("seconds", 0.0)) for k, v in st.items() if k in TRAIN_STAGES}
+        if tr:
+            rungs[name]["train_seconds"] = tr
+            rungs[name]["train_seconds_total"] = float(sum(tr.values()))
+        rungs[name]["wall_seconds"] = float(sum(v.get("seconds", 0.0) for v in st.values()))
+    for spec in args.figures:
+        name, _, f = spec.partition("=")
+        rungs.setdefault(name, {k: None for k in rung_figures(Path("/nonexistent"))})
+        rungs[name].update(json.loads(Path(f).read_text()))
     for spec in args.wall:
         name, _, s = spec.partition("=")
         rungs[name]["wall_seconds"] = float(s)

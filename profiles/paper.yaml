@@ -26,3 +26,38 @@ train_vae:
 
 encode:
   device: auto
+
+# Rung 2 of the compute ladder (docs/ladder.md): the models at the paper's / release's sizes. Not run here
+# (no GPU was lent to this work); its cost is estimated in docs/ladder.md from measured throughput.
+train_jigsaw:
+  size: release                  # the authors' sizes (6.4 M parameters)
+  max_points: 2500               # release: 2,500 boundary points per garment
+  test_garments: 0
+  device: auto
+  train:
+    steps: 50000                 # ~200 epochs of ~1,000 garments x 2 kinds at batch 6 (release: 200 epochs)
+    batch_size: 6
+    lr: 0.001
+    warmup_steps: 500
+    max_seconds: 0.0
+    progress: true
+
+train_dit:
+  size: release                  # 768 wide, 12 deep, 12 heads (160 M parameters)
+  prediction: epsilon            # paper / release
+  device: auto
+  train:
+    steps: 200000
+    batch_size: 64
+    lr: 0.0005                   # release: AdamW 5e-4
+    warmup_steps: 2000
+    max_seconds: 0.0
+    progress: true
+
+generate:
+  steps: 100                     # release: 100 sampling steps
+  device: auto
+
+evaluate:
+  steps: 100
+  device: auto

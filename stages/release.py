@@ -77,7 +77,7 @@ def _release_note(release: Path) -> str:
 
 
 def resolve_model(explicit: str | os.PathLike | None, parts: Sequence[str] = ("dit", "vae", "jigsaw"), *,
-                  checkpoints: str | os.PathLike = CHECKPOINTS, release: str | os.PathLike = RELEASE) -> ModelSource:
+                  checkpoints: str | os.PathLike | None = None, release: str | os.PathLike | None = None) -> ModelSource:
     """The model folder for ``parts``: ``explicit`` when given (checked), else ``checkpoints`` when it holds
     every part, else ``release``. FileNotFoundError (one line naming the missing file) when the chosen one
     is incomplete or none is there."""
@@ -87,7 +87,8 @@ def resolve_model(explicit: str | os.PathLike | None, parts: Sequence[str] = ("d
         if miss:
             raise FileNotFoundError(f"{path / miss[0]}: missing (--model must hold {', '.join(f'{p}/' for p in parts)})")
         return ModelSource(path, "explicit")
-    ck, rel = Path(checkpoints), Path(release)
+    ck = Path(checkpoints if checkpoints is not None else CHECKPOINTS)
+    rel = Path(release if release is not None else RELEASE)
     ck_miss = missing_parts(ck, parts)
     if not ck_miss:
         return ModelSource(ck, "checkpoints")

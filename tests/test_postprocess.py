@@ -217,3 +217,29 @@ def test_a_panel_kilometres_wide_is_skipped_not_meshed(toy):
     assert time.perf_counter() - t0 < 20.0
     assert [p.id for p in r.garment.panels] == ["back"]
     assert r.skipped[0][0] == 0 and "over the limit" in r.skipped[0][1]
+
+
+def test_close_seams_translates_panels_so_stitches_meet_and_ignores_a_stray_stitch(two_panel_garment):
+    import dataclasses
+
+    from garmage.garment import Panel
+    from garmage.postprocess.close import close_seams, panel_translations, seam_gaps
+
+    g = two_panel_garment
+    f, b = g.panels
+    closed = Panel(b.id, b.label, b.uv, f.xyz.copy(), b.faces, b.warp)            # the sides meet exactly
+    shift = np.array([0.04, -0.03, 0.02])
+    moved = dataclasses.replace(g, panels=(f, Panel(b.id, b.label, b.uv, closed.xyz + shift, b.faces, b.warp)))
+    before = np.median(seam_gaps(moved))
+    c = close_seams(moved)
+    after = np.median(seam_gaps(c))
+    assert before == pytest.approx(np.linalg.norm(shift)) and after < 0.1 * before   # the 5.4 cm gap closes
+    t = panel_translations(moved)
+    assert np.allclose(t[1] - t[0], -shift, atol=0.01)         # the relative move undoes the offset
+    assert [p.uv.tobytes() for p in c.panels] == [p.uv.tobytes() for p in moved.panels]   # pattern kept
+    # one stray stitch far off does not drag the panel: the robust weight discounts it
+    stray = np.concatenate([moved.stitches, [[[0, 0], [1, 29]]]])
+    t2 = panel_translations(dataclasses.replace(moved, stitches=stray))
+    assert np.allclose(t2[1] - t2[0], -shift, atol=0.015)
+    lone = dataclasses.replace(g, stitches=np.zeros((0, 2, 2), np.int64))
+    assert close_seams(lone) is lone                           # no seam: nothing moves

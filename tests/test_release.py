@@ -87,3 +87,53 @@ def test_one_piece_fraction_counts_faces_and_stitches(two_panel_garment):
     assert one_piece_fraction(loose) == pytest.approx(0.5)            # two equal panels, no seam
     one = dataclasses.replace(g, stitches=g.stitches[:1])             # one stitch joins them
     assert one_piece_fraction(one) == 1.0 >= ONE_PIECE
+
+
+def test_shipped_release_matches_its_manifest_and_generates_one_piece_garments(tmp_path, capfd, monkeypatch):
+    """The committed release/ weights: every file's SHA-256, and a small generation from a fresh clone's
+    point of view (no checkpoints/: the release is what the command picks) writes one-piece garments."""
+    from garmage.io.obj import read_obj
+    from garmage.postprocess.metrics import ONE_PIECE, one_piece_fraction
+    from stages import release
+
+    man = release.read_release_manifest(release.RELEASE)       # raises on any hash mismatch
+    assert man is not None, "release/manifest.json is missing: the shipped weights are part of the repository"
+    assert man["bytes"] <= release.MAX_RELEASE_BYTES and man["profile"] == "profiles/release-cpu.yaml"
+    assert len(man["code_commit"]) >= 40 and man["dataset_fingerprint"] != "unknown"
+    assert check_release(release.RELEASE) == []
+    monkeypatch.setattr(release, "CHECKPOINTS", tmp_path / "no-checkpoints")
+    monkeypatch.setenv("GARMAGE_REGISTER_RELEASE", "0")
+    from cli.main import main
+
+    out = tmp_path / "gen"
+    rc = main(["generate", "--prompt", "dress, a-line, knee length, sleeveless", "--n", "2", "--seed", "1",
+               "--steps", "20", "--out", str(out), "--formats", "obj"])
+    cap = capfd.readouterr()
+    assert "shipped release weights" in cap.err
+    assert rc in (0, 1)
+    objs = sorted(out.glob("*/garment.obj"))
+    assert objs, cap.err
+    fr = [one_piece_fraction(read_obj(o)) for o in objs]
+    assert np.mean(np.asarray(fr) >= ONE_PIECE) >= 0.5, fr
+
+
+def test_release_registered_once_as_garmagenet_at_release(tmp_path, monkeypatch):
+    """``models:/garmagenet@release`` points at the shipped weights after the first use; a second use logs
+    nothing (the marker in the state folder); the alias survives another registration of the same release."""
+    import mlflow
+
+    from stages.release import RELEASE
+    from tasks.release import ALIAS, register_release
+
+    monkeypatch.setenv("GARMAGE_STATE", str(tmp_path / "state"))
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    info = register_release(RELEASE)
+    assert info is not None and info["alias"] == ALIAS and info["model_uri"] == "models:/garmagenet@release"
+    client = mlflow.MlflowClient()
+    mv = client.get_model_version_by_alias("garmagenet", ALIAS)
+    assert mv.version == info["version"]
+    run = client.get_run(mv.run_id)
+    assert run.data.tags["release_profile"] == "profiles/release-cpu.yaml"
+    assert register_release(RELEASE) is None                         # once per release and store
+    again = register_release(RELEASE, force=True)
+    assert client.get_model_version_by_alias("garmagenet", ALIAS).version == again["version"] != info["version"]
