@@ -3,7 +3,7 @@
 # (AVX2, fp32; bf16 machines are faster), resumable after a kill (dvc repro skips finished stages, the
 # training loops resume from .state/train/<stage>). Run it with
 #   garmage params profiles/release-cpu.yaml > params.yaml && dvc repro
-# What it buys over rung 0: 3x the corpus, ~2.5-6x the training steps of every model; sizes unchanged (the
+# What it buys over rung 0: 3x the corpus, 2-4.6x the training steps of every model; sizes unchanged (the
 # release DiT / Jigsaw sizes lose at equal CPU time, measured in docs/). Clock guards sit at ~2x the
 # expected time, so on a loaded machine the steps still bind and the same params give the same bytes.
 extends: ../params.yaml
@@ -21,11 +21,11 @@ train_vae:
 train_jigsaw:
   test_garments: 0               # the whole test split
   train:
-    steps: 600                   # rung 0: 200
-    warmup_steps: 40
-    val_every: 40
+    steps: 400                   # rung 0: 200 (~3.4 s/step on 2 AVX2 cores with the 600-garment round trips)
+    warmup_steps: 30
+    val_every: 50
     checkpoint_every: 100
-    max_seconds: 1500.0
+    max_seconds: 3000.0
 
 train_sketch:
   train:
@@ -39,11 +39,11 @@ train_points:
 
 train_dit:
   train:
-    steps: 8000                  # ~23 min on 2 AVX2 cores (rung 0: 1300; 4x measured MMD 7.1 -> 5.5)
+    steps: 6000                  # ~20-30 min on 2 AVX2 cores (rung 0: 1300; 4x measured MMD 7.1 -> 5.5)
     warmup_steps: 200
     val_every: 1000
     checkpoint_every: 1000
-    max_seconds: 3000.0
+    max_seconds: 4000.0
 
 simulate:
   max_generated: 20              # SSR of >= 20 generated garments (the generate stage's 10 prompts x 2)
