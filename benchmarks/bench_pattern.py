@@ -36,7 +36,7 @@ between them.
 
 Usage::
 
-    PYTHONPATH=$PWD python benchmarks/bench_pattern.py --art /work/art --out /tmp/bench_pattern [--limit N]
+    PYTHONPATH=$PWD python benchmarks/bench_pattern.py --art DIR --out /tmp/bench_pattern [--limit N]
 """
 
 from __future__ import annotations
@@ -115,7 +115,7 @@ def replace_tag(caption: str, pred, new: str) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--art", default="/work/art", help="folder with checkpoints/ and data/")
+    ap.add_argument("--art", default=".", help="folder with checkpoints/ and data/ (default: this checkout)")
     ap.add_argument("--out", default="/tmp/bench_pattern", help="pictures and report.json")
     ap.add_argument("--limit", type=int, default=0, help="held-out garments to use (0 = all val + test)")
     ap.add_argument("--steps", type=int, default=25, help="DDIM steps (evaluate's default, 25)")

@@ -48,3 +48,22 @@ def test_the_check_catches_a_violation(tmp_path):
     f = tmp_path / "m.py"
     f.write_text("def f():\n    import mlflow\n    from tasks.runner import run_stage\n")
     assert _imports(f) & FORBIDDEN["garmage"] == {"mlflow", "tasks"}
+
+
+def test_no_absolute_machine_path_in_the_repository():
+    """No file of the repository names a path of one machine (a checkout elsewhere would silently differ)."""
+    import re
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    files = subprocess.run(["git", "-C", str(root), "ls-files"], capture_output=True, text=True, check=True).stdout.split()
+    pat = re.compile(r"(?<![\w.~$])/(?:work|root|home/\w+|Users/\w+)/")
+    bad = []
+    for f in files:
+        p = root / f
+        if p.suffix not in (".py", ".sh", ".yaml", ".yml", ".toml", ".md", ".cfg", ".txt", "") or not p.is_file():
+            continue
+        for i, line in enumerate(p.read_text(errors="replace").splitlines(), 1):
+            if pat.search(line):
+                bad.append(f"{f}:{i}: {line.strip()[:100]}")
+    assert not bad, bad

@@ -13,7 +13,6 @@ import pytest
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
-GLB = Path("/work/shared/data/garmageset/00005.glb")
 
 
 def _cli(*args: str, cwd: Path = REPO) -> subprocess.CompletedProcess:
@@ -75,9 +74,8 @@ def test_stitch_file_folder_and_bad_inputs(tmp_path, jigsaw_dir, two_panel_garme
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "nope" in r.stderr
 
 
-def test_stitch_real_glb_rasterized(tmp_path, jigsaw_dir):
-    if not GLB.is_file():
-        pytest.skip(f"{GLB} not present")
+def test_stitch_real_glb_rasterized(tmp_path, jigsaw_dir, shared_data):
+    GLB = shared_data / "garmageset" / "00005.glb"
     r = _cli("rasterize", "--input", str(GLB), "--out", str(tmp_path / "gm"), "--resolution", "40", "--supersample", "2")
     assert r.returncode == 0, r.stderr
     f = next((tmp_path / "gm").glob("*.npz"))
