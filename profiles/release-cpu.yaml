@@ -3,7 +3,7 @@
 # (AVX2, fp32; bf16 machines are faster), resumable after a kill (dvc repro skips finished stages, the
 # training loops resume from .state/train/<stage>). Run it with
 #   garmage params profiles/release-cpu.yaml > params.yaml && dvc repro
-# What it buys over rung 0: 3x the corpus, 2-4.6x the training steps of every model; sizes unchanged (the
+# What it buys over rung 0: 3x the corpus, 2-3x the training steps of every model; sizes unchanged (the
 # release DiT / Jigsaw sizes lose at equal CPU time, measured in docs/). Clock guards sit at ~2x the
 # expected time, so on a loaded machine the steps still bind and the same params give the same bytes.
 extends: ../params.yaml
@@ -39,7 +39,7 @@ train_points:
 
 train_dit:
   train:
-    steps: 6000                  # ~20-30 min on 2 AVX2 cores (rung 0: 1300; 4x measured MMD 7.1 -> 5.5)
+    steps: 4000                  # ~15-20 min on 2 AVX2 cores (rung 0: 1300; 4x measured MMD 7.1 -> 5.5)
     warmup_steps: 200
     val_every: 1000
     checkpoint_every: 1000
