@@ -75,6 +75,14 @@ def rung_figures(root: Path) -> dict[str, Any]:
         if s is not None:
             train_s[st] = float(s)
     one, n_gen = _one_piece(root)
+    dit_samples = None
+    try:
+        import yaml
+
+        pt = yaml.safe_load((root / "params.yaml").read_text())["train_dit"]["train"]
+        dit_samples = float(pt["steps"]) * float(pt["batch_size"])
+    except (OSError, KeyError, TypeError, ValueError):
+        pass
     g = lambda k: gen.get(k)  # noqa: E731
     return {
         "mmd": g("dit_mmd"), "cov": g("dit_cov"), "jsd": g("dit_jsd"),
@@ -94,6 +102,7 @@ def rung_figures(root: Path) -> dict[str, Any]:
         if isinstance(jig.get("test"), dict) else None,
         "reference_garments": g("reference_garments"),
         "train_seconds": train_s, "train_seconds_total": float(sum(train_s.values())) if train_s else None,
+        "dit_samples": dit_samples,
     }
 
 
@@ -119,7 +128,8 @@ ROWS = [
     ("SSR generated (draped)", lambda f: f"{_fmt(f['ssr_generated'])} ({_fmt(f['generated_draped'])})"),
     ("one-piece rate (garments)", lambda f: f"{_fmt(f['one_piece_rate'])} ({_fmt(f['generated_garments'])})"),
     ("reference garments", lambda f: _fmt(f["reference_garments"])),
-    ("training CPU-time s (VAE/Jigsaw/sketch/points/DiT)", lambda f: _fmt(f["train_seconds_total"])),
+    ("DiT training samples (steps × batch)", lambda f: _fmt(f.get("dit_samples"))),
+    ("training wall s (VAE+Jigsaw+sketch+points+DiT)", lambda f: _fmt(f["train_seconds_total"])),
     ("wall s (dvc repro)", lambda f: _fmt(f.get("wall_seconds"))),
 ]
 
@@ -138,8 +148,8 @@ def plot(rungs: dict[str, dict], png: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = [n for n in rungs if rungs[n].get("train_seconds_total")]
-    x = [rungs[n]["train_seconds_total"] / 60.0 for n in names]
+    names = [n for n in rungs if rungs[n].get("dit_samples")]
+    x = [rungs[n]["dit_samples"] for n in names]
     series = [("MMD ×1e-3 (↓)", "mmd", 0), ("JSD (↓)", "jsd", 0), ("Chamfer mm (↓)", "chamfer_mm", 0),
               ("one-piece rate (↑)", "one_piece_rate", 1), ("SSR generated (↑)", "ssr_generated", 1),
               ("sleeve / category (↑)", "sleeve", 1), ("Panel-IoU (↑)", "panel_iou", 1), ("stitch F1 (↑)", "stitch_f1", 1)]
@@ -155,7 +165,7 @@ def plot(rungs: dict[str, dict], png: Path) -> None:
                 ax.annotate(n, (xi, yi), fontsize=7, textcoords="offset points", xytext=(3, 3))
         ax.set_title(title, fontsize=9)
         ax.set_xscale("log")
-        ax.set_xlabel("training CPU-minutes", fontsize=8)
+        ax.set_xlabel("DiT training samples", fontsize=8)
     fig.suptitle("GarmageNet pipeline: quality against training compute (one rung per point)")
     fig.tight_layout()
     png.parent.mkdir(parents=True, exist_ok=True)

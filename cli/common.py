@@ -82,3 +82,28 @@ def json_stdout():
         os.dup2(real, 1)
         os.close(real)
         out.close()
+
+
+@contextlib.contextmanager
+def output_to(path):
+    """While inside, both file descriptors 1 and 2 (and ``sys.stdout`` / ``sys.stderr``) write to ``path``
+    (appended): a chatty library step (MLflow's model logging) leaves its log there, not on the terminal."""
+    from pathlib import Path
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    py = sys.stdout, sys.stderr
+    with open(path, "a", buffering=1) as log:
+        os.dup2(log.fileno(), 1)
+        os.dup2(log.fileno(), 2)
+        sys.stdout = sys.stderr = log
+        try:
+            yield
+        finally:
+            sys.stdout, sys.stderr = py
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            os.close(saved[0])
+            os.close(saved[1])

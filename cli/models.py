@@ -39,10 +39,25 @@ def _register_release_once(release: Path) -> None:
     A failure costs one stderr line, never the command."""
     if os.environ.get("GARMAGE_REGISTER_RELEASE", "1") == "0":
         return
+    import logging
+
+    import warnings
+
+    from cli.common import output_to
+    from tasks.env import state_dir
+
+    log = state_dir() / "release-register.log"
+    quiet = [logging.getLogger(n) for n in ("mlflow", "alembic")]
+    levels = [q.level for q in quiet]
     try:
         from tasks.release import register_release
 
-        info = register_release(release)
+        for q in quiet:
+            q.setLevel(logging.ERROR)
+        os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+        with output_to(log), warnings.catch_warnings():        # MLflow's chatter goes to the log file
+            warnings.simplefilter("ignore")
+            info = register_release(release)
     except Exception as e:  # noqa: BLE001 — tracking is optional for inference; said in one line
         from stages.common import is_own_bug
 
@@ -50,8 +65,11 @@ def _register_release_once(release: Path) -> None:
             raise
         _err(f"release: not registered in MLflow ({one_line(e)})")
         return
+    finally:
+        for q, lv in zip(quiet, levels):
+            q.setLevel(lv)
     if info is not None:
-        _err(f"release: registered as {info['name']} version {info['version']} (alias {info['alias']})")
+        _err(f"release: registered as {info['name']} version {info['version']} (alias {info['alias']}; log {log})")
 
 
 def cmd_drape(args: argparse.Namespace) -> int:
