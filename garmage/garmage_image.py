@@ -143,8 +143,8 @@ class Garmage:
             dims=np.asarray(d["dims"], np.float64),
             bbox=np.asarray(d["bbox"], np.float64),
             images=np.asarray(d["images"], np.float32),
-            labels=np.asarray(d["labels"], np.int64),
-            stitches=np.asarray(d["stitches"], np.float32).reshape(-1, 2, 2),
+            labels=np.asarray(d["labels"], np.int64) if "labels" in d else np.full(n, LABELS.index("unknown"), np.int64),
+            stitches=np.asarray(d.get("stitches", np.zeros((0, 2, 2))), np.float32).reshape(-1, 2, 2),
             uv_center=np.asarray(d.get("uv_center", np.zeros((n, 2))), np.float64),
             warp_angle=np.asarray(d.get("warp_angle", np.zeros(n)), np.float64),
             panel_ids=tuple(meta.get("panel_ids", [f"panel_{i}" for i in range(n)])),
@@ -189,9 +189,11 @@ def save_garmage(path: str | os.PathLike, garmage: Garmage, extra: dict[str, np.
 
 
 def load_garmage(path: str | os.PathLike) -> Garmage:
-    """Read a file written by :func:`save_garmage`."""
-    with np.load(path, allow_pickle=False) as z:
-        return Garmage.from_arrays({k: z[k] for k in z.files})
+    """Read a file written by :func:`save_garmage`, checked by :func:`garmage.io.garmage_npz.read_garmage_arrays`
+    (keys, dtypes, agreeing shapes, limits on N and R, finite values: one-line ValueError naming the file)."""
+    from garmage.io.garmage_npz import read_garmage_arrays
+
+    return Garmage.from_arrays(read_garmage_arrays(path))
 
 
 def summarize_garmage(g: Garmage, *, threshold: float = TOUCHED) -> dict[str, Any]:
@@ -228,11 +230,12 @@ def summarize_garmage(g: Garmage, *, threshold: float = TOUCHED) -> dict[str, An
 
 def summarize_garmage_file(path: str | os.PathLike) -> dict[str, Any]:
     """Summarise a ``<id>.npz`` (see :func:`save_garmage`) as a JSON-able dict (for ``garmage inspect``)."""
+    from garmage.io.garmage_npz import read_garmage_arrays
+
     path = Path(path)
-    with np.load(path, allow_pickle=False) as z:
-        files = list(z.files)
-        g = Garmage.from_arrays({k: z[k] for k in files})
-        shapes = {k: [list(z[k].shape), str(z[k].dtype)] for k in files}
+    arrays = read_garmage_arrays(path)
+    g = Garmage.from_arrays(arrays)
+    shapes = {k: [list(a.shape), str(a.dtype)] for k, a in arrays.items()}
     out = summarize_garmage(g)
     out.update(file=str(path), bytes=path.stat().st_size, arrays=shapes)
     return out

@@ -36,11 +36,12 @@ class GarmageJigsawPyfunc(mlflow.pyfunc.PythonModel):
         params = params or {}
         if not isinstance(model_input, dict) or not {"images", "bbox"} <= set(model_input):
             raise ValueError("garmage-jigsaw: expected a mapping with 'images' (N, R, R, 4) and 'bbox' (N, 6)")
+        from garmage.io.garmage_npz import check_garmage_arrays
+
+        check_garmage_arrays({"images": model_input["images"], "bbox": model_input["bbox"]}, "garmage-jigsaw: input",
+                             required=("images", "bbox"))        # the one Garmage validation (shapes, limits, finite)
         images = np.asarray(model_input["images"], np.float32)
         bbox = np.asarray(model_input["bbox"], np.float64)
-        if images.ndim != 4 or images.shape[-1] != 4 or images.shape[1] != images.shape[2] or bbox.shape != (len(images), 6):
-            raise ValueError(f"garmage-jigsaw: expected images (N, R, R, 4) and bbox (N, 6), got {images.shape} "
-                             f"and {bbox.shape}")
         g = SimpleNamespace(images=images, bbox=bbox, n_panels=len(images), resolution=images.shape[1])
         bp = extract_smoothed_boundary_points(g, float(params.get("spacing", 0.01)),
                                               threshold=float(params.get("threshold", 0.5)),
