@@ -53,10 +53,20 @@ def prepare_points(points: np.ndarray, n_points: int = 1024, name: str = "points
     ``-ORIGIN``, farthest-point subsampled when ``P > n_points``. Bad input: a one-line ValueError naming
     ``name``.
     """
-    p = np.asarray(points, np.float64)
+    from garmage.io.inputs import MAX_POINTS, SUBSAMPLE_POINTS
+
+    p = np.asarray(points)
     if p.ndim != 2 or p.shape[1] != 3:
         raise ValueError(f"{name}: need (P, 3) points, got shape {p.shape}")
+    if len(p) > MAX_POINTS:
+        raise ValueError(f"{name}: {len(p)} points, a point cloud may have at most {MAX_POINTS}")
+    try:
+        p = p.astype(np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: points must be numbers, got dtype {p.dtype}") from None
     p = p[np.isfinite(p).all(1)]
+    if len(p) > SUBSAMPLE_POINTS:        # uniform, seeded: the farthest-point sampling below stays fast
+        p = p[np.sort(np.random.default_rng(0).choice(len(p), SUBSAMPLE_POINTS, replace=False))]
     if len(p) < MIN_POINTS:
         raise ValueError(f"{name}: {len(p)} finite points, need at least {MIN_POINTS}")
     m = float(np.abs(p).max())
@@ -73,15 +83,21 @@ def prepare_points(points: np.ndarray, n_points: int = 1024, name: str = "points
 def read_points(path: str | os.PathLike, n_points: int = 1024) -> np.ndarray:
     """:func:`prepare_points` of a ``.ply`` / ``.obj`` / ``.xyz`` / ``.pcd`` file (its vertices; a mesh's
     vertices are its points), read with trimesh (Open3D for ``.pcd``). One-line errors naming the file."""
+    from garmage.io.inputs import check_points_file
+
     p = Path(path)
-    if not p.is_file():
+    if not os.path.lexists(p):
         raise FileNotFoundError(f"{p}: no such point-cloud file")
+    check_points_file(p)                 # a regular file within the limits; a PLY/PCD header that holds
     ext = p.suffix.lower()
     try:
         if ext == ".pcd":
             import open3d as o3d
 
-            pts = np.asarray(o3d.io.read_point_cloud(str(p)).points)
+            with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+                pts = np.asarray(o3d.io.read_point_cloud(str(p)).points)
+            if len(pts) == 0:
+                raise ValueError("Open3D read no points from its body")
         elif ext == ".xyz":
             pts = np.loadtxt(p, ndmin=2)[:, :3]
         elif ext in (".ply", ".obj"):

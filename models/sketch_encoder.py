@@ -95,6 +95,9 @@ def prepare_sketch(image: np.ndarray, size: int = 128, fill: float = 0.9, line_p
     import cv2
     from skimage.morphology import skeletonize
 
+    from garmage.io.inputs import check_sketch_array
+
+    check_sketch_array(np.shape(image))
     g = _grey(image)
     ink = g < 0.5
     if not ink.any():
@@ -125,9 +128,12 @@ def read_sketch(path: str | os.PathLike, size: int = 128, fill: float = 0.9, lin
     one-line ValueError naming it."""
     import cv2
 
+    from garmage.io.inputs import check_sketch_file
+
     p = Path(path)
-    if not p.is_file():
+    if not os.path.lexists(p):
         raise FileNotFoundError(f"{p}: no such sketch file")
+    check_sketch_file(p)                 # a regular file, an image, pixels within the limit: header only
     img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise ValueError(f"{p}: not a readable image (PNG/JPEG/BMP/TIFF)")
