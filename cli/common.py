@@ -39,9 +39,9 @@ def _finite(x: Any) -> Any:
     return x
 
 
-def _print_json(obj: Any, indent: int | None = None) -> None:
-    """Print strict JSON (non-finite numbers become null, never ``Infinity``)."""
-    print(json.dumps(_finite(obj), indent=indent, allow_nan=False, default=str))
+def _print_json(obj: Any, indent: int | None = None, file=None) -> None:
+    """Print strict JSON (non-finite numbers become null, never ``Infinity``) to ``file`` (default stdout)."""
+    print(json.dumps(_finite(obj), indent=indent, allow_nan=False, default=str), file=file, flush=file is not None)
 
 
 def _ranged(kind: type, lo: float | None = None, hi: float | None = None, lo_open: bool = False):
@@ -69,9 +69,14 @@ def json_stdout():
     own JSON lines. stdout stays strict JSON."""
     sys.stdout.flush()
     saved = sys.stdout
+    try:
+        own_fd = saved.fileno() == 1
+    except (AttributeError, OSError, ValueError):
+        own_fd = False
     real = os.dup(1)
     os.dup2(2, 1)
-    out = os.fdopen(os.dup(real), "w", buffering=1)
+    # sys.stdout not on fd 1 (a test's capture, an embedding program): the JSON goes to that stream
+    out = os.fdopen(os.dup(real), "w", buffering=1) if own_fd else saved
     sys.stdout = sys.stderr                       # Python-level prints (newton's timings) too
     try:
         yield out
@@ -81,4 +86,5 @@ def json_stdout():
         sys.stdout.flush()
         os.dup2(real, 1)
         os.close(real)
-        out.close()
+        if own_fd:
+            out.close()

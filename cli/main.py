@@ -42,6 +42,8 @@ from stages.common import StageFailed, one_line
 from stages.ingest import SOURCES
 from stages.params import Params, load_params
 from cli.common import _err, _finite, _named, _print_json, _ranged  # noqa: F401  (shared by every command)
+from cli.contract import file_out_problem, marker, run_owned
+from stages.generate import GENERATE_BATCH, MAX_GUIDANCE, MAX_N, MAX_SEED, MAX_STEPS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -351,8 +353,10 @@ def cmd_ingest(args: argparse.Namespace) -> int:
 
 def cmd_generate(args: argparse.Namespace) -> int:
     """Garments from a prompt, a sketch, a point cloud and/or a flat pattern: ``OUT/<garment>/{garment.obj,
-    garment.json, garment.glb, pattern.json, garmage.npz, tokens.npz, preview.png}`` + ``OUT/index.json`` (a
-    garment that cannot be post-processed is listed with its error; exit 1 then)."""
+    garment.json, garment.glb, pattern.json, garmage.npz, tokens.npz, preview.png}`` + ``OUT/index.json`` +
+    ``OUT/manifest.json`` (a garment that cannot be post-processed is listed with its error; exit 1 then).
+    OUT follows :mod:`cli.contract` (checked before any model is loaded); the garments are sampled in
+    batches of :data:`stages.generate.GENERATE_BATCH`, each written before the next."""
     if getattr(args, "pattern", None):
         return cmd_generate_pattern(args)
     prompt = None if args.prompt is None else args.prompt.strip()
@@ -362,55 +366,71 @@ def cmd_generate(args: argparse.Namespace) -> int:
     if prompt is None and args.sketch is None and args.points is None:
         _err("generate: give --prompt, --sketch and/or --points")
         return 2
-    if args.n < 1:
-        _err(f"generate: --n must be >= 1, got {args.n}")
-        return 2
-    if not 1 <= args.steps <= 1000:
-        _err(f"generate: --steps must be in [1, 1000], got {args.steps}")
-        return 2
-    if args.guidance < 0:
-        _err(f"generate: --guidance must be >= 0, got {args.guidance}")
-        return 2
-    import torch
+    from garmage.io.inputs import check_points_file, check_sketch_file
 
-    from garmage.io.atomic import atomic_write_json
-    from stages.generate import GarmentGenerator, index_items, write_conditioned, write_outputs
-
-    torch.set_num_threads(args.threads) if args.threads else None
+    try:                                             # the condition files' limits, before any model is loaded
+        check_sketch_file(args.sketch) if args.sketch is not None else None
+        check_points_file(args.points) if args.points is not None else None
+    except ValueError as e:
+        _err(f"generate: {one_line(e)}")
+        return 2
     if not _resolve_model(args, "generate"):
         return 2
     model = Path(args.model)
-    outputs = _garment_outputs(args, "generate")
-    if outputs is None:
-        return 2
-    stitcher, export, formats = outputs
-    try:
-        gen = GarmentGenerator.from_dirs(model / "dit", model / "vae")
-        cond = gen.condition(prompt, args.sketch, args.points)          # every input checked before writing
-    except (FileNotFoundError, KeyError, ValueError, OSError, ImportError, RuntimeError) as e:
-        _err(f"generate: {one_line(e)}")
-        return 2
-    if cond[2]:
-        _err(f"generate: the prompt is longer than the DiT takes ({gen.text_length} tokens): truncated")
-    out = Path(args.out)
-    with torch.no_grad():
-        if args.sketch is None and args.points is None:
-            items = write_outputs(out, gen, [prompt], args.n, [args.seed], args.steps, args.guidance,
-                                  stitcher=stitcher, export=export, formats=formats)
-        else:
-            items = write_conditioned(out, gen, args.n, args.seed, args.steps, args.guidance, prompt=prompt,
-                                      sketch=args.sketch, points=args.points, stitcher=stitcher, export=export,
-                                      formats=formats)
-    atomic_write_json(out / "index.json", {"garments": index_items(items), "steps": args.steps, "guidance": args.guidance,
-                                           "sampler": "ddim", "model": str(model)})
-    for it in items:
-        if it["error"]:
-            _err(f"generate: {it['id']}: {it['error']}")
-    print(json.dumps({"out": str(out), "garments": len(items), "panels": [it["panels"] for it in items],
-                      "stitches": [it.get("garment_stitches", 0) for it in items],
-                      "failed": sum(bool(it["error"]) for it in items),
-                      "seconds": [it.get("seconds", {}) for it in items]}))
-    return 1 if any(it["error"] for it in items) else 0
+
+    def work(tmp: Path, stdout):
+        import torch
+
+        from stages.generate import GarmentGenerator, write_conditioned, write_outputs
+
+        torch.set_num_threads(args.threads) if args.threads else None
+        outputs = _garment_outputs(args, "generate")
+        if outputs is None:
+            return 2, None, {}
+        stitcher, export, formats = outputs
+        try:
+            gen = GarmentGenerator.from_dirs(model / "dit", model / "vae")
+            cond = gen.condition(prompt, args.sketch, args.points)      # every input checked before writing
+        except (FileNotFoundError, KeyError, ValueError, OSError, ImportError, RuntimeError) as e:
+            _err(f"generate: {one_line(e)}")
+            return 2, None, {}
+        if cond[2]:
+            _err(f"generate: the prompt is longer than the DiT takes ({gen.text_length} tokens): truncated")
+        with torch.no_grad():
+            if args.sketch is None and args.points is None:
+                items = write_outputs(tmp, gen, [prompt], args.n, [args.seed], args.steps, args.guidance,
+                                      stitcher=stitcher, export=export, formats=formats)
+            else:
+                items = write_conditioned(tmp, gen, args.n, args.seed, args.steps, args.guidance, prompt=prompt,
+                                          sketch=args.sketch, points=args.points, stitcher=stitcher, export=export,
+                                          formats=formats)
+        return _generated(tmp, args, items, "generate", {"model": str(model)},
+                          {"prompt": prompt, "sketch": args.sketch, "points": args.points})
+
+    return run_owned(args.out, "generate", (args.sketch, args.points, args.model, args.jigsaw), work)
+
+
+def _generated(tmp: Path, args: argparse.Namespace, items: list[dict[str, Any]], cmd: str, index: dict[str, Any],
+               params: dict[str, Any], extra: dict[str, Any] | None = None):
+    """``index.json`` of a generating command, its failures on stderr, and ``(rc, stdout JSON, manifest)``
+    for :func:`cli.contract.run_owned`."""
+    from garmage.io.atomic import atomic_write_json
+    from stages.generate import index_items
+
+    atomic_write_json(tmp / "index.json", {"garments": index_items(items), "steps": args.steps,
+                                           "guidance": args.guidance, "sampler": "ddim", **index})
+    failures = [(it["id"], it["error"]) for it in items if it["error"]]
+    for gid, msg in failures:
+        _err(f"{cmd}: {gid}: {msg}")
+    res = {"out": str(args.out), "garments": len(items), "panels": [it["panels"] for it in items],
+           "stitches": [it.get("garment_stitches", 0) for it in items], "failed": len(failures),
+           "seconds": [it.get("seconds", {}) for it in items], **(extra or {})}
+    man = {"params": {**params, "n": getattr(args, "n", 1), "seed": args.seed, "steps": args.steps,
+                      "guidance": args.guidance, "formats": args.formats, "particle_distance": args.particle_distance,
+                      "min_angle": args.min_angle, **index},
+           "figures": {"garments": len(items), "failed": len(failures)},
+           "items": [{"id": it["id"], "panels": it["panels"]} for it in items], "failures": failures}
+    return (1 if failures else 0), res, man
 
 
 def _npz_inputs(src: Path) -> list[Path] | None:
@@ -427,9 +447,9 @@ def _npz_inputs(src: Path) -> list[Path] | None:
 
 def cmd_export(args: argparse.Namespace) -> int:
     """A Garmage ``.npz`` (or a folder of them) -> garment files: ``OUT/`` (``OUT/<stem>/`` for a folder)
-    with the ``--format`` files; stitches from the file, or predicted with ``--stitch``."""
-    from garmage.export import ExportConfig, export_garmage, parse_formats, summary
-    from garmage.garmage_image import load_garmage
+    with the ``--format`` files and ``manifest.json``; stitches from the file, or predicted with ``--stitch``.
+    OUT follows :mod:`cli.contract`; every input through :func:`garmage.garmage_image.load_garmage`'s checks."""
+    from garmage.export import ExportConfig, parse_formats
 
     try:
         formats = parse_formats(args.format)
@@ -442,59 +462,56 @@ def cmd_export(args: argparse.Namespace) -> int:
     if files is None:
         return 2
     batch = src.is_dir()
-    if os.path.lexists(out) and not out.is_dir():
-        _err(f"{out}: exists and is not a folder")
-        return 2
-    stitcher = None
-    if args.stitch:
-        from stages.generate import Stitcher
-
-        if args.model is None:
-            if not _resolve_model(args, "export", ("jigsaw",)):
-                return 2
-            args.model = str(Path(args.model) / "jigsaw")
-        try:
-            stitcher = Stitcher.from_dir(args.model)
-        except (OSError, KeyError, ValueError, RuntimeError) as e:
-            _err(f"export: {args.model}: cannot load the GarmageJigsaw checkpoint ({one_line(e)})")
+    if args.stitch and args.model is None:
+        if not _resolve_model(args, "export", ("jigsaw",)):
             return 2
-    rows, failed = [], 0
-    for f in files:
-        dst = out / f.stem if batch else out
-        try:
-            g = load_garmage(f)
-            st = prob = None
-            if stitcher is not None:
-                st, prob = stitcher.predict(g.images, g.bbox)
-            else:
-                with np.load(f, allow_pickle=False) as z:
-                    prob = z["stitch_prob"] if "stitch_prob" in z.files else None
-            res = export_garmage(g, dst, stitches=st, stitch_prob=prob, formats=formats, cfg=cfg,
-                                 title=g.caption or g.id)
-            rows.append({"input": str(f), "out": str(dst), "files": res.files,
-                         "stitches_from": "jigsaw" if stitcher is not None else "file", **summary(res)})
-        except Exception as e:  # noqa: BLE001 — a bad input is one line, never a traceback
-            from stages.common import is_own_bug
+        args.model = str(Path(args.model) / "jigsaw")
 
-            if is_own_bug(e):
-                raise
-            failed += 1
-            _err(f"export: {_named(one_line(e), f)}")
-    if not batch and failed:
-        return 2
-    _print_json({"out": str(out), "garments": len(rows), "failed": failed,
-                 "rows": rows} if batch else rows[0])
-    return 1 if failed else 0
+    def work(tmp: Path, stdout):
+        from garmage.export import export_garmage, summary
+        from garmage.garmage_image import load_garmage
+        from stages.common import is_own_bug
 
+        stitcher = None
+        if args.stitch:
+            from stages.generate import Stitcher
 
-def _sampling_args_ok(args: argparse.Namespace, cmd: str) -> bool:
-    for bad, msg in ((args.n < 1 if hasattr(args, "n") else False, f"--n must be >= 1, got {getattr(args, 'n', 0)}"),
-                     (not 1 <= args.steps <= 1000, f"--steps must be in [1, 1000], got {args.steps}"),
-                     (args.guidance < 0, f"--guidance must be >= 0, got {args.guidance}")):
-        if bad:
-            _err(f"{cmd}: {msg}")
-            return False
-    return True
+            try:
+                stitcher = Stitcher.from_dir(args.model)
+            except (OSError, KeyError, ValueError, RuntimeError) as e:
+                _err(f"export: {args.model}: cannot load the GarmageJigsaw checkpoint ({one_line(e)})")
+                return 2, None, {}
+        rows, failures = [], []
+        for f in files:
+            rel = Path(f.stem) if batch else Path(".")
+            try:
+                g = load_garmage(f)
+                st = prob = None
+                if stitcher is not None:
+                    st, prob = stitcher.predict(g.images, g.bbox)
+                else:
+                    with np.load(f, allow_pickle=False) as z:
+                        prob = z["stitch_prob"] if "stitch_prob" in z.files else None
+                res = export_garmage(g, tmp / rel, stitches=st, stitch_prob=prob, formats=formats, cfg=cfg,
+                                     title=g.caption or g.id)
+                rows.append({"input": str(f), "out": str(out / rel) if batch else str(out), "files": res.files,
+                             "stitches_from": "jigsaw" if stitcher is not None else "file", **summary(res)})
+            except Exception as e:  # noqa: BLE001 — a bad input is one line, never a traceback
+                if is_own_bug(e):
+                    raise
+                failures.append((str(f), one_line(e)))
+                _err(f"export: {_named(one_line(e), f)}")
+        if not batch and failures:
+            return 2, None, {}
+        man = {"params": {"input": str(src), "format": list(formats), "stitch": bool(args.stitch),
+                          "model": args.model if args.stitch else None, "particle_distance": args.particle_distance,
+                          "min_angle": args.min_angle, "alpha": args.alpha},
+               "figures": {"garments": len(rows), "failed": len(failures)},
+               "items": [{"input": r["input"], "files": r["files"]} for r in rows], "failures": failures}
+        res = {"out": str(out), "garments": len(rows), "failed": len(failures), "rows": rows} if batch else rows[0]
+        return (1 if failures else 0), res, man
+
+    return run_owned(out, "export", (*files, args.model if args.stitch else None), work)
 
 
 def _garment_outputs(args: argparse.Namespace, cmd: str):
@@ -547,47 +564,42 @@ def _load_generator(model: Path, cmd: str, dit: str | None = None):
 
 
 def cmd_generate_pattern(args: argparse.Namespace) -> int:
-    """``generate --pattern F``: the garment of a flat pattern (D, silhouettes known; B generated)."""
-    if not _sampling_args_ok(args, "generate"):
-        return 2
-    import torch
-
-    from garmage.io.atomic import atomic_write_json
+    """``generate --pattern F``: the garment of a flat pattern (D, silhouettes known; B generated); OUT as
+    :func:`cmd_generate`."""
     from garmage.io.flat_pattern import read_flat_pattern
     from garmage.io.obj import FormatError
-    from stages.generate import index_items
-    from stages.pattern import write_pattern_outputs
 
-    torch.set_num_threads(args.threads) if args.threads else None
     try:
         pattern = read_flat_pattern(args.pattern)
-    except (FormatError, OSError, ValueError) as e:
+    except (FormatError, OSError, ValueError, RecursionError, MemoryError) as e:
         _err(_named(one_line(e), args.pattern))
         return 2
     if not _resolve_model(args, "generate"):
         return 2
-    gen = _load_generator(Path(args.model), "generate", getattr(args, "pattern_dit", None))
-    outputs = _garment_outputs(args, "generate") if gen is not None else None
-    if outputs is None:
-        return 2
-    stitcher, export, formats = outputs
-    prompt = (args.prompt or "").strip() or None
-    out = Path(args.out)
-    try:
-        items = write_pattern_outputs(out, gen, pattern, prompt, args.n, args.seed, args.steps, args.guidance,
-                                      stitcher=stitcher, export=export, formats=formats)
-    except ValueError as e:
-        _err(f"generate: {_named(one_line(e), args.pattern)}")
-        return 2
-    atomic_write_json(out / "index.json", {"garments": index_items(items), "steps": args.steps,
-                                           "guidance": args.guidance, "sampler": "ddim", "model": str(args.model),
-                                           "pattern": str(args.pattern)})
-    for it in items:
-        if it["error"]:
-            _err(f"generate: {it['id']}: {it['error']}")
-    print(json.dumps({"out": str(out), "garments": len(items), "panels": [it["panels"] for it in items],
-                      "pattern": str(args.pattern), "failed": sum(bool(it["error"]) for it in items)}))
-    return 1 if any(it["error"] for it in items) else 0
+
+    def work(tmp: Path, stdout):
+        import torch
+
+        from stages.pattern import write_pattern_outputs
+
+        torch.set_num_threads(args.threads) if args.threads else None
+        gen = _load_generator(Path(args.model), "generate", getattr(args, "pattern_dit", None))
+        outputs = _garment_outputs(args, "generate") if gen is not None else None
+        if outputs is None:
+            return 2, None, {}
+        stitcher, export, formats = outputs
+        prompt = (args.prompt or "").strip() or None
+        try:
+            items = write_pattern_outputs(tmp, gen, pattern, prompt, args.n, args.seed, args.steps, args.guidance,
+                                          stitcher=stitcher, export=export, formats=formats)
+        except ValueError as e:
+            _err(f"generate: {_named(one_line(e), args.pattern)}")
+            return 2, None, {}
+        return _generated(tmp, args, items, "generate", {"model": str(args.model), "pattern": str(args.pattern)},
+                          {"prompt": prompt, "pattern_dit": getattr(args, "pattern_dit", None)})
+
+    return run_owned(args.out, "generate", (args.pattern, args.model, args.jigsaw, getattr(args, "pattern_dit", None)),
+                     work)
 
 
 def cmd_pattern_dit(args: argparse.Namespace) -> int:
@@ -622,16 +634,14 @@ def cmd_pattern_dit(args: argparse.Namespace) -> int:
 
 
 def cmd_edit(args: argparse.Namespace) -> int:
-    """``edit --garment G.npz --prompt P [--keep 0,3]``: keep panels, regenerate the rest for the new prompt."""
+    """``edit --garment G.npz --prompt P [--keep 0,3]``: keep panels, regenerate the rest for the new prompt
+    (``OUT/<garment>/`` + ``index.json`` + ``manifest.json``; OUT as :func:`cmd_generate`)."""
     prompt = (args.prompt or "").strip()
     if not prompt:
         _err("edit: --prompt is empty")
         return 2
-    if not _sampling_args_ok(args, "edit"):
-        return 2
-    from garmage.io.atomic import atomic_write_json
-    from stages.generate import index_items
-    from stages.pattern import parse_keep, write_edit_outputs
+    from garmage.io.garmage_npz import read_garmage_arrays
+    from stages.pattern import parse_keep
 
     try:
         keep = parse_keep(args.keep)
@@ -639,32 +649,37 @@ def cmd_edit(args: argparse.Namespace) -> int:
         _err(f"edit: {one_line(e)}")
         return 2
     src = Path(args.garment)
-    if not src.is_file():
-        _err(f"{src}: no such file")
-        return 2
-    import torch
-
-    torch.set_num_threads(args.threads) if args.threads else None
-    if not _resolve_model(args, "edit"):
-        return 2
-    gen = _load_generator(Path(args.model), "edit")
-    outputs = _garment_outputs(args, "edit") if gen is not None else None
-    if outputs is None:
-        return 2
-    stitcher, export, formats = outputs
-    out = Path(args.out)
     try:
-        item = write_edit_outputs(out, gen, src, prompt, keep, args.seed, args.steps, args.guidance, tol=args.tol,
-                                  stitcher=stitcher, export=export, formats=formats)
-    except (ValueError, OSError, KeyError) as e:
+        read_garmage_arrays(src)                    # the one Garmage validation, before any model is loaded
+    except ValueError as e:
         _err(f"edit: {_named(one_line(e), src)}")
         return 2
-    atomic_write_json(out / "index.json", {"garments": index_items([item]), "steps": args.steps,
-                                           "guidance": args.guidance, "sampler": "ddim", "model": str(args.model)})
-    if item["error"]:
-        _err(f"edit: {item['id']}: {item['error']}")
-    print(json.dumps({"out": str(out), "garment": item["id"], "panels": item["panels"], "kept": item["kept_panels"]}))
-    return 1 if item["error"] else 0
+    if not _resolve_model(args, "edit"):
+        return 2
+
+    def work(tmp: Path, stdout):
+        import torch
+
+        from stages.pattern import write_edit_outputs
+
+        torch.set_num_threads(args.threads) if args.threads else None
+        gen = _load_generator(Path(args.model), "edit")
+        outputs = _garment_outputs(args, "edit") if gen is not None else None
+        if outputs is None:
+            return 2, None, {}
+        stitcher, export, formats = outputs
+        try:
+            item = write_edit_outputs(tmp, gen, src, prompt, keep, args.seed, args.steps, args.guidance, tol=args.tol,
+                                      stitcher=stitcher, export=export, formats=formats)
+        except (ValueError, OSError, KeyError) as e:
+            _err(f"edit: {_named(one_line(e), src)}")
+            return 2, None, {}
+        rc, _, man = _generated(tmp, args, [item], "edit", {"model": str(args.model)},
+                                {"garment": str(src), "prompt": prompt, "keep": args.keep, "tol": args.tol})
+        return rc, {"out": str(args.out), "garment": item["id"], "panels": item["panels"],
+                    "kept": item["kept_panels"]}, man
+
+    return run_owned(args.out, "edit", (src, src.parent / "tokens.npz", args.model, args.jigsaw), work)
 
 
 def cmd_warm_up(args: argparse.Namespace) -> int:
@@ -697,7 +712,8 @@ def cmd_flow(args: argparse.Namespace) -> int:
 
 def cmd_stitch(args: argparse.Namespace) -> int:
     """``--input`` a Garmage ``.npz`` (or a folder of them) -> the same file(s) under ``--out`` with predicted
-    ``stitches (M, 2, 2)`` (panel–pixel domain) and ``stitch_prob (M,)``; stored stitches are ignored."""
+    ``stitches (M, 2, 2)`` (panel–pixel domain) and ``stitch_prob (M,)``; stored stitches are ignored.
+    A folder OUT follows :mod:`cli.contract`; a file OUT is new or a previous stitch output, never the input."""
     import dataclasses
     import time
 
@@ -714,43 +730,73 @@ def cmd_stitch(args: argparse.Namespace) -> int:
             return 2
         args.model = str(Path(args.model) / "jigsaw")
     mdir = Path(args.model)
-    try:
-        model = load_jigsaw(mdir)
-    except (OSError, KeyError, ValueError, RuntimeError, json.JSONDecodeError) as e:
-        _err(f"{mdir}: cannot load the GarmageJigsaw checkpoint ({one_line(e)})")
-        return 2
-    from models.jigsaw import StitchDecodeConfig
-    from stages.train_jigsaw import decode_config
+    if not batch:
+        msg = file_out_problem(out, "stitch", (src, mdir))
+        if msg:
+            _err(f"stitch: {msg}")
+            return 2
 
-    k = args.min_pair_points if args.min_pair_points is not None else decode_config(mdir).min_pair_points
-    decode = StitchDecodeConfig(cls_threshold=args.cls_threshold, method=args.method, min_prob=args.min_prob,
-                                max_length=args.max_length or None, min_pair_points=k)
-    failed = written = stitches = 0
-    seconds = []
-    for f in files:
-        dst = out / f.name if batch else out
+    def work(dst_root: Path, stdout):
         try:
-            g = load_garmage(f)
-            t = time.perf_counter()
-            st, prob, _ = stitch_garmage(model, g.images, g.bbox, decode, spacing=args.spacing,
-                                         threshold=args.threshold, smooth_px=args.smooth_px, device=args.device)
-            seconds.append(time.perf_counter() - t)
-            save_garmage(dst, dataclasses.replace(g, stitches=st), extra={"stitch_prob": prob})
-            written += 1
-            stitches += len(st)
-        except Exception as e:  # noqa: BLE001 — any unreadable input is one line, never a traceback
-            failed += 1
-            msg = one_line(e)
-            _err(f"stitch: {msg if str(f) in msg else f'{f}: {msg}'}")
-    if not batch and failed:
-        return 2
-    print(json.dumps({"out": str(out), "garmages": written, "failed": failed, "stitches": stitches,
-                      "seconds_per_garmage": round(float(np.mean(seconds)), 4) if seconds else None}))
-    return 1 if failed else 0
+            model = load_jigsaw(mdir)
+        except (OSError, KeyError, ValueError, RuntimeError, json.JSONDecodeError) as e:
+            _err(f"{mdir}: cannot load the GarmageJigsaw checkpoint ({one_line(e)})")
+            return 2, None, {}
+        from models.jigsaw import StitchDecodeConfig
+        from stages.train_jigsaw import decode_config
+
+        k = args.min_pair_points if args.min_pair_points is not None else decode_config(mdir).min_pair_points
+        decode = StitchDecodeConfig(cls_threshold=args.cls_threshold, method=args.method, min_prob=args.min_prob,
+                                    max_length=args.max_length or None, min_pair_points=k)
+        failures, written, stitches, seconds = [], 0, 0, []
+        for f in files:
+            dst = dst_root / f.name if batch else out
+            try:
+                g = load_garmage(f)
+                t = time.perf_counter()
+                st, prob, _ = stitch_garmage(model, g.images, g.bbox, decode, spacing=args.spacing,
+                                             threshold=args.threshold, smooth_px=args.smooth_px, device=args.device)
+                seconds.append(time.perf_counter() - t)
+                save_garmage(dst, dataclasses.replace(g, stitches=st), extra={"stitch_prob": prob, **marker("stitch")})
+                written += 1
+                stitches += len(st)
+            except Exception as e:  # noqa: BLE001 — any unreadable input is one line, never a traceback
+                msg = one_line(e)
+                failures.append((str(f), msg))
+                _err(f"stitch: {msg if str(f) in msg else f'{f}: {msg}'}")
+        if not batch and failures:
+            return 2, None, {}
+        res = {"out": str(out), "garmages": written, "failed": len(failures), "stitches": stitches,
+               "seconds_per_garmage": round(float(np.mean(seconds)), 4) if seconds else None}
+        man = {"params": {"input": str(src), "model": str(mdir), "spacing": args.spacing, "threshold": args.threshold,
+                          "smooth_px": args.smooth_px, "cls_threshold": args.cls_threshold, "method": args.method,
+                          "min_prob": args.min_prob, "max_length": args.max_length, "min_pair_points": k},
+               "figures": {"garmages": written, "failed": len(failures), "stitches": stitches}, "failures": failures}
+        return (1 if failures else 0), res, man
+
+    if batch:
+        return run_owned(out, "stitch", (src, mdir), work)
+    from cli.common import json_stdout
+
+    with json_stdout() as stdout:
+        rc, res, _ = work(out.parent, stdout)
+        if res is not None:
+            _print_json(res, file=stdout)
+    return rc
 
 
 _MODEL_HELP = ("folder holding dit/, vae/ and jigsaw/ (default: this checkout's trained checkpoints/ when complete, "
                "else the shipped release/; the choice is printed on stderr)")
+
+
+def _add_sampling_args(p: argparse.ArgumentParser) -> None:
+    """--steps, --guidance, --model, the garment-output options and --threads of generate / edit."""
+    p.add_argument("--steps", type=_ranged(int, 1, MAX_STEPS), default=50, help=f"DDIM steps K in [1, {MAX_STEPS}] (default 50)")
+    p.add_argument("--guidance", type=_ranged(float, 0.0, MAX_GUIDANCE), default=2.0,
+                   help=f"classifier-free guidance scale, in [0, {MAX_GUIDANCE:g}] (default 2)")
+    p.add_argument("--model", default=None, help=_MODEL_HELP)
+    _add_garment_output_args(p)
+    p.add_argument("--threads", type=_ranged(int, 0, 1024), default=0, help="torch threads (0 = torch default)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -833,14 +879,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pattern", help="a flat sewing pattern (GarmentCode .json, GarmageSet .obj vt, DXF-AAMA .dxf): "
                                      "its D and silhouettes are kept, the DiT places the panels in 3D")
     p.add_argument("--pattern-dit", help="with --pattern: a pattern DiT folder (garmage pattern-dit) instead of MODEL/dit")
-    p.add_argument("--n", type=int, default=4, help="garments to generate (default 4)")
-    p.add_argument("--seed", type=int, default=0, help="the same seed gives the same bytes (default 0)")
-    p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--steps", type=int, default=50, help="DDIM steps K (default 50)")
-    p.add_argument("--guidance", type=float, default=2.0, help="classifier-free guidance scale (default 2)")
-    p.add_argument("--model", default=None, help=_MODEL_HELP)
-    _add_garment_output_args(p)
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
+    p.add_argument("--n", type=_ranged(int, 1, MAX_N), default=4,
+                   help=f"garments to generate, in [1, {MAX_N}] (default 4; sampled {GENERATE_BATCH} at a time)")
+    p.add_argument("--seed", type=_ranged(int, 0, MAX_SEED), default=0,
+                   help="in [0, 2**32 - 1]; the same seed gives the same bytes (default 0)")
+    p.add_argument("--out", required=True, help="output folder: new, empty, or a previous generate output")
+    _add_sampling_args(p)
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("edit", help="edit a garment towards a new prompt, keeping some panels (inpainting)")
@@ -849,14 +893,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--prompt", required=True, help="the new prompt")
     p.add_argument("--keep", help="panel indices to keep, e.g. 0,3,4 (default: the panels similar in D and B "
                                   "to a fresh sample for the prompt)")
-    p.add_argument("--tol", type=float, default=0.05, help="similarity of the default keep rule, m (default 0.05)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--steps", type=int, default=50, help="DDIM steps K (default 50)")
-    p.add_argument("--guidance", type=float, default=2.0, help="classifier-free guidance scale (default 2)")
-    p.add_argument("--model", default=None, help=_MODEL_HELP)
-    _add_garment_output_args(p)
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
+    p.add_argument("--tol", type=_ranged(float, 0.0, 10.0), default=0.05,
+                   help="similarity of the default keep rule, m, in [0, 10] (default 0.05)")
+    p.add_argument("--seed", type=_ranged(int, 0, MAX_SEED), default=0, help="in [0, 2**32 - 1] (default 0)")
+    p.add_argument("--out", required=True, help="output folder: new, empty, or a previous edit output")
+    _add_sampling_args(p)
     p.set_defaults(func=cmd_edit)
 
     p = sub.add_parser("pattern-dit", help="fine-tune the DiT for generate --pattern and edit: unknown part given "
@@ -879,7 +920,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", default="obj",
                    help="comma-separated: obj (garment.obj + sidecar), glb, json (pattern.json), usd (garment.usda), "
                         "npz (garmage.npz), png (preview.png); default obj")
-    p.add_argument("--out", required=True, help="output folder (OUT/<stem>/ per file when the input is a folder)")
+    p.add_argument("--out", required=True, help="output folder: new, empty, or a previous export output "
+                                                "(OUT/<stem>/ per file when the input is a folder)")
     p.add_argument("--stitch", action="store_true", help="predict the stitches with the GarmageJigsaw (default: "
                                                           "the file's own stitches)")
     p.add_argument("--model", default=None, help="with --stitch: the train_jigsaw folder (default: checkpoints/jigsaw, "
@@ -903,16 +945,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("stitch", help="predict stitches of Garmage .npz files (GarmageJigsaw)")
     p.add_argument("--input", required=True, help="a Garmage .npz (as garmage rasterize writes), or a folder of them")
-    p.add_argument("--out", required=True, help="output .npz (a folder when --input is one; same file names)")
+    p.add_argument("--out", required=True, help="output .npz: new or a previous stitch output, never the input (a "
+                                                "folder when --input is one: new, empty, or a previous stitch output)")
     p.add_argument("--model", default=None, help="train_jigsaw output folder (default: checkpoints/jigsaw, else the "
                                                  "shipped release/jigsaw)")
-    p.add_argument("--spacing", type=float, default=0.01, help="3D spacing of the boundary points, m (default 0.01)")
-    p.add_argument("--threshold", type=float, default=0.5, help="inside threshold of the boundary (default 0.5)")
-    p.add_argument("--smooth-px", type=int, default=2, help="loop smoothing half-window, boundary pixels (0 = off)")
-    p.add_argument("--cls-threshold", type=float, default=0.5, help="sewing-point probability threshold")
+    p.add_argument("--spacing", type=_ranged(float, 0.001, 0.5), default=0.01,
+                   help="3D spacing of the boundary points, m, in [0.001, 0.5] (default 0.01)")
+    p.add_argument("--threshold", type=frac, default=0.5, help="inside threshold of the boundary, in [0, 1] (default 0.5)")
+    p.add_argument("--smooth-px", type=_ranged(int, 0, 64), default=2,
+                   help="loop smoothing half-window, boundary pixels, in [0, 64] (0 = off)")
+    p.add_argument("--cls-threshold", type=frac, default=0.5, help="sewing-point probability threshold, in [0, 1]")
     p.add_argument("--method", default="hungarian", choices=("hungarian", "argmax"))
-    p.add_argument("--min-prob", type=float, default=0.1, help="smallest stitch probability kept")
-    p.add_argument("--max-length", type=float, default=0.12, help="longest stitch kept, m (0 = off)")
+    p.add_argument("--min-prob", type=frac, default=0.1, help="smallest stitch probability kept, in [0, 1]")
+    p.add_argument("--max-length", type=_ranged(float, 0.0, 10.0), default=0.12,
+                   help="longest stitch kept, m, in [0, 10] (0 = off)")
     p.add_argument("--min-pair-points", type=_ranged(int, 0, 1000), default=None,
                    help="drop panel pairs matched through fewer points (default: the model's tuned value, decode.json)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
@@ -927,6 +973,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one command; returns its exit code (argparse errors: 2). A closed stdout (``| head``) ends it
     quietly with 1, Ctrl-C with 130, each with at most one stderr line and no traceback."""
+    import tasks.env  # noqa: F401  (numba's, torch inductor's and warp's caches in the state folder, first)
+
     try:
         try:
             args = build_parser().parse_args(argv)

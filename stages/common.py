@@ -135,7 +135,7 @@ def check_replaceable(out: Path, stage: str | None) -> None:
     man = read_manifest(out)
     owner = man.get("stage") if isinstance(man, dict) else None
     if owner is None or (stage is not None and owner != stage):
-        what = f"a previous {owner!r} output" if owner else "a stage output (no manifest.json)"
+        what = f"a previous {owner!r} output" if owner else "holds no manifest.json"
         raise OutputError(f"{out}: not empty and {what}, not a previous {stage or 'stage'} output; "
                           f"refusing to replace it (choose an empty or new folder)")
 

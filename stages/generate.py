@@ -68,6 +68,88 @@ CATEGORY_OF_TAG = {"top": "tops", "dress": "dresses", "skirt": "skirts", "pants"
                    "coat": "outerwear"}
 
 
+#: The limits of one generating call (``garmage generate`` / ``edit``, the pyfuncs), one line each when broken:
+#: most garments per call (``--n``, a row's ``n``)
+MAX_N = 1000
+#: seeds are numpy's: 0 .. 2**32 - 1
+MAX_SEED = 2 ** 32 - 1
+#: DDIM steps K in [1, MAX_STEPS]; classifier-free guidance in [0, MAX_GUIDANCE] (finite)
+MAX_STEPS = 1000
+MAX_GUIDANCE = 100.0
+#: garments sampled and decoded at once: a larger ``n`` runs in batches, each written before the next is
+#: sampled, so peak memory does not grow with ``n``
+GENERATE_BATCH = 16
+
+
+def use_cache_dirs() -> None:
+    """Point numba's and torch inductor's caches at the state folder unless already set (a pyfunc calls this
+    before torch or numba is imported): ``tasks.env``'s when the project is importable, else
+    ``$GARMAGE_STATE`` or ``~/.local/state/garmagenet``. So numba never writes into the installed package
+    and no empty ``$TMPDIR/torchinductor_<user>/`` is left behind."""
+    try:
+        import tasks.env  # noqa: F401  (sets both, inside a checkout of the project)
+        return
+    except ImportError:
+        pass
+    st = Path(os.environ.get("GARMAGE_STATE") or Path.home() / ".local" / "state" / "garmagenet")
+    os.environ.setdefault("NUMBA_CACHE_DIR", str(st / "numba"))
+    os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(st / "torchinductor"))
+
+
+def check_sampling(who: str, *, n: int = 1, seed: int = 0, steps: int = 50, guidance: float = 2.0) -> None:
+    """One-line ValueError (``who: ...``) unless ``n``, ``seed``, ``steps`` and ``guidance`` are within the
+    limits above (integers where integers are meant; guidance finite)."""
+    import math
+
+    for name, v, lo, hi in (("n", n, 1, MAX_N), ("seed", seed, 0, MAX_SEED), ("steps", steps, 1, MAX_STEPS)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= int(v) <= hi:
+            raise ValueError(f"{who}: {name} must be an integer in [{lo}, {hi}], got {v!r}")
+    if isinstance(guidance, bool) or not isinstance(guidance, (int, float, np.number)) or \
+            not math.isfinite(float(guidance)) or not 0.0 <= float(guidance) <= MAX_GUIDANCE:
+        raise ValueError(f"{who}: guidance must be a finite number in [0, {MAX_GUIDANCE:g}], got {guidance!r}")
+
+
+#: The sampling columns of a pyfunc input row: name -> (kind, default).
+ROW_OPTIONS = {"seed": (int, 0), "n": (int, 1), "steps": (int, 50), "guidance": (float, 2.0)}
+
+
+def row_options(row, columns, who: str, index) -> dict[str, Any]:
+    """``seed``, ``n``, ``steps`` and ``guidance`` of one pyfunc input row (a missing column or an empty cell
+    gives the default), each checked by :func:`check_sampling`; a bad cell is a ValueError naming its column
+    and row (``garmage-generator: column 'seed', row 2: 'abc' is not an integer``)."""
+    import math
+
+    out: dict[str, Any] = {}
+    for name, (kind, default) in ROW_OPTIONS.items():
+        v = row.get(name) if name in columns else None
+        if v is None or (np.ndim(v) == 0 and not isinstance(v, str) and v != v):      # None / NaN / NA
+            out[name] = default
+            continue
+        try:
+            if isinstance(v, (bool, np.bool_)) or np.ndim(v) != 0:
+                raise ValueError
+            x = float(v)
+            if kind is int and (not math.isfinite(x) or x != int(x)):
+                raise ValueError
+            out[name] = int(x) if kind is int else x
+        except (TypeError, ValueError, OverflowError):
+            want = "an integer" if kind is int else "a number"
+            raise ValueError(f"{who}: column {name!r}, row {index}: {str(v)[:40]!r} is not {want}") from None
+        try:
+            check_sampling(who, **{name: out[name]})
+        except ValueError as e:
+            raise ValueError(f"{who}: column {name!r}, row {index}: {str(e).removeprefix(who + ': ')}") from None
+    return out
+
+
+def batches(n: int, seed: int, size: int | None = None) -> list[tuple[int, int, int]]:
+    """``(first sample index, count, seed)`` of each batch of ``n`` samples: batch 0 is seeded ``seed`` (so
+    ``n <= size`` gives the bytes of one call), batch ``b`` ``seed + (b << 32)`` (never a user seed);
+    ``size`` defaults to :data:`GENERATE_BATCH`."""
+    size = int(size or GENERATE_BATCH)
+    return [(k, min(size, n - k), int(seed) + ((k // size) << 32)) for k in range(0, n, size)]
+
+
 @dataclass(frozen=True)
 class GenerateConfig:
     """Generate garments from prompts (``outputs/generate/``).
@@ -293,10 +375,11 @@ class GarmentGenerator:
         return cond, mask, trunc
 
     def generate_from(self, n: int, *, prompt: str | None = None, sketch=None, points=None, seed: int = 0,
-                      steps: int = 50, guidance: float = 2.0, sampler: str = "ddim"):
+                      steps: int = 50, guidance: float = 2.0, sampler: str = "ddim", cond=None):
         """``n`` garments from any subset of a prompt, a sketch and a point cloud (none = unconditional), one
-        generator seeded ``seed``. Returns the garments (:meth:`to_garments`) and whether the prompt was cut."""
-        cond, mask, trunc = self.condition(prompt, sketch, points)
+        generator seeded ``seed``. Returns the garments (:meth:`to_garments`) and whether the prompt was cut.
+        ``cond``: a :meth:`condition` already computed (then prompt, sketch and points are not read)."""
+        cond, mask, trunc = self.condition(prompt, sketch, points) if cond is None else cond
         toks = self.sample_tokens(cond, mask, n, seed=seed, steps=steps, guidance=guidance if cond is not None
                                   else 1.0, sampler=sampler)
         return self.to_garments(toks), trunc
@@ -508,13 +591,16 @@ def write_outputs(folder: Path, generator: GarmentGenerator, prompts: Sequence[s
     ``index.json`` entries."""
     items = []
     for i, (p, s) in enumerate(zip(prompts, seeds)):
-        gs, trunc = generator.generate([p] * samples, seed=s, steps=steps, guidance=guidance, sampler=sampler)
-        for k, g in enumerate(gs):
-            gid = f"{i:02d}-{slug(p)}-s{s}-{k}" if len(prompts) > 1 else f"{slug(p)}-s{s}-{k}"
-            info = write_garment(folder, g, gid, p, s, k, stitcher, export, formats,
-                                 steps=steps, guidance=guidance, sampler=sampler)
-            items.append({"id": gid, "prompt": p, "category": category_of(p), "seed": int(s), "sample": k,
-                          "panels": int(len(g["images"])), "truncated": bool(trunc[k]), **info})
+        for k0, count, bseed in batches(samples, s):     # written batch by batch: memory bounded in samples
+            gs, trunc = generator.generate([p] * count, seed=bseed, steps=steps, guidance=guidance, sampler=sampler)
+            for j, g in enumerate(gs):
+                k = k0 + j
+                gid = f"{i:02d}-{slug(p)}-s{s}-{k}" if len(prompts) > 1 else f"{slug(p)}-s{s}-{k}"
+                info = write_garment(folder, g, gid, p, s, k, stitcher, export, formats,
+                                     steps=steps, guidance=guidance, sampler=sampler)
+                items.append({"id": gid, "prompt": p, "category": category_of(p), "seed": int(s), "sample": k,
+                              "panels": int(len(g["images"])), "truncated": bool(trunc[j]), **info})
+            del gs
     return items
 
 
@@ -524,17 +610,21 @@ def write_conditioned(folder: Path, generator: GarmentGenerator, n: int, seed: i
                       export=None, formats: Sequence[str] = DEFAULT_FORMATS) -> list[dict[str, Any]]:
     """``n`` garments from any subset of a prompt, a sketch file and a point-cloud file into ``folder`` (as
     :func:`write_outputs`, stitched by ``stitcher``); the ``index.json`` entries name the condition files."""
-    gs, trunc = generator.generate_from(n, prompt=prompt, sketch=sketch, points=points, seed=seed, steps=steps,
-                                        guidance=guidance, sampler=sampler)
     given = {k: str(v) for k, v in (("sketch", sketch), ("points", points)) if v is not None}
     label = prompt or " + ".join(f"{k} {Path(v).name}" for k, v in given.items()) or "unconditional"
     items = []
-    for k, g in enumerate(gs):
-        gid = f"{slug(label)}-s{seed}-{k}"
-        info = write_garment(folder, g, gid, label, seed, k, stitcher, export, formats, steps=steps,
-                             guidance=guidance, sampler=sampler, **{f"{c}_file": v for c, v in given.items()})
-        items.append({"id": gid, "prompt": prompt or "", **given, "seed": int(seed), "sample": k,
-                      "panels": int(len(g["images"])), "truncated": bool(trunc), **info})
+    cond = generator.condition(prompt, sketch, points)   # read and encoded once for every batch
+    for k0, count, bseed in batches(n, seed):             # written batch by batch: memory bounded in n
+        gs, trunc = generator.generate_from(count, cond=cond, seed=bseed, steps=steps, guidance=guidance,
+                                            sampler=sampler)
+        for j, g in enumerate(gs):
+            k = k0 + j
+            gid = f"{slug(label)}-s{seed}-{k}"
+            info = write_garment(folder, g, gid, label, seed, k, stitcher, export, formats, steps=steps,
+                                 guidance=guidance, sampler=sampler, **{f"{c}_file": v for c, v in given.items()})
+            items.append({"id": gid, "prompt": prompt or "", **given, "seed": int(seed), "sample": k,
+                          "panels": int(len(g["images"])), "truncated": bool(trunc), **info})
+        del gs
     return items
 
 

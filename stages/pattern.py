@@ -30,7 +30,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from stages.generate import DEFAULT_FORMATS, GarmentGenerator, slug, write_garment
+from stages.generate import DEFAULT_FORMATS, GarmentGenerator, batches, slug, write_garment
 
 __all__ = ["PatternResult", "pattern_garments", "garment_tokens", "edit_garment", "write_pattern_outputs",
            "write_edit_outputs", "parse_keep"]
@@ -102,14 +102,16 @@ def garment_tokens(gen: GarmentGenerator, garmage_path: str | os.PathLike) -> tu
     from models.inpaint import garmage_latents, raw_tokens
 
     path = Path(garmage_path)
+    g = load_garmage(path)                           # checked (garmage.io.garmage_npz) even when tokens.npz is used
     side = path.parent / "tokens.npz"
     N = int(gen.gen["max_panels"])
     if side.is_file():
         with np.load(side, allow_pickle=False) as t:
             tok, keep = np.asarray(t["tokens"], np.float32), np.asarray(t["keep"], bool)
-        if tok.shape == (N, 72) and keep.shape == (N,):
+        if tok.shape == (N, 72) and keep.shape == (N,) and np.isfinite(tok).all() and int(keep.sum()) == g.n_panels:
             return tok, keep
-    g = load_garmage(path)
+    if g.n_panels > N:
+        raise ValueError(f"{path}: {g.n_panels} panels, the DiT takes at most {N}")
     if g.resolution != int(gen.vae.config.resolution):
         raise ValueError(f"{path}: a {g.resolution}² Garmage, the VAE takes {int(gen.vae.config.resolution)}²")
     raw = raw_tokens(g.dims, g.bbox, garmage_latents(gen.vae, g.images), N)
@@ -180,10 +182,21 @@ def write_pattern_outputs(folder: Path, gen: GarmentGenerator, pattern, prompt: 
     """Garments for one pattern into ``folder/<garment>/`` (as ``garmage generate``: stitched by ``stitcher``,
     post-processed by ``export``); the ``index.json`` items."""
     formats = tuple(formats) if formats is not None else DEFAULT_FORMATS
-    res = pattern_garments(gen, pattern, prompt, n=n, seed=seed, steps=steps, guidance=guidance, sampler=sampler)
     items = []
     text = prompt or pattern.caption or pattern.category
-    for k, g in enumerate(res.garments):
+    for k0, count, bseed in batches(n, seed):        # written batch by batch: memory bounded in n
+        res = pattern_garments(gen, pattern, prompt, n=count, seed=bseed, steps=steps, guidance=guidance,
+                               sampler=sampler)
+        items += _pattern_items(folder, gen, pattern, prompt, text, seed, k0, res.garments, stitcher, export, formats,
+                                steps, guidance, sampler)
+    return items
+
+
+def _pattern_items(folder, gen, pattern, prompt, text, seed, k0, garments, stitcher, export, formats, steps, guidance,
+                   sampler) -> list[dict[str, Any]]:
+    items = []
+    for j, g in enumerate(garments):
+        k = k0 + j
         gid = f"{slug(pattern.id)}-s{seed}-{k}"
         info = write_garment(folder, g, gid, text, seed, k, stitcher, export, formats, steps=steps,
                              guidance=guidance, sampler=sampler, pattern=pattern.source or pattern.id,
