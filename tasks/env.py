@@ -1,6 +1,7 @@
 """Process environment for the orchestration layer: where Prefect and MLflow keep their state.
 
-The state folder (Prefect home, MLflow store, stage cache records, warp's kernel cache) is, first match wins:
+The state folder (Prefect home, MLflow store, stage cache records, warp's, numba's and torch inductor's caches)
+is, first match wins:
 
 1. ``$GARMAGE_STATE`` when set;
 2. ``<checkout>/.state`` (ignored by git) when the current folder is inside a checkout of this project —
@@ -61,6 +62,15 @@ def configure() -> None:
     os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
     os.environ.setdefault("GIT_PYTHON_REFRESH", "quiet")
     os.environ.setdefault("WARP_CACHE_PATH", str(st / "warp"))  # newton/warp kernel cache (garmage.simulate)
+    for k, v in cache_env(st).items():                         # numba, torch inductor: never the package or TMPDIR
+        os.environ.setdefault(k, v)
+
+
+def cache_env(st: Path) -> dict[str, str]:
+    """The cache folders under the state folder ``st`` that no library may put elsewhere: numba's (else
+    ``__pycache__`` inside the installed package) and torch inductor's (else an empty
+    ``$TMPDIR/torchinductor_<user>/`` left by every run that imports diffusers)."""
+    return {"NUMBA_CACHE_DIR": str(st / "numba"), "TORCHINDUCTOR_CACHE_DIR": str(st / "torchinductor")}
 
 
 configure()

@@ -24,6 +24,8 @@ from typing import Any
 
 import mlflow
 
+#: most garments one predict call returns (its rows' ``n`` summed; each row's files are base64 in memory)
+MAX_GARMENTS = 64
 #: output column -> file name inside a garment folder
 FILE_COLUMNS = {"garment_obj": "garment.obj", "garment_json": "garment.json", "garment_glb": "garment.glb",
                 "pattern_json": "pattern.json", "garmage_npz": "garmage.npz", "preview_png": "preview.png"}
@@ -34,6 +36,9 @@ class GarmageNetPyfunc(mlflow.pyfunc.PythonModel):
     + :func:`garmage.export.export_garmage`."""
 
     def load_context(self, context: Any) -> None:
+        from stages.generate import use_cache_dirs
+
+        use_cache_dirs()                     # numba / torch inductor caches: not the package, not TMPDIR
         from stages.generate import GarmentGenerator, Stitcher, minilm_from_dir
 
         a = context.artifacts
@@ -57,20 +62,22 @@ class GarmageNetPyfunc(mlflow.pyfunc.PythonModel):
         export = ExportConfig(particle_distance=float(params.get("particle_distance", 0.01)), alpha="soft")
         formats = ("obj", "glb", "json", "npz") + (("png",) if params.get("preview", True) else ())
 
-        def col(r, name, kind, default):
-            return kind(r[name]) if name in df.columns and pd.notna(r.get(name)) else default
+        from stages.generate import row_options
 
+        todo = []                            # every row checked before anything is sampled
+        for i, (_, r) in enumerate(df.iterrows()):
+            prompt = r["prompt"]
+            if not isinstance(prompt, str) or not prompt.strip():
+                raise ValueError(f"garmagenet: column 'prompt', row {i}: expected a non-empty prompt, got {prompt!r:.40}")
+            todo.append((prompt.strip(), row_options(r, df.columns, "garmagenet", i)))
+        total = sum(o["n"] for _, o in todo)
+        if total > MAX_GARMENTS:
+            raise ValueError(f"garmagenet: {total} garments asked (the rows' n summed), at most {MAX_GARMENTS} per call")
         rows = []
-        for _, r in df.iterrows():
-            prompt = str(r["prompt"]).strip()
-            if not prompt:
-                raise ValueError("garmagenet: empty prompt")
-            seed, n = col(r, "seed", int, 0), col(r, "n", int, 1)
-            steps, guidance = col(r, "steps", int, 50), col(r, "guidance", float, 2.0)
-            if n < 1:
-                raise ValueError(f"garmagenet: n must be >= 1, got {n}")
+        for prompt, o in todo:
+            seed = o["seed"]
             with tempfile.TemporaryDirectory(prefix="garmagenet-") as tmp, torch.no_grad():
-                items = write_outputs(Path(tmp), self.gen, [prompt], n, [seed], steps, guidance,
+                items = write_outputs(Path(tmp), self.gen, [prompt], o["n"], [seed], o["steps"], o["guidance"],
                                       stitcher=self.stitcher, export=export, formats=formats)
                 for it in items:
                     d = Path(tmp) / it["id"]

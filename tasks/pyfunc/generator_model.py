@@ -18,14 +18,20 @@ from typing import Any
 import mlflow
 import numpy as np
 
+#: most garments one predict call returns (its rows' ``n`` summed): the output holds every garment's arrays
+MAX_GARMENTS = 256
+
 
 class GarmageGeneratorPyfunc(mlflow.pyfunc.PythonModel):
     """pyfunc wrapper of :class:`stages.generate.GarmentGenerator`."""
 
     def load_context(self, context: Any) -> None:
-        from stages.generate import GarmentGenerator, minilm_from_dir
+        from stages.generate import use_cache_dirs
 
+        use_cache_dirs()                     # numba / torch inductor caches: not the package, not TMPDIR
         import json
+
+        from stages.generate import GarmentGenerator, minilm_from_dir
 
         a = context.artifacts
         self.gen = GarmentGenerator.from_dirs(a["dit"], a["vae"])
@@ -50,34 +56,52 @@ class GarmageGeneratorPyfunc(mlflow.pyfunc.PythonModel):
                 return None
             return v
 
-        rows = []
-        for _, r in df.iterrows():
+        from stages.generate import batches, row_options
+
+        who = "garmage-generator"
+        todo = []                            # every row checked before anything is sampled
+        for i, (_, r) in enumerate(df.iterrows()):
             sketch, points = given(r, "sketch"), given(r, "points")
             prompt = given(r, "prompt")
-            prompt = None if prompt is None else str(prompt).strip()
+            if prompt is not None and not isinstance(prompt, str):
+                raise ValueError(f"{who}: column 'prompt', row {i}: expected text, got {type(prompt).__name__}")
+            prompt = None if prompt is None else prompt.strip()
             if prompt == "" or (prompt is None and sketch is None and points is None):
-                raise ValueError("garmage-generator: a row needs a non-empty prompt, a sketch or points")
-            seed = int(r["seed"]) if "seed" in df.columns and pd.notna(r.get("seed")) else 0
-            n = int(r["n"]) if "n" in df.columns and pd.notna(r.get("n")) else 1
-            steps = int(r["steps"]) if "steps" in df.columns and pd.notna(r.get("steps")) else 50
-            guidance = float(r["guidance"]) if "guidance" in df.columns and pd.notna(r.get("guidance")) else 2.0
-            if n < 1:
-                raise ValueError(f"garmage-generator: n must be >= 1, got {n}")
-            with torch.no_grad():
-                if sketch is None and points is None:
-                    gs, trunc = self.gen.generate([prompt] * n, seed=seed, steps=steps, guidance=guidance)
-                else:
-                    if isinstance(points, (list, tuple)):
-                        points = np.asarray(points, np.float64)
-                    gs, t1 = self.gen.generate_from(n, prompt=prompt, sketch=sketch, points=points, seed=seed,
-                                                    steps=steps, guidance=guidance)
-                    trunc = [t1] * len(gs)
-            for k, g in enumerate(gs):
-                P = len(g["images"])
-                rows.append({"prompt": prompt or "", "seed": seed, "sample": k, "truncated": bool(trunc[k]),
-                             "dims": g["dims"], "bbox": g["bbox"], "images": g["images"],
-                             "labels": np.full(P, LABELS.index("unknown"), np.int64),
-                             "stitches": np.zeros((0, 2, 2), np.float32)})
+                raise ValueError(f"{who}: row {i}: a row needs a non-empty prompt, a sketch or points")
+            for name, v in (("sketch", sketch), ("points", points)):
+                if v is not None and not isinstance(v, (str, os.PathLike, np.ndarray, list, tuple)):
+                    raise ValueError(f"{who}: column {name!r}, row {i}: expected a file path or an array, "
+                                     f"got {type(v).__name__}")
+            if isinstance(points, (list, tuple)):
+                try:
+                    points = np.asarray(points, np.float64)
+                except (TypeError, ValueError):
+                    raise ValueError(f"{who}: column 'points', row {i}: not a (P, 3) array of numbers") from None
+            todo.append((i, prompt, sketch, points, row_options(r, df.columns, who, i)))
+        total = sum(o["n"] for *_, o in todo)
+        if total > MAX_GARMENTS:
+            raise ValueError(f"{who}: {total} garments asked (the rows' n summed), at most {MAX_GARMENTS} per call")
+        rows = []
+        for i, prompt, sketch, points, o in todo:
+            try:
+                cond = None if sketch is None and points is None else self.gen.condition(prompt, sketch, points)
+            except (ValueError, OSError) as e:
+                raise ValueError(f"{who}: row {i}: {e}") from None
+            for k0, count, bseed in batches(o["n"], o["seed"]):      # sampled in bounded batches
+                with torch.no_grad():
+                    if cond is None:
+                        gs, trunc = self.gen.generate([prompt] * count, seed=bseed, steps=o["steps"],
+                                                      guidance=o["guidance"])
+                    else:
+                        gs, t1 = self.gen.generate_from(count, cond=cond, seed=bseed, steps=o["steps"],
+                                                        guidance=o["guidance"])
+                        trunc = [t1] * len(gs)
+                for j, g in enumerate(gs):
+                    P = len(g["images"])
+                    rows.append({"prompt": prompt or "", "seed": o["seed"], "sample": k0 + j,
+                                 "truncated": bool(trunc[j]), "dims": g["dims"], "bbox": g["bbox"],
+                                 "images": g["images"], "labels": np.full(P, LABELS.index("unknown"), np.int64),
+                                 "stitches": np.zeros((0, 2, 2), np.float32)})
         return pd.DataFrame(rows)
 
 
