@@ -126,19 +126,22 @@ def prepare_sketch(image: np.ndarray, size: int = 128, fill: float = 0.9, line_p
 def read_sketch(path: str | os.PathLike, size: int = 128, fill: float = 0.9, line_px: int = 2) -> np.ndarray:
     """:func:`prepare_sketch` of an image file (PNG, JPEG, ... any size). An unreadable or blank file is a
     one-line ValueError naming it."""
-    import cv2
-
     from garmage.io.inputs import check_sketch_file
 
     p = Path(path)
     if not os.path.lexists(p):
         raise FileNotFoundError(f"{p}: no such sketch file")
     check_sketch_file(p)                 # a regular file, an image, pixels within the limit: header only
-    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise ValueError(f"{p}: not a readable image (PNG/JPEG/BMP/TIFF)")
-    if img.ndim == 3:
-        img = img[..., [2, 1, 0, 3][: img.shape[-1]]] if img.shape[-1] in (3, 4) else img
+    from PIL import Image
+
+    try:                                 # PIL, not cv2.imread: libpng's messages would reach stderr
+        with Image.open(p) as im:
+            im.load()
+            if im.mode not in ("L", "RGB", "RGBA", "I;16"):
+                im = im.convert("RGBA")
+            img = np.asarray(im)
+    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as e:
+        raise ValueError(f"{p}: not a readable image (PNG/JPEG/BMP/TIFF): {str(e).strip() or type(e).__name__}") from None
     try:
         return prepare_sketch(img, size, fill, line_px)
     except ValueError as e:

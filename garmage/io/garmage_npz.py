@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 import zipfile
+import zlib
 from typing import Any, Mapping
 
 import numpy as np
@@ -154,7 +156,8 @@ def read_garmage_arrays(path: str | os.PathLike, required: tuple[str, ...] = REQ
             arrays = {k: z[k] for k in z.files}
     except GarmageFileError:
         raise
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, zlib.error, NotImplementedError,
+            struct.error) as e:                         # a corrupt archive surfaces as any of these
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise GarmageFileError(f"{name}: not a readable Garmage .npz ({msg})") from None
     check_garmage_arrays(arrays, name, required)

@@ -141,6 +141,7 @@ _PCD_KEYS = ("VERSION", "FIELDS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "V
 
 
 def _pcd_header(path, name: str) -> None:
+    """The PCD header's keys, its x y z fields, its point count within the cap and, for ASCII data, held."""
     with open(path, "rb") as f:
         head = f.read(8192).decode("ascii", "replace")
     fields: dict[str, list[str]] = {}
@@ -165,6 +166,13 @@ def _pcd_header(path, name: str) -> None:
         raise _error(f"{name}: PCD header: bad POINTS {' '.join(fields['POINTS'])!r}") from None
     if not 0 <= n <= MAX_POINTS:
         raise _error(f"{name}: PCD header claims {n} points, a point cloud may have at most {MAX_POINTS}")
+    if fields["DATA"][:1] == ["ascii"]:
+        with open(path, "rb") as f:
+            lines = f.read().split(b"\n")
+        at = next(i for i, ln in enumerate(lines) if ln.strip().upper().startswith(b"DATA"))
+        rows = sum(1 for ln in lines[at + 1:] if ln.strip())
+        if rows < n:
+            raise _error(f"{name}: PCD header claims {n} points but the file holds {rows} data lines")
 
 
 def check_points_file(path: str | os.PathLike) -> None:
