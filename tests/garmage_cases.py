@@ -60,3 +60,68 @@ def tiny_jigsaw(out) -> None:
     (out / "config.json").write_text(json.dumps({"model": {"model": cfg.to_dict(), "model_class": "GarmageJigsaw",
                                                            "stage": {"cls_threshold": 0.5, "min_prob": 0.0,
                                                                      "max_length": 0.5, "spacing": 0.02}}}))
+
+
+class FakeText:
+    """A deterministic ``dim``-d text encoder for tests: one token per comma-separated tag (hash-seeded)."""
+
+    max_tokens = 16
+
+    def __init__(self, dim: int = 8):
+        self.dim = dim
+
+    def encode(self, prompts):
+        import torch
+
+        from models.text import TextEmbedding
+
+        L = max(len(p.split(",")) for p in prompts)
+        tok = torch.zeros(len(prompts), L, self.dim)
+        mask = torch.zeros(len(prompts), L, dtype=torch.bool)
+        for i, p in enumerate(prompts):
+            for j, t in enumerate(p.split(",")):
+                g = torch.Generator().manual_seed(sum(map(ord, t.strip())))
+                tok[i, j], mask[i, j] = torch.randn(self.dim, generator=g), True
+        return TextEmbedding(tok, mask, tok.mean(1), torch.zeros(len(prompts), dtype=torch.bool))
+
+
+def tiny_generator(max_panels: int = 6, cond_dim: int = 8, resolution: int = 16):
+    """An untrained tiny :class:`stages.generate.GarmentGenerator` (seeded) with a :class:`FakeText` encoder."""
+    import torch
+
+    from models.dit import GarmentDiT, TokenStats, dit_config
+    from models.vae import GarmageVAE, vae_config
+    from stages.generate import GarmentGenerator
+
+    torch.manual_seed(0)
+    dit = GarmentDiT(dit_config("tiny", cond_dim=cond_dim, max_panels=max_panels))
+    vae = GarmageVAE(vae_config("tiny", resolution=resolution))
+    rng = np.random.default_rng(0)
+    stats = TokenStats(rng.normal(0, 0.1, 72), rng.uniform(0.5, 2.0, 72))
+    gen = {"diffusion": {"prediction": "sample"}, "max_panels": max_panels, "token_dim": 72, "clip": 8.0,
+           "latent_var": 1e-6}
+    return GarmentGenerator(dit, gen, stats, {"encoder": "minilm"}, vae, encoder=FakeText(cond_dim))
+
+
+def write_checkpoint(gen, root):
+    """``gen``'s DiT / VAE as train_dit / train_vae folders (text.json names MiniLM, dim 384) + a tiny
+    untrained Jigsaw: ``root/{dit,vae,jigsaw}``, what ``--model`` takes. Returns ``root``."""
+    import json
+    from dataclasses import replace
+
+    import torch
+
+    from models.dit import GarmentDiT
+
+    dit = GarmentDiT(replace(gen.model.config, cond_dim=384))
+    (root / "dit").mkdir(parents=True)
+    (root / "vae").mkdir()
+    torch.save(dit.state_dict(), root / "dit" / "model.pt")
+    (root / "dit" / "config.json").write_text(json.dumps({"model": {"model": dit.config.to_dict()}}))
+    (root / "dit" / "generator.json").write_text(json.dumps(gen.gen))
+    (root / "dit" / "stats.json").write_text(json.dumps({"mean": gen.stats.mean.tolist(), "std": gen.stats.std.tolist()}))
+    (root / "dit" / "text.json").write_text(json.dumps({"encoder": "minilm", "max_tokens": 64}))
+    torch.save(gen.vae.state_dict(), root / "vae" / "model.pt")
+    tiny_jigsaw(root / "jigsaw")                                  # generate / edit stitch their garments
+    (root / "vae" / "config.json").write_text(json.dumps({"model": {"model": gen.vae.config.to_dict()}}))
+    return root

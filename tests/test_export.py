@@ -63,7 +63,8 @@ def test_export_cli_all_formats_read_back(toy, tmp_path, capsys):
     info = json.loads(capsys.readouterr().out)
     assert info["stitches_from"] == "file" and info["seams"] == 3 and info["seconds"]["postprocess"] < 5
     names = {"garment.obj", "garment.json", "garment.glb", "pattern.json", "garment.usda", "garmage.npz"}
-    assert set(info["files"]) == names and {p.name for p in out.iterdir()} == names
+    assert set(info["files"]) == names and {p.name for p in out.iterdir()} == names | {"manifest.json"}
+    assert json.loads((out / "manifest.json").read_text())["stage"] == "export"          # OUT owned
     h = load_garment(out / "garment.obj")
     assert [p.id for p in h.panels] == ["front", "back"] and len(h.stitches) == info["stitches"] > 40
     assert min(panel_iou(g, h).values()) > 0.99 and stitch_f1(h, g, tol=0.011)["f1"] > 0.95

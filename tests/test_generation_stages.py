@@ -166,7 +166,8 @@ def test_generate_cli_same_seed_same_bytes_and_bad_input(tiny_dit, tmp_path, cap
     assert main([*base, "--seed", "4", "--out", str(tmp_path / "c")]) == 0
     a = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
     idx = json.loads((tmp_path / "a" / "index.json").read_text())["garments"]
-    assert len(a) == 1 + sum(len(it["files"]) for it in idx) and len(idx) == 2
+    assert len(a) == 2 + sum(len(it["files"]) for it in idx) and len(idx) == 2       # + index.json, manifest.json
+    assert json.loads((tmp_path / "a" / "manifest.json").read_text())["stage"] == "generate"
     assert any(p.name == "garment.obj" for p in a)
     for rel in a:
         assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from garmage_cases import tiny_jigsaw
+from garmage_cases import tiny_generator, write_checkpoint
 import torch
 
 
@@ -186,37 +186,9 @@ def test_pattern_silhouettes_equal_the_rasterizer_alpha(toy_garment):
 # ----------------------------------------------------------------------------------- tiny generator
 
 
-class _FakeText:
-    """A deterministic 8-d text encoder: one token per tag (hash-seeded)."""
-
-    dim, max_tokens = 8, 16
-
-    def encode(self, prompts):
-        from models.text import TextEmbedding
-
-        L = max(len(p.split(",")) for p in prompts)
-        tok = torch.zeros(len(prompts), L, 8)
-        mask = torch.zeros(len(prompts), L, dtype=torch.bool)
-        for i, p in enumerate(prompts):
-            for j, t in enumerate(p.split(",")):
-                g = torch.Generator().manual_seed(sum(map(ord, t.strip())))
-                tok[i, j], mask[i, j] = torch.randn(8, generator=g), True
-        return TextEmbedding(tok, mask, tok.mean(1), torch.zeros(len(prompts), dtype=torch.bool))
-
-
 @pytest.fixture(scope="module")
 def tiny_gen():
-    from models.dit import GarmentDiT, TokenStats, dit_config
-    from models.vae import GarmageVAE, vae_config
-    from stages.generate import GarmentGenerator
-
-    torch.manual_seed(0)
-    dit = GarmentDiT(dit_config("tiny", cond_dim=8, max_panels=6))
-    vae = GarmageVAE(vae_config("tiny", resolution=16))
-    rng = np.random.default_rng(0)
-    stats = TokenStats(rng.normal(0, 0.1, 72), rng.uniform(0.5, 2.0, 72))
-    gen = {"diffusion": {"prediction": "sample"}, "max_panels": 6, "token_dim": 72, "clip": 8.0, "latent_var": 1e-6}
-    return GarmentGenerator(dit, gen, stats, {"encoder": "minilm"}, vae, encoder=_FakeText())
+    return tiny_generator()
 
 
 def test_inpainting_keeps_known_tokens_exactly(tiny_gen):
@@ -314,24 +286,7 @@ def test_rigid_templates_place_a_flat_panel_exactly():
 # ------------------------------------------------------------------------------------------------- CLI
 
 
-def _write_ckpt(gen, root: Path) -> Path:
-    """gen's DiT / VAE as train_dit / train_vae folders (text.json names MiniLM, dim 384)."""
-    from dataclasses import replace
-
-    from models.dit import GarmentDiT
-
-    dit = GarmentDiT(replace(gen.model.config, cond_dim=384))
-    (root / "dit").mkdir(parents=True)
-    (root / "vae").mkdir()
-    torch.save(dit.state_dict(), root / "dit" / "model.pt")
-    (root / "dit" / "config.json").write_text(json.dumps({"model": {"model": dit.config.to_dict()}}))
-    (root / "dit" / "generator.json").write_text(json.dumps(gen.gen))
-    (root / "dit" / "stats.json").write_text(json.dumps({"mean": gen.stats.mean.tolist(), "std": gen.stats.std.tolist()}))
-    (root / "dit" / "text.json").write_text(json.dumps({"encoder": "minilm", "max_tokens": 64}))
-    torch.save(gen.vae.state_dict(), root / "vae" / "model.pt")
-    tiny_jigsaw(root / "jigsaw")                                  # generate / edit stitch their garments
-    (root / "vae" / "config.json").write_text(json.dumps({"model": {"model": gen.vae.config.to_dict()}}))
-    return root
+_write_ckpt = write_checkpoint
 
 
 def test_cli_generate_pattern_and_edit(tiny_gen, toy_garment, tmp_path, capsys):
