@@ -112,6 +112,17 @@ def marker(cmd: str) -> dict[str, np.ndarray]:
     return {WRITTEN_BY: np.array(f"garmage {cmd}")}
 
 
+def refused(out: str | os.PathLike, cmd: str, inputs: Sequence[str | os.PathLike | None] = (), *,
+            file: bool = False) -> bool:
+    """True after one stderr line when ``cmd`` may not write ``out`` (:func:`out_problem`, or
+    :func:`file_out_problem` for a single-file output): the early check a command makes before it resolves
+    and names its model folder, so that a refused OUT is the call's only line."""
+    msg = (file_out_problem if file else out_problem)(out, cmd, inputs)
+    if msg:
+        _err(f"{cmd}: {msg}")
+    return msg is not None
+
+
 class Refused(Exception):
     """Raised inside :func:`run_owned`'s work after its one stderr line: the call fails (exit 2) and OUT is
     left as it was."""
@@ -126,9 +137,7 @@ def run_owned(out: str | os.PathLike, cmd: str, inputs: Sequence[str | os.PathLi
     ``items`` and ``failures``; rc 2 (or :class:`Refused`) discards ``tmp`` and leaves OUT as it was. While
     ``work`` runs, whatever a library prints goes to stderr (:func:`cli.common.json_stdout`); ``stdout`` is
     the stream for the command's own JSON lines."""
-    msg = out_problem(out, cmd, inputs)
-    if msg:
-        _err(f"{cmd}: {msg}")
+    if refused(out, cmd, inputs):
         return 2
     stack = ExitStack()
     try:

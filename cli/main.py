@@ -42,7 +42,7 @@ from stages.common import StageFailed, one_line
 from stages.ingest import SOURCES
 from stages.params import Params, load_params
 from cli.common import _err, _finite, _named, _print_json, _ranged  # noqa: F401  (shared by every command)
-from cli.contract import file_out_problem, marker, run_owned
+from cli.contract import marker, refused, run_owned
 from stages.generate import GENERATE_BATCH, MAX_GUIDANCE, MAX_N, MAX_SEED, MAX_STEPS
 
 
@@ -374,7 +374,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
     except ValueError as e:
         _err(f"generate: {one_line(e)}")
         return 2
-    if not _resolve_model(args, "generate"):
+    if refused(args.out, "generate", (args.sketch, args.points, args.model, args.jigsaw)) or \
+            not _resolve_model(args, "generate"):
         return 2
     model = Path(args.model)
 
@@ -462,6 +463,8 @@ def cmd_export(args: argparse.Namespace) -> int:
     if files is None:
         return 2
     batch = src.is_dir()
+    if refused(out, "export", (*files, args.model)):
+        return 2
     if args.stitch and args.model is None:
         if not _resolve_model(args, "export", ("jigsaw",)):
             return 2
@@ -574,7 +577,7 @@ def cmd_generate_pattern(args: argparse.Namespace) -> int:
     except (FormatError, OSError, ValueError, RecursionError, MemoryError) as e:
         _err(_named(one_line(e), args.pattern))
         return 2
-    if not _resolve_model(args, "generate"):
+    if refused(args.out, "generate", (args.pattern, args.model, args.jigsaw)) or not _resolve_model(args, "generate"):
         return 2
 
     def work(tmp: Path, stdout):
@@ -654,7 +657,8 @@ def cmd_edit(args: argparse.Namespace) -> int:
     except ValueError as e:
         _err(f"edit: {_named(one_line(e), src)}")
         return 2
-    if not _resolve_model(args, "edit"):
+    if refused(args.out, "edit", (src, src.parent / "tokens.npz", args.model, args.jigsaw)) or \
+            not _resolve_model(args, "edit"):
         return 2
 
     def work(tmp: Path, stdout):
@@ -725,16 +729,15 @@ def cmd_stitch(args: argparse.Namespace) -> int:
     if files is None:
         return 2
     batch = src.is_dir()
+    if refused(out, "stitch", (src, args.model), file=not batch):
+        return 2
     if args.model is None:
         if not _resolve_model(args, "stitch", ("jigsaw",)):
             return 2
         args.model = str(Path(args.model) / "jigsaw")
     mdir = Path(args.model)
-    if not batch:
-        msg = file_out_problem(out, "stitch", (src, mdir))
-        if msg:
-            _err(f"stitch: {msg}")
-            return 2
+    if not batch and refused(out, "stitch", (src, mdir), file=True):
+        return 2
 
     def work(dst_root: Path, stdout):
         try:

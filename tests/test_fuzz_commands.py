@@ -182,7 +182,13 @@ def test_out_rule_every_command_refuses_before_any_model(env, tmp_path, capfd, m
     _refused(capfd, ["stitch", "--input", good, "--model", env["jigsaw"], "--out", "/proc/x.npz"],
              contains="cannot write here")
     _refused(capfd, [*edit, good.parent], contains="holds an input")
-    _count("out", 6)
+    # without --model (none in the checkout either): the refused OUT is the only line, before any model lookup
+    for argv in (["generate", "--prompt", "dress", "--n", "1", "--out", mine],
+                 ["generate", "--pattern", GC_SAMPLE, "--out", afile],
+                 ["edit", "--garment", good, "--prompt", "top", "--out", mine],
+                 ["stitch", "--input", good, "--out", afile], ["export", good, "--stitch", "--out", mine]):
+        _refused(capfd, argv, contains="refusing to replace")
+    _count("out", 11)
     assert {p: p.read_bytes() for p in snapshot} == snapshot
     assert sorted(os.listdir(mine)) == ["garment.obj", "index.json"]
 

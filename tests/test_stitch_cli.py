@@ -66,7 +66,8 @@ def test_stitch_file_folder_and_bad_inputs(tmp_path, jigsaw_dir, two_panel_garme
     (src / "bad.npz").write_bytes(b"not a zip")
     r = _cli("stitch", "--input", str(src), "--out", str(tmp_path / "out"), "--model", str(jigsaw_dir))
     assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "bad.npz" in r.stderr
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["g0.npz", "g1.npz"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["g0.npz", "g1.npz", "manifest.json"]
+    assert json.loads((tmp_path / "out" / "manifest.json").read_text())["stage"] == "stitch"   # OUT owned
     assert json.loads(r.stdout)["garmages"] == 2
     # a single bad file: exit 2, one line
     r = _cli("stitch", "--input", str(src / "bad.npz"), "--out", str(tmp_path / "x.npz"), "--model", str(jigsaw_dir))
