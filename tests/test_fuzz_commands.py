@@ -188,7 +188,9 @@ def test_out_rule_every_command_refuses_before_any_model(env, tmp_path, capfd, m
                  ["edit", "--garment", good, "--prompt", "top", "--out", mine],
                  ["stitch", "--input", good, "--out", afile], ["export", good, "--stitch", "--out", mine]):
         _refused(capfd, argv, contains="refusing to replace")
-    _count("out", 11)
+    _refused(capfd, ["generate", "--prompt", "dress", "--out", "/proc/x"], contains="cannot write here")
+    _refused(capfd, ["stitch", "--input", good, "--out", "/proc/x.npz"], contains="cannot write here")
+    _count("out", 13)
     assert {p: p.read_bytes() for p in snapshot} == snapshot
     assert sorted(os.listdir(mine)) == ["garment.obj", "index.json"]
 
@@ -410,10 +412,17 @@ def test_point_files_limits_and_mutations(env, tmp_path, capfd, monkeypatch):
             assert capfd.readouterr().out == ""
             _count("points")
     assert read_ok > 0
-    big = rng.uniform([-0.3, 0.5, -0.2], [0.3, 1.5, 0.2], (400_000, 3))
+    import models.point_encoder as pe
+    from garmage.io.inputs import SUBSAMPLE_POINTS
+
+    seen, fps = [], pe.farthest_point_sample
+    monkeypatch.setattr(pe, "farthest_point_sample", lambda x, n: (seen.append(x.shape[1]), fps(x, n))[1])
+    big = rng.uniform([-0.3, 0.5, -0.2], [0.3, 1.5, 0.2], (250_000, 3))
     t = time.perf_counter()
-    assert prepare_points(big, 1024).shape == (1024, 3)
-    assert time.perf_counter() - t < 20.0                               # subsampled before farthest-point sampling
+    a = prepare_points(big, 256)
+    assert a.shape == (256, 3) and seen == [SUBSAMPLE_POINTS] == [100_000]     # subsampled before FPS
+    assert time.perf_counter() - t < 20.0
+    np.testing.assert_array_equal(a, prepare_points(big, 256))                # seeded: the same points
     with pytest.raises(ValueError, match="at most"):
         prepare_points(np.zeros((MAX_POINTS + 1, 3)), 64)
 
@@ -470,6 +479,23 @@ def _npz_cases(good: dict[str, np.ndarray], rng: np.random.Generator) -> list[tu
     return cases
 
 
+def _claims(good: dict[str, np.ndarray], shape: tuple[int, ...]) -> bytes:
+    """An npz whose images.npy header claims ``shape`` float32 and holds 16 bytes."""
+    import io
+    import zipfile
+
+    hdr = io.BytesIO()
+    np.lib.format.write_array_header_1_0(hdr, {"descr": "<f4", "fortran_order": False, "shape": shape})
+    zb = io.BytesIO()
+    with zipfile.ZipFile(zb, "w") as z:
+        z.writestr("images.npy", hdr.getvalue() + b"\0" * 16)
+        for k in ("dims", "bbox"):
+            a = io.BytesIO()
+            np.save(a, np.zeros((shape[0], good[k].shape[1])))
+            z.writestr(f"{k}.npy", a.getvalue())
+    return zb.getvalue()
+
+
 def test_garmage_npz_one_validation_on_every_path(env, tmp_path, capfd):
     """Every mutation of a Garmage .npz through export, stitch and edit (and load_garmage): exit 2, one line
     naming the file, nothing written; the good file passes all three checks."""
@@ -505,6 +531,12 @@ def test_garmage_npz_one_validation_on_every_path(env, tmp_path, capfd):
                             "--out", tmp_path / "st.npz"])
     assert "not a Garmage: no 'images' array" in line
     _refused(capfd, ["export", tmp_path / "c001.npz", "--out", tmp_path / "ex"], contains="no 'dims' array")
+    for shape, msg in (((65, 1024, 1024, 4), "pixels in all"), ((257, 8, 8, 4), "257 panels"),
+                       ((2, 8192, 8192, 4), "resolution 8192")):             # each limit from the header alone
+        f = tmp_path / f"claims-{shape[0]}.npz"
+        f.write_bytes(_claims(good, shape))
+        _refused(capfd, ["export", f, "--out", tmp_path / "ex"], contains=msg, out=tmp_path / "ex")
+        _count("npz")
     _count("npz", 2)
 
 
@@ -656,7 +688,7 @@ def test_zz_case_counts():
     """The corpus is as large as docs/input-contract.md says (it runs last in this module)."""
     if len(N_CASES) < 7:
         pytest.skip("counts need the whole module")
-    assert N_CASES.get("out", 0) >= 30 and N_CASES.get("options", 0) >= 150
+    assert N_CASES.get("out", 0) >= 39 and N_CASES.get("options", 0) >= 200
     assert N_CASES.get("png", 0) >= 50 and N_CASES.get("points", 0) >= 80 and N_CASES.get("npz", 0) >= 150
     assert N_CASES.get("pattern", 0) >= 30 and N_CASES.get("pyfunc", 0) >= 14
     print("fuzz cases per input kind:", json.dumps(N_CASES, sort_keys=True))
