@@ -599,7 +599,8 @@ def cmd_generate_pattern(args: argparse.Namespace) -> int:
             _err(f"generate: {_named(one_line(e), args.pattern)}")
             return 2, None, {}
         return _generated(tmp, args, items, "generate", {"model": str(args.model), "pattern": str(args.pattern)},
-                          {"prompt": prompt, "pattern_dit": getattr(args, "pattern_dit", None)})
+                          {"prompt": prompt, "pattern_dit": getattr(args, "pattern_dit", None)},
+                          extra={"pattern": str(args.pattern)})
 
     return run_owned(args.out, "generate", (args.pattern, args.model, args.jigsaw, getattr(args, "pattern_dit", None)),
                      work)

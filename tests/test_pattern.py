@@ -300,7 +300,7 @@ def test_cli_generate_pattern_and_edit(tiny_gen, toy_garment, tmp_path, capsys):
     base = ["generate", "--pattern", str(f), "--n", "1", "--steps", "3", "--model", str(model), "--threads", "1"]
     assert main([*base, "--out", str(tmp_path / "a")]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert res["garments"] == 1 and res["panels"] == [3]
+    assert res["garments"] == 1 and res["panels"] == [3] and res["pattern"] == str(f)
     idx = json.loads((tmp_path / "a" / "index.json").read_text())
     named = lambda files, name: next(f for f in files if f.endswith("/" + name))           # noqa: E731
     gfile = tmp_path / "a" / named(idx["garments"][0]["files"], "garmage.npz")
