@@ -19,13 +19,13 @@ train_vae:
     max_seconds: 2400.0
 
 train_jigsaw:
-  test_garments: 0               # the whole test split
+  test_garments: 20              # rung 0: 10
   train:
-    steps: 400                   # rung 0: 200 (~3.4 s/step on 2 AVX2 cores with the 600-garment round trips)
+    steps: 400                   # rung 0: 200 (~10 s/step measured here beside the DiT chain: the clock binds)
     warmup_steps: 30
     val_every: 50
     checkpoint_every: 100
-    max_seconds: 3000.0
+    max_seconds: 900.0           # per call: this run resumed at step 100 and trained 900 s more
 
 train_sketch:
   train:

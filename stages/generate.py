@@ -81,21 +81,6 @@ MAX_GUIDANCE = 100.0
 GENERATE_BATCH = 16
 
 
-def use_cache_dirs() -> None:
-    """Point numba's and torch inductor's caches at the state folder unless already set (a pyfunc calls this
-    before torch or numba is imported): ``tasks.env``'s when the project is importable, else
-    ``$GARMAGE_STATE`` or ``~/.local/state/garmagenet``. So numba never writes into the installed package
-    and no empty ``$TMPDIR/torchinductor_<user>/`` is left behind."""
-    try:
-        import tasks.env  # noqa: F401  (sets both, inside a checkout of the project)
-        return
-    except ImportError:
-        pass
-    st = Path(os.environ.get("GARMAGE_STATE") or Path.home() / ".local" / "state" / "garmagenet")
-    os.environ.setdefault("NUMBA_CACHE_DIR", str(st / "numba"))
-    os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(st / "torchinductor"))
-
-
 def check_sampling(who: str, *, n: int = 1, seed: int = 0, steps: int = 50, guidance: float = 2.0) -> None:
     """One-line ValueError (``who: ...``) unless ``n``, ``seed``, ``steps`` and ``guidance`` are within the
     limits above (integers where integers are meant; guidance finite)."""

@@ -36,7 +36,7 @@ class GarmageNetPyfunc(mlflow.pyfunc.PythonModel):
     + :func:`garmage.export.export_garmage`."""
 
     def load_context(self, context: Any) -> None:
-        from stages.generate import use_cache_dirs
+        from garmage.cache_dirs import use_cache_dirs
 
         use_cache_dirs()                     # numba / torch inductor caches: not the package, not TMPDIR
         from stages.generate import GarmentGenerator, Stitcher, minilm_from_dir

@@ -26,7 +26,7 @@ class GarmageGeneratorPyfunc(mlflow.pyfunc.PythonModel):
     """pyfunc wrapper of :class:`stages.generate.GarmentGenerator`."""
 
     def load_context(self, context: Any) -> None:
-        from stages.generate import use_cache_dirs
+        from garmage.cache_dirs import use_cache_dirs
 
         use_cache_dirs()                     # numba / torch inductor caches: not the package, not TMPDIR
         import json
