@@ -63,6 +63,7 @@ stages:
     - garmage/garment.py
     - garmage/io/__init__.py
     - garmage/io/atomic.py
+    - garmage/io/garmage_npz.py
     - garmage/io/garmageset.py
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
@@ -119,6 +120,7 @@ stages:
     - garmage/garment.py
     - garmage/io/__init__.py
     - garmage/io/atomic.py
+    - garmage/io/garmage_npz.py
     - garmage/io/garmageset.py
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
@@ -176,6 +178,7 @@ stages:
     - garmage/garment.py
     - garmage/io/__init__.py
     - garmage/io/atomic.py
+    - garmage/io/garmage_npz.py
     - garmage/io/garmageset.py
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
@@ -220,6 +223,7 @@ stages:
     - garmage/garment.py
     - garmage/io/__init__.py
     - garmage/io/atomic.py
+    - garmage/io/garmage_npz.py
     - garmage/io/garmageset.py
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
@@ -316,6 +320,7 @@ stages:
     - garmage/garment.py
     - garmage/io/__init__.py
     - garmage/io/atomic.py
+    - garmage/io/garmage_npz.py
     - garmage/io/garmageset.py
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
@@ -365,9 +370,11 @@ stages:
     - garmage/garment.py
     - garmage/io/__init__.py
     - garmage/io/atomic.py
+    - garmage/io/garmage_npz.py
     - garmage/io/garmageset.py
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
+    - garmage/io/inputs.py
     - garmage/io/obj.py
     - garmage/io/safe.py
     - garmage/io/sidecar.py
@@ -429,9 +436,11 @@ stages:
     - garmage/garment.py
     - garmage/io/__init__.py
     - garmage/io/atomic.py
+    - garmage/io/garmage_npz.py
     - garmage/io/garmageset.py
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
+    - garmage/io/inputs.py
     - garmage/io/obj.py
     - garmage/io/safe.py
     - garmage/io/sidecar.py
@@ -496,9 +505,11 @@ stages:
     - garmage/garment.py
     - garmage/io/__init__.py
     - garmage/io/atomic.py
+    - garmage/io/garmage_npz.py
     - garmage/io/garmageset.py
     - garmage/io/garmentcode.py
     - garmage/io/glb.py
+    - garmage/io/inputs.py
     - garmage/io/obj.py
     - garmage/io/safe.py
     - garmage/io/sidecar.py
@@ -573,11 +584,13 @@ stages:
     - garmage/garment.py
     - garmage/io/__init__.py
     - garmage/io/atomic.py
+    - garmage/io/garmage_npz.py
     - garmage/io/garmageset.py
     - garmage/io/garmentcode.py
     - garmage/io/garmentcode_writer.py
     - garmage/io/glb.py
     - garmage/io/glb_writer.py
+    - garmage/io/inputs.py
     - garmage/io/obj.py
     - garmage/io/safe.py
     - garmage/io/sidecar.py
@@ -673,11 +686,13 @@ stages:
     - garmage/io/atomic.py
     - garmage/io/dxf.py
     - garmage/io/flat_pattern.py
+    - garmage/io/garmage_npz.py
     - garmage/io/garmageset.py
     - garmage/io/garmentcode.py
     - garmage/io/garmentcode_writer.py
     - garmage/io/glb.py
     - garmage/io/glb_writer.py
+    - garmage/io/inputs.py
     - garmage/io/obj.py
     - garmage/io/safe.py
     - garmage/io/sidecar.py
@@ -786,6 +801,7 @@ stages:
     - garmage/garment.py
     - garmage/io/__init__.py
     - garmage/io/atomic.py
+    - garmage/io/garmage_npz.py
     - garmage/io/garmageset.py
     - garmage/io/garmentcode.py
     - garmage/io/glb.py

@@ -37,7 +37,6 @@ train_jigsaw:
   train:
     steps: 50000                 # ~200 epochs of ~1,000 garments x 2 kinds at batch 6 (release: 200 epochs)
     batch_size: 6
-    lr: 0.001
     warmup_steps: 500
     max_seconds: 0.0
     progress: true

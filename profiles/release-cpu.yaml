@@ -39,11 +39,11 @@ train_points:
 
 train_dit:
   train:
-    steps: 4000                  # ~15-20 min on 2 AVX2 cores (rung 0: 1300; 4x measured MMD 7.1 -> 5.5)
-    warmup_steps: 200
-    val_every: 1000
-    checkpoint_every: 1000
-    max_seconds: 4000.0
+    steps: 1600                  # rung 0: 1300. Measured here: ~1 step/s with 600 garments' sketch and point
+    warmup_steps: 80             # tokens beside other jobs (rung 0: ~5.7 steps/s), so 4000 did not fit
+    val_every: 400
+    checkpoint_every: 400
+    max_seconds: 3000.0
 
 simulate:
   max_generated: 20              # SSR of >= 20 generated garments (the generate stage's 10 prompts x 2)

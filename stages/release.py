@@ -124,9 +124,11 @@ def _release_files(src: Path) -> list[Path]:
 
 def build_release(checkpoints: str | os.PathLike, out: str | os.PathLike, *, params_file: str | os.PathLike,
                   profile: str, repo: str | os.PathLike = REPO, garmages_dir: str | os.PathLike | None = None,
-                  metrics_root: str | os.PathLike | None = None, max_bytes: int = MAX_RELEASE_BYTES) -> dict[str, Any]:
+                  metrics_root: str | os.PathLike | None = None, max_bytes: int = MAX_RELEASE_BYTES,
+                  extra_files: Sequence[str | os.PathLike] = ()) -> dict[str, Any]:
     """Copy the inference files of ``checkpoints/{dit,vae,jigsaw}`` into ``out`` (replaced whole, atomically)
-    with ``params.yaml`` and ``manifest.json``; returns the manifest. ReleaseError when a part is missing or
+    with ``params.yaml``, ``extra_files`` (e.g. the run's ``dvc.lock``, copied to the release's root) and
+    ``manifest.json``; returns the manifest. ReleaseError when a part is missing or
     the files exceed ``max_bytes``."""
     from garmage.io.atomic import atomic_write_json
     from stages.common import staged_output
@@ -161,6 +163,8 @@ def build_release(checkpoints: str | os.PathLike, out: str | os.PathLike, *, par
                 dst.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(f, dst)
         shutil.copy2(params_file, tmp / "params.yaml")
+        for f in extra_files:
+            shutil.copy2(f, tmp / Path(f).name)
         files = {str(p.relative_to(tmp)): {"sha256": sha256_file(p), "bytes": p.stat().st_size}
                  for p in sorted(tmp.rglob("*")) if p.is_file()}
         man = {"stage": "release", "format": 1, "profile": profile, "params_sha256": sha256_file(params_file),
