@@ -131,9 +131,9 @@ def test_release_registered_once_as_garmagenet_at_release(tmp_path, monkeypatch)
     assert info is not None and info["alias"] == ALIAS and info["model_uri"] == "models:/garmagenet@release"
     client = mlflow.MlflowClient()
     mv = client.get_model_version_by_alias("garmagenet", ALIAS)
-    assert mv.version == info["version"]
+    assert str(mv.version) == str(info["version"])
     run = client.get_run(mv.run_id)
     assert run.data.tags["release_profile"] == "profiles/release-cpu.yaml"
     assert register_release(RELEASE) is None                         # once per release and store
     again = register_release(RELEASE, force=True)
-    assert client.get_model_version_by_alias("garmagenet", ALIAS).version == again["version"] != info["version"]
+    assert str(client.get_model_version_by_alias("garmagenet", ALIAS).version) == str(again["version"]) != str(info["version"])
