@@ -133,7 +133,7 @@ def cmd_release(args: argparse.Namespace) -> int:
             return 2
         from stages.release import read_release_manifest
 
-        man = read_release_manifest(root)
+        man = read_release_manifest(root, check=False)      # check_release just verified every file
         _print_json({"release": str(root), "files": len(man["files"]), "bytes": man["bytes"],
                      "profile": man.get("profile"), "code_commit": man.get("code_commit"),
                      "dataset_fingerprint": man.get("dataset_fingerprint")})

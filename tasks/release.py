@@ -32,19 +32,19 @@ def register_release(release: str | os.PathLike, *, force: bool = False) -> dict
     from tasks.tracking import _mlflow, tracking_uri
 
     root = Path(release)
-    man = read_release_manifest(root)
-    if man is None:
+    if not (root / MANIFEST).is_file():
         raise FileNotFoundError(f"{root / MANIFEST}: missing (not a release folder)")
     digest = sha256_file(root / MANIFEST)
     uri = tracking_uri()
     mark = _marker()
-    if not force and mark.is_file():
+    if not force and mark.is_file():             # registered already: no need to hash the files again
         try:
             seen = json.loads(mark.read_text())
         except (OSError, json.JSONDecodeError):
             seen = {}
         if seen.get("manifest_sha256") == digest and seen.get("tracking_uri") == uri:
             return None
+    man = read_release_manifest(root)            # every file against its SHA-256 before it is logged
     mlflow = _mlflow(None)
     from tasks.registry import GARMAGENET_METRIC, GARMAGENET_NAME, log_garmagenet
 
